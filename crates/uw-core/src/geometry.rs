@@ -1,0 +1,179 @@
+use nalgebra::{Isometry3, Matrix6};
+use serde::{Deserialize, Serialize};
+
+use crate::{CoreError, Timestamp};
+
+/// The pose of the vehicle body in the world at one instant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StampedPose {
+    pub stamp: Timestamp,
+    /// Maps points from the body frame to the world frame.
+    pub world_from_body: Isometry3<f64>,
+}
+
+/// A pose with its uncertainty.
+///
+/// The covariance is over the 6-vector `[δx, δy, δz, δθx, δθy, δθz]`: translation error in the
+/// world frame (metres) then rotation error as a world-frame rotation vector (radians), i.e. the
+/// true pose is `exp(δθ) * R` with position `t + δt`. Symmetric positive semi-definite; checked by
+/// [`PoseWithCovariance::new`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseWithCovariance {
+    pub stamp: Timestamp,
+    pub world_from_body: Isometry3<f64>,
+    pub covariance: Matrix6<f64>,
+}
+
+impl PoseWithCovariance {
+    /// Checks that the covariance is finite, symmetric (to 1e-9 relative) and has a
+    /// non-negative diagonal. Full PSD is a property each estimator proves in its own tests.
+    pub fn new(
+        stamp: Timestamp,
+        world_from_body: Isometry3<f64>,
+        covariance: Matrix6<f64>,
+    ) -> Result<Self, CoreError> {
+        if let Some(bad) = covariance.iter().find(|v| !v.is_finite()) {
+            return Err(CoreError::NonFinite {
+                what: "pose covariance",
+                value: *bad,
+            });
+        }
+        let scale = covariance.abs().max().max(1e-300);
+        let asym = (covariance - covariance.transpose()).abs().max() / scale;
+        if asym > 1e-9 {
+            return Err(CoreError::OutOfRange {
+                what: "pose covariance asymmetry",
+                value: asym,
+                expected: "<= 1e-9 relative",
+            });
+        }
+        if let Some(neg) = covariance.diagonal().iter().find(|v| **v < 0.0) {
+            return Err(CoreError::OutOfRange {
+                what: "pose covariance diagonal",
+                value: *neg,
+                expected: ">= 0",
+            });
+        }
+        Ok(Self {
+            stamp,
+            world_from_body,
+            covariance,
+        })
+    }
+
+    /// The 1-sigma horizontal position error in metres: sqrt of the largest eigenvalue of the
+    /// xy block, the figure the grid uses as `err_loc`.
+    pub fn horizontal_sigma_m(&self) -> f64 {
+        let (a, b, c) = (
+            self.covariance[(0, 0)],
+            self.covariance[(0, 1)],
+            self.covariance[(1, 1)],
+        );
+        let mean = 0.5 * (a + c);
+        let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+        (mean + radius).max(0.0).sqrt()
+    }
+}
+
+/// `a_from_c = a_from_b * b_from_c`. A named function so call sites read as frame algebra.
+pub fn compose(a_from_b: &Isometry3<f64>, b_from_c: &Isometry3<f64>) -> Isometry3<f64> {
+    a_from_b * b_from_c
+}
+
+/// The motion from pose `a` to pose `b`, both given in the same world: `a_from_b`.
+pub fn relative(world_from_a: &Isometry3<f64>, world_from_b: &Isometry3<f64>) -> Isometry3<f64> {
+    world_from_a.inverse() * world_from_b
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+    use proptest::prelude::*;
+
+    use super::*;
+
+    fn isometry() -> impl Strategy<Value = Isometry3<f64>> {
+        (
+            prop::array::uniform3(-100.0f64..100.0),
+            prop::array::uniform3(-std::f64::consts::PI..std::f64::consts::PI),
+        )
+            .prop_map(|(t, r)| {
+                Isometry3::from_parts(
+                    Translation3::new(t[0], t[1], t[2]),
+                    UnitQuaternion::from_euler_angles(r[0], r[1], r[2]),
+                )
+            })
+    }
+
+    fn max_diff(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+        (a.to_homogeneous() - b.to_homogeneous()).abs().max()
+    }
+
+    proptest! {
+        #[test]
+        fn composition_with_inverse_is_identity(x in isometry()) {
+            prop_assert!(max_diff(&compose(&x, &x.inverse()), &Isometry3::identity()) < 1e-9);
+            prop_assert!(max_diff(&compose(&x.inverse(), &x), &Isometry3::identity()) < 1e-9);
+        }
+
+        #[test]
+        fn relative_undoes_composition(a in isometry(), d in isometry()) {
+            let b = compose(&a, &d);
+            prop_assert!(max_diff(&relative(&a, &b), &d) < 1e-9);
+        }
+
+        #[test]
+        fn composition_is_associative(a in isometry(), b in isometry(), c in isometry()) {
+            let left = compose(&compose(&a, &b), &c);
+            let right = compose(&a, &compose(&b, &c));
+            prop_assert!(max_diff(&left, &right) < 1e-9);
+        }
+
+        #[test]
+        fn point_transform_round_trips(x in isometry(), p in prop::array::uniform3(-50.0f64..50.0)) {
+            let point_in_body = nalgebra::Point3::new(p[0], p[1], p[2]);
+            let point_in_world = x * point_in_body;
+            let back = x.inverse() * point_in_world;
+            prop_assert!((back - point_in_body).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn covariance_checks() -> Result<(), Box<dyn std::error::Error>> {
+        let t = Timestamp::new(1.0)?;
+        let pose = Isometry3::translation(1.0, 2.0, 3.0);
+        let mut cov = Matrix6::identity() * 0.01;
+        cov[(0, 1)] = 0.002;
+        cov[(1, 0)] = 0.002;
+        let p = PoseWithCovariance::new(t, pose, cov)?;
+        // Eigenvalues of [[0.01, 0.002], [0.002, 0.01]] are 0.012 and 0.008.
+        assert!((p.horizontal_sigma_m() - 0.012f64.sqrt()).abs() < 1e-12);
+        cov[(0, 1)] = 0.5;
+        assert!(PoseWithCovariance::new(t, pose, cov).is_err());
+        let mut nan = Matrix6::identity();
+        nan[(3, 3)] = f64::NAN;
+        assert!(matches!(
+            PoseWithCovariance::new(t, pose, nan),
+            Err(CoreError::NonFinite { .. })
+        ));
+        Ok(())
+    }
+
+    #[test]
+    fn serde_round_trip() -> Result<(), Box<dyn std::error::Error>> {
+        let p = PoseWithCovariance::new(
+            Timestamp::new(2.5)?,
+            Isometry3::from_parts(
+                Translation3::new(1.0, -2.0, 0.5),
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.2, -0.3)),
+            ),
+            Matrix6::identity() * 1e-3,
+        )?;
+        let json = serde_json::to_string(&p)?;
+        let back: PoseWithCovariance = serde_json::from_str(&json)?;
+        // nalgebra renormalises a unit quaternion on deserialisation, so the last bit may move.
+        assert!(max_diff(&back.world_from_body, &p.world_from_body) < 1e-15);
+        assert_eq!((back.stamp, back.covariance), (p.stamp, p.covariance));
+        Ok(())
+    }
+}

@@ -1,0 +1,211 @@
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::{CoreError, PoseWithCovariance, Timestamp};
+
+/// Pixel layout of an [`ImageFrame`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PixelFormat {
+    /// One byte per pixel.
+    Gray8,
+    /// Three bytes per pixel, R then G then B.
+    Rgb8,
+}
+
+impl PixelFormat {
+    pub fn channels(self) -> usize {
+        match self {
+            PixelFormat::Gray8 => 1,
+            PixelFormat::Rgb8 => 3,
+        }
+    }
+}
+
+/// One camera image, row-major, tightly packed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImageFrame {
+    pub stamp: Timestamp,
+    /// Which camera took it (`"cam0"`, `"cam1"`).
+    pub camera: String,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub format: PixelFormat,
+    pub data: Vec<u8>,
+}
+
+impl ImageFrame {
+    /// Checks the buffer length against the shape.
+    pub fn new(
+        stamp: Timestamp,
+        camera: impl Into<String>,
+        width_px: u32,
+        height_px: u32,
+        format: PixelFormat,
+        data: Vec<u8>,
+    ) -> Result<Self, CoreError> {
+        let expected = width_px as usize * height_px as usize * format.channels();
+        if data.len() != expected {
+            return Err(CoreError::ShapeMismatch {
+                what: "image buffer",
+                expected,
+                actual: data.len(),
+            });
+        }
+        Ok(Self {
+            stamp,
+            camera: camera.into(),
+            width_px,
+            height_px,
+            format,
+            data,
+        })
+    }
+}
+
+fn check_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError> {
+    match values.iter().find(|v| !v.is_finite()) {
+        Some(v) => Err(CoreError::NonFinite { what, value: *v }),
+        None => Ok(()),
+    }
+}
+
+/// Gyroscope and accelerometer reading in the IMU (= body) frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ImuSample {
+    pub stamp: Timestamp,
+    pub angular_velocity_radps: Vector3<f64>,
+    /// Specific force (includes the reaction to gravity: +9.81 on z at rest, z up).
+    pub linear_acceleration_mps2: Vector3<f64>,
+}
+
+impl ImuSample {
+    pub fn validate(&self) -> Result<(), CoreError> {
+        check_finite(
+            "IMU angular velocity",
+            self.angular_velocity_radps.as_slice(),
+        )?;
+        check_finite("IMU acceleration", self.linear_acceleration_mps2.as_slice())
+    }
+}
+
+/// Depth below the surface from a pressure sensor, metres, positive down.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DepthSample {
+    pub stamp: Timestamp,
+    pub depth_m: f64,
+    pub sigma_m: f64,
+}
+
+impl DepthSample {
+    pub fn validate(&self) -> Result<(), CoreError> {
+        check_finite("depth", &[self.depth_m, self.sigma_m])
+    }
+}
+
+/// Doppler velocity log: velocity over ground in the body frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DvlSample {
+    pub stamp: Timestamp,
+    pub velocity_in_body_mps: Vector3<f64>,
+    pub sigma_mps: f64,
+    /// False when the DVL lost bottom lock; the velocity is then meaningless.
+    pub bottom_lock: bool,
+}
+
+impl DvlSample {
+    pub fn validate(&self) -> Result<(), CoreError> {
+        check_finite("DVL velocity", self.velocity_in_body_mps.as_slice())?;
+        check_finite("DVL sigma", &[self.sigma_mps])
+    }
+}
+
+/// Commanded thruster force along the body axes, newtons.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ThrustSample {
+    pub stamp: Timestamp,
+    pub force_in_body_n: Vector3<f64>,
+}
+
+impl ThrustSample {
+    pub fn validate(&self) -> Result<(), CoreError> {
+        check_finite("thrust", self.force_in_body_n.as_slice())
+    }
+}
+
+/// Everything a state estimator can be fed, in timestamp order.
+#[allow(
+    clippy::large_enum_variant,
+    reason = "a 360-byte value copied at sensor rates (<= 1 kHz) costs nothing; boxing would allocate per sample"
+)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Measurement {
+    Imu(ImuSample),
+    Depth(DepthSample),
+    Dvl(DvlSample),
+    Thrust(ThrustSample),
+    /// A pose from visual SLAM (`world_from_body` in the SLAM map frame) with its covariance.
+    VisualPose(PoseWithCovariance),
+}
+
+impl Measurement {
+    pub fn stamp(&self) -> Timestamp {
+        match self {
+            Measurement::Imu(m) => m.stamp,
+            Measurement::Depth(m) => m.stamp,
+            Measurement::Dvl(m) => m.stamp,
+            Measurement::Thrust(m) => m.stamp,
+            Measurement::VisualPose(m) => m.stamp,
+        }
+    }
+
+    /// Rejects NaN and infinity anywhere in the payload.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        match self {
+            Measurement::Imu(m) => m.validate(),
+            Measurement::Depth(m) => m.validate(),
+            Measurement::Dvl(m) => m.validate(),
+            Measurement::Thrust(m) => m.validate(),
+            Measurement::VisualPose(m) => {
+                let h = m.world_from_body.to_homogeneous();
+                check_finite("visual pose", h.as_slice())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_shape_checked() -> Result<(), CoreError> {
+        let t = Timestamp::new(0.0)?;
+        assert!(ImageFrame::new(t, "cam0", 4, 2, PixelFormat::Rgb8, vec![0; 24]).is_ok());
+        let err = ImageFrame::new(t, "cam0", 4, 2, PixelFormat::Rgb8, vec![0; 8]);
+        assert_eq!(
+            err,
+            Err(CoreError::ShapeMismatch {
+                what: "image buffer",
+                expected: 24,
+                actual: 8
+            })
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn nan_imu_rejected_and_serde_round_trip() -> Result<(), Box<dyn std::error::Error>> {
+        let mut imu = ImuSample {
+            stamp: Timestamp::new(1.0)?,
+            angular_velocity_radps: Vector3::new(0.1, 0.0, -0.2),
+            linear_acceleration_mps2: Vector3::new(0.0, 0.0, 9.81),
+        };
+        let m = Measurement::Imu(imu);
+        m.validate()?;
+        let back: Measurement = serde_json::from_str(&serde_json::to_string(&m)?)?;
+        assert_eq!(back, m);
+        imu.linear_acceleration_mps2.y = f64::NAN;
+        assert!(Measurement::Imu(imu).validate().is_err());
+        Ok(())
+    }
+}

@@ -1,0 +1,154 @@
+//! The stage traits. Each is object-safe and `Send`, so the pipeline can hold any
+//! implementation as `Box<dyn Trait>` and move it to its own thread.
+
+use nalgebra::{Isometry3, Matrix6, Point2, Point3};
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    CameraIntrinsics, ClassId, CostMap, Detection, ImageFrame, Measurement, PoseWithCovariance,
+    Route, StageError, Timestamp,
+};
+
+/// Finds objects in camera images.
+///
+/// Contract: boxes are in pixels of the frame passed in (not of the network input), clipped to
+/// the image; `score` in [0, 1]; `cleaning_priority` set from the class. An error of kind
+/// `InvalidInput` means this frame was unusable (wrong format, empty) and the detector's state is
+/// unchanged.
+pub trait Detector: Send {
+    fn detect(&mut self, frame: &ImageFrame) -> Result<Vec<Detection>, StageError>;
+    /// Names indexed by [`ClassId`].
+    fn class_names(&self) -> &[String];
+}
+
+/// Visual SLAM state after a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TrackingState {
+    /// Not enough parallax or features yet to build the first map.
+    Initializing,
+    Ok,
+    /// Tracking failed on this frame; the tracker will try to relocalise on later ones.
+    Lost,
+}
+
+/// What a [`Tracker`] reports for one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackedFrame {
+    pub stamp: Timestamp,
+    /// Camera pose in the SLAM map frame. Meaningful only when `state` is `Ok`.
+    pub world_from_camera: Isometry3<f64>,
+    /// Covariance of the pose, same 6-vector convention as [`PoseWithCovariance`].
+    pub covariance: Matrix6<f64>,
+    pub state: TrackingState,
+    /// Map points matched and kept as inliers by the pose optimisation.
+    pub inliers: usize,
+    pub is_keyframe: bool,
+}
+
+/// A 3-D map point with the semantics of the boxes it was seen in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SemanticMapPoint {
+    pub point_in_world: Point3<f64>,
+    /// Majority class over its observations; `None` when never seen inside a box.
+    pub class_id: Option<ClassId>,
+    pub cleaning_priority: f32,
+    pub observations: u32,
+}
+
+/// Visual SLAM: estimates the camera pose from images and builds a map.
+///
+/// Contract: frames arrive in increasing timestamp order (an older frame is `InvalidInput`);
+/// `detections` belong to this frame and may be empty. The map frame is fixed at initialisation;
+/// monocular trackers document their scale.
+pub trait Tracker: Send {
+    fn track(
+        &mut self,
+        frame: &ImageFrame,
+        detections: &[Detection],
+    ) -> Result<TrackedFrame, StageError>;
+    fn intrinsics(&self) -> &CameraIntrinsics;
+    /// The current map, labelled.
+    fn map_points(&self) -> Vec<SemanticMapPoint>;
+}
+
+/// What one estimator step did, for logs and consistency checks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EstimatorStep {
+    /// Whether the measurement changed the state (false: rejected by gating, or only buffered).
+    pub accepted: bool,
+    /// Normalised innovation squared of an update, `None` for a prediction.
+    pub nis: Option<f64>,
+}
+
+/// Fuses sensors into a pose with covariance.
+///
+/// Contract: measurements are fed in timestamp order (an estimator may buffer and replay a
+/// slightly late one, and documents its window). A NaN or infinite measurement is rejected with
+/// an `InvalidInput` error and leaves the state untouched. [`StateEstimator::estimate`] gives
+/// `world_from_body` and its covariance, `None` before initialisation.
+pub trait StateEstimator: Send {
+    fn process(&mut self, measurement: &Measurement) -> Result<EstimatorStep, StageError>;
+    fn estimate(&self) -> Option<PoseWithCovariance>;
+}
+
+/// Evidence a grid mapper integrates.
+#[allow(
+    clippy::large_enum_variant,
+    reason = "observations arrive at frame rate; the size difference is irrelevant there"
+)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum MapObservation {
+    /// Labelled points from SLAM, world frame.
+    MapPoints(Vec<SemanticMapPoint>),
+    /// A fused pose: the vehicle was here with this uncertainty (feeds `err_loc`).
+    Pose(PoseWithCovariance),
+    /// Detections in a frame taken from `world_from_camera`, placed with `range_m` (box centre
+    /// ray at that range) when no map point falls inside a box.
+    Detections {
+        world_from_camera: Isometry3<f64>,
+        intrinsics: CameraIntrinsics,
+        detections: Vec<Detection>,
+        range_m: f64,
+    },
+}
+
+/// Builds the semantic grid the planner uses.
+///
+/// Contract: integration is incremental and order-independent for map points; an observation
+/// outside the grid's extent is ignored and counted, not an error.
+pub trait GridMapper: Send {
+    fn integrate(&mut self, observation: &MapObservation) -> Result<(), StageError>;
+    /// The current planner view.
+    fn cost_map(&self) -> CostMap;
+}
+
+/// Plans a route on a cost map.
+///
+/// Contract: the route starts in the start cell and ends in the goal cell, never enters a
+/// blocked cell and never cuts the corner of one. A start or goal outside the map or blocked is
+/// `InvalidInput`; no path is `Unavailable`.
+pub trait Planner: Send {
+    fn plan(
+        &mut self,
+        map: &CostMap,
+        start_m: Point2<f64>,
+        goal_m: Point2<f64>,
+    ) -> Result<Route, StageError>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Compile-time proof that every stage trait is object-safe and its objects are Send.
+    fn assert_send<T: Send + ?Sized>() {}
+
+    #[test]
+    fn traits_are_object_safe_and_send() {
+        assert_send::<Box<dyn Detector>>();
+        assert_send::<Box<dyn Tracker>>();
+        assert_send::<Box<dyn StateEstimator>>();
+        assert_send::<Box<dyn GridMapper>>();
+        assert_send::<Box<dyn Planner>>();
+    }
+}

@@ -1,0 +1,122 @@
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::{Matches, TrajError};
+
+/// Which transform to estimate between estimate and reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Alignment {
+    /// Rotation and translation (Umeyama with scale fixed to 1).
+    Se3,
+    /// Rotation, translation and scale, for monocular estimates.
+    Sim3,
+    /// Scale only (about the origin), as evo's `--correct_scale` without `--align`.
+    Scale,
+    None,
+}
+
+/// A similarity `p ↦ s R p + t`, taking estimate coordinates to reference coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sim3 {
+    pub scale: f64,
+    pub reference_from_estimate: Isometry3<f64>,
+}
+
+impl Sim3 {
+    pub fn identity() -> Self {
+        Self {
+            scale: 1.0,
+            reference_from_estimate: Isometry3::identity(),
+        }
+    }
+
+    /// Applies the similarity to a pose: position scaled then moved, orientation rotated.
+    pub fn apply(&self, world_from_body: &Isometry3<f64>) -> Isometry3<f64> {
+        let r = self.reference_from_estimate.rotation;
+        let p = self.reference_from_estimate.translation.vector
+            + r * (world_from_body.translation.vector * self.scale);
+        Isometry3::from_parts(Translation3::from(p), r * world_from_body.rotation)
+    }
+}
+
+/// Umeyama (1991) alignment of the matched estimate onto the reference, fitted on the first
+/// `first_n` pairs (all when `None`), applied to every estimate pose. Returns the transform used.
+pub fn align(
+    matches: &mut Matches,
+    method: Alignment,
+    first_n: Option<usize>,
+) -> Result<Sim3, TrajError> {
+    if method == Alignment::None {
+        return Ok(Sim3::identity());
+    }
+    let n = first_n.unwrap_or(matches.len()).min(matches.len());
+    if n < 3 {
+        return Err(TrajError::TooFewPoses { needed: 3, got: n });
+    }
+    let positions = |t: &crate::Trajectory| -> Vec<Point3<f64>> {
+        t.isometries()
+            .take(n)
+            .map(|p| Point3::from(p.translation.vector))
+            .collect()
+    };
+    let (x, y) = (positions(&matches.estimate), positions(&matches.reference));
+    let (rotation, translation, scale) = umeyama(&x, &y, method != Alignment::Se3)?;
+    let sim3 = if method == Alignment::Scale {
+        Sim3 {
+            scale,
+            reference_from_estimate: Isometry3::identity(),
+        }
+    } else {
+        Sim3 {
+            scale,
+            reference_from_estimate: Isometry3::from_parts(
+                Translation3::from(translation),
+                UnitQuaternion::from_matrix(&rotation),
+            ),
+        }
+    };
+    for pose in &mut matches.estimate.poses {
+        pose.world_from_body = sim3.apply(&pose.world_from_body);
+    }
+    Ok(sim3)
+}
+
+/// Least-squares `(R, t, c)` with `y ≈ c R x + t`.
+fn umeyama(
+    x: &[Point3<f64>],
+    y: &[Point3<f64>],
+    with_scale: bool,
+) -> Result<(Matrix3<f64>, Vector3<f64>, f64), TrajError> {
+    let n = x.len() as f64;
+    let mean = |p: &[Point3<f64>]| p.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / n;
+    let (mean_x, mean_y) = (mean(x), mean(y));
+    let mut sigma = Matrix3::zeros();
+    let mut var_x = 0.0;
+    for (px, py) in x.iter().zip(y) {
+        let dx = px.coords - mean_x;
+        sigma += (py.coords - mean_y) * dx.transpose();
+        var_x += dx.norm_squared();
+    }
+    sigma /= n;
+    var_x /= n;
+    let svd = sigma.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Err(TrajError::Degenerate("SVD did not converge"));
+    };
+    let mut s = Matrix3::identity();
+    if u.determinant() * v_t.determinant() < 0.0 {
+        s[(2, 2)] = -1.0;
+    }
+    let rotation = u * s * v_t;
+    let scale = if with_scale {
+        if var_x <= f64::EPSILON {
+            return Err(TrajError::Degenerate("estimate positions do not spread"));
+        }
+        (Matrix3::from_diagonal(&svd.singular_values) * s).trace() / var_x
+    } else {
+        1.0
+    };
+    let translation = mean_y - scale * rotation * mean_x;
+    Ok((rotation, translation, scale))
+}

@@ -1,0 +1,35 @@
+use std::path::PathBuf;
+
+/// Everything that can go wrong reading or evaluating trajectories.
+#[derive(Debug, thiserror::Error)]
+pub enum TrajError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A malformed line; `line` is 1-based.
+    #[error("{path}:{line}: {reason}")]
+    Parse {
+        path: PathBuf,
+        line: usize,
+        reason: String,
+    },
+    #[error(
+        "no poses could be associated (max time difference {max_diff_s} s, offset {offset_s} s)"
+    )]
+    NoMatches { max_diff_s: f64, offset_s: f64 },
+    #[error(
+        "trajectories differ in length ({reference} reference, {estimate} estimate) and have no timestamps to associate"
+    )]
+    LengthMismatch { reference: usize, estimate: usize },
+    #[error("alignment needs at least {needed} pose pairs, got {got}")]
+    TooFewPoses { needed: usize, got: usize },
+    #[error("alignment is degenerate: {0}")]
+    Degenerate(&'static str),
+    #[error("RPE with delta {delta} {unit} found no pose pairs; try a smaller delta")]
+    NoPairs { delta: f64, unit: &'static str },
+    #[error("plot {path}: {reason}")]
+    Plot { path: PathBuf, reason: String },
+}

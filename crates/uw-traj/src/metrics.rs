@@ -1,0 +1,303 @@
+use nalgebra::{Isometry3, Matrix4};
+use serde::{Deserialize, Serialize};
+
+use crate::{Matches, TrajError, Trajectory};
+
+/// Summary of per-pose errors, evo's statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    pub rmse: f64,
+    pub mean: f64,
+    pub median: f64,
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+    pub sse: f64,
+    pub count: usize,
+}
+
+impl Stats {
+    /// Statistics of `errors`; `None` when empty. Invariant under reordering: sums are taken
+    /// over the sorted values, so even the last bit does not depend on input order.
+    pub fn of(errors: &[f64]) -> Option<Stats> {
+        if errors.is_empty() {
+            return None;
+        }
+        let mut sorted = errors.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let n = sorted.len();
+        let nf = n as f64;
+        let sse: f64 = sorted.iter().map(|e| e * e).sum();
+        let mean = sorted.iter().sum::<f64>() / nf;
+        let variance = sorted.iter().map(|e| (e - mean) * (e - mean)).sum::<f64>() / nf;
+        let median = if n % 2 == 1 {
+            sorted[n / 2]
+        } else {
+            0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+        };
+        Some(Stats {
+            rmse: (sse / nf).sqrt(),
+            mean,
+            median,
+            std: variance.sqrt(),
+            min: sorted[0],
+            max: sorted[n - 1],
+            sse,
+            count: n,
+        })
+    }
+}
+
+/// Which part of a pose error is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseRelation {
+    /// Metres.
+    TranslationPart,
+    /// Frobenius norm of `E - I`, unitless (evo's "full transformation").
+    FullTransformation,
+    /// Degrees.
+    RotationAngleDeg,
+}
+
+fn rotation_angle_deg(e: &Isometry3<f64>) -> f64 {
+    e.rotation.angle().to_degrees()
+}
+
+/// Absolute pose error per matched pair (see the crate docs for the formulas).
+pub fn ape(matches: &Matches, relation: PoseRelation) -> Vec<f64> {
+    matches
+        .reference
+        .isometries()
+        .zip(matches.estimate.isometries())
+        .map(|(r, e)| match relation {
+            PoseRelation::TranslationPart => (r.translation.vector - e.translation.vector).norm(),
+            PoseRelation::FullTransformation => {
+                ((r.inverse() * e).to_homogeneous() - Matrix4::identity()).norm()
+            }
+            PoseRelation::RotationAngleDeg => rotation_angle_deg(&(r.inverse() * e)),
+        })
+        .collect()
+}
+
+/// Unit of the RPE step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeltaUnit {
+    Frames,
+    /// Path length along the reference.
+    #[serde(rename = "m")]
+    Meters,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RpeConfig {
+    pub delta: f64,
+    pub unit: DeltaUnit,
+    pub all_pairs: bool,
+    pub relation: PoseRelation,
+    /// Choose the pairs on the reference instead of the estimate. evo (and so the default)
+    /// chooses them on the estimate.
+    pub pairs_from_reference: bool,
+}
+
+impl Default for RpeConfig {
+    /// evo's default: 1 frame, consecutive pairs, translation.
+    fn default() -> Self {
+        Self {
+            delta: 1.0,
+            unit: DeltaUnit::Frames,
+            all_pairs: false,
+            relation: PoseRelation::TranslationPart,
+            pairs_from_reference: false,
+        }
+    }
+}
+
+/// Cumulative path length of the reference at each pose.
+fn cumulative_path(trajectory: &Trajectory) -> Vec<f64> {
+    let mut total = 0.0;
+    let mut previous = None;
+    trajectory
+        .isometries()
+        .map(|p| {
+            if let Some(q) = previous.replace(p.translation.vector) {
+                total += (p.translation.vector - q).norm();
+            }
+            total
+        })
+        .collect()
+}
+
+/// Reference path length in metres.
+pub fn path_length_m(trajectory: &Trajectory) -> f64 {
+    cumulative_path(trajectory).last().copied().unwrap_or(0.0)
+}
+
+fn rpe_pairs(trajectory: &Trajectory, config: &RpeConfig) -> Vec<(usize, usize)> {
+    let n = trajectory.len();
+    match config.unit {
+        DeltaUnit::Frames => {
+            // Frames are whole numbers; a fractional delta is rounded, at least 1.
+            let delta = (config.delta.round() as usize).max(1);
+            if config.all_pairs {
+                (0..n.saturating_sub(delta))
+                    .map(|i| (i, i + delta))
+                    .collect()
+            } else {
+                let ids: Vec<usize> = (0..n).step_by(delta).collect();
+                ids.windows(2).map(|w| (w[0], w[1])).collect()
+            }
+        }
+        DeltaUnit::Meters => {
+            let path = cumulative_path(trajectory);
+            if config.all_pairs {
+                let tolerance = 0.1 * config.delta;
+                (0..n)
+                    .filter_map(|i| {
+                        let target = path[i] + config.delta;
+                        let j = i + path[i..].partition_point(|&d| d < target);
+                        (j < n && path[j] - path[i] <= config.delta + tolerance).then_some((i, j))
+                    })
+                    .collect()
+            } else {
+                let mut ids = Vec::new();
+                let mut since_mark = 0.0;
+                for i in 1..n {
+                    since_mark += path[i] - path[i - 1];
+                    if since_mark >= config.delta {
+                        ids.push(i);
+                        since_mark = 0.0;
+                    }
+                }
+                ids.windows(2).map(|w| (w[0], w[1])).collect()
+            }
+        }
+    }
+}
+
+/// Relative pose error per pose pair (see the crate docs for the pair selection).
+pub fn rpe(matches: &Matches, config: &RpeConfig) -> Result<Vec<f64>, TrajError> {
+    let chooser = if config.pairs_from_reference {
+        &matches.reference
+    } else {
+        &matches.estimate
+    };
+    let pairs = rpe_pairs(chooser, config);
+    if pairs.is_empty() {
+        let unit = match config.unit {
+            DeltaUnit::Frames => "frames",
+            DeltaUnit::Meters => "m",
+        };
+        return Err(TrajError::NoPairs {
+            delta: config.delta,
+            unit,
+        });
+    }
+    let r = &matches.reference.poses;
+    let e = &matches.estimate.poses;
+    Ok(pairs
+        .into_iter()
+        .map(|(i, j)| {
+            let delta_ref = r[i].world_from_body.inverse() * r[j].world_from_body;
+            let delta_est = e[i].world_from_body.inverse() * e[j].world_from_body;
+            let error = delta_ref.inverse() * delta_est;
+            match config.relation {
+                PoseRelation::TranslationPart => error.translation.vector.norm(),
+                PoseRelation::FullTransformation => {
+                    (error.to_homogeneous() - Matrix4::identity()).norm()
+                }
+                PoseRelation::RotationAngleDeg => rotation_angle_deg(&error),
+            }
+        })
+        .collect())
+}
+
+/// Which segment lengths a drift figure used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriftSegments {
+    /// 100, 200, ..., 800 m, the KITTI benchmark.
+    Kitti,
+    /// 10 %, 20 %, ..., 80 % of the reference path, for short runs.
+    Scaled,
+}
+
+/// KITTI-style drift.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Drift {
+    /// Mean translational error per segment length, percent.
+    pub translation_pct: f64,
+    /// Mean rotational error per segment length, degrees per 100 m.
+    pub rotation_deg_per_100m: f64,
+    pub segments: DriftSegments,
+    /// Number of (start, length) segments averaged.
+    pub count: usize,
+}
+
+/// Drift over segments (KITTI devkit definition, start frames every `step_frames`). `None` when
+/// no segment fits in the run.
+pub fn drift(matches: &Matches, segments: DriftSegments, step_frames: usize) -> Option<Drift> {
+    let path = cumulative_path(&matches.reference);
+    let total = path.last().copied().unwrap_or(0.0);
+    let lengths: Vec<f64> = match segments {
+        DriftSegments::Kitti => (1..=8).map(|k| 100.0 * f64::from(k)).collect(),
+        DriftSegments::Scaled => (1..=8).map(|k| total * 0.1 * f64::from(k)).collect(),
+    };
+    let r = &matches.reference.poses;
+    let e = &matches.estimate.poses;
+    let (mut t_sum, mut r_sum, mut count) = (0.0, 0.0, 0usize);
+    for first in (0..r.len()).step_by(step_frames.max(1)) {
+        for &length in lengths.iter().filter(|l| **l > 0.0) {
+            let target = path[first] + length;
+            // First frame whose path from `first` exceeds the length (strictly, as the devkit).
+            let last = first + path[first..].partition_point(|&d| d <= target);
+            if last >= r.len() {
+                continue;
+            }
+            let delta_ref = r[first].world_from_body.inverse() * r[last].world_from_body;
+            let delta_est = e[first].world_from_body.inverse() * e[last].world_from_body;
+            let error = delta_est.inverse() * delta_ref;
+            t_sum += error.translation.vector.norm() / length;
+            r_sum += error.rotation.angle() / length;
+            count += 1;
+        }
+    }
+    (count > 0).then(|| Drift {
+        translation_pct: 100.0 * t_sum / count as f64,
+        rotation_deg_per_100m: (r_sum / count as f64).to_degrees() * 100.0,
+        segments,
+        count,
+    })
+}
+
+/// Final position error over reference path length, percent; `None` for a zero-length path.
+pub fn endpoint_drift_pct(matches: &Matches) -> Option<f64> {
+    let length = path_length_m(&matches.reference);
+    let (r, e) = (
+        matches.reference.poses.last()?,
+        matches.estimate.poses.last()?,
+    );
+    (length > 0.0).then(|| {
+        100.0 * (r.world_from_body.translation.vector - e.world_from_body.translation.vector).norm()
+            / length
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_of_known_values() -> Result<(), String> {
+        let s = Stats::of(&[3.0, 1.0, 2.0, 4.0]).ok_or("empty")?;
+        assert_eq!(s.median, 2.5);
+        assert_eq!(s.mean, 2.5);
+        assert_eq!(s.sse, 30.0);
+        assert!((s.rmse - 7.5f64.sqrt()).abs() < 1e-15);
+        assert!((s.std - 1.25f64.sqrt()).abs() < 1e-15);
+        assert_eq!((s.min, s.max, s.count), (1.0, 4.0, 4));
+        assert!(Stats::of(&[]).is_none());
+        Ok(())
+    }
+}

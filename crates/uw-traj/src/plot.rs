@@ -1,0 +1,202 @@
+//! PNG plots: trajectories seen from above, and error over time.
+//!
+//! Labels need a TrueType font. plotters' pure-Rust text path (`ab_glyph`) takes the font as
+//! bytes, so we read one at run time: `$UWNAV_FONT` if set, else DejaVu Sans from Debian's
+//! `fonts-dejavu-core` (provisioned by `cargo xtask test`). That keeps the crate free of
+//! fontconfig/freetype system libraries.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+
+use crate::{TrajError, Trajectory};
+
+const FONT_CANDIDATES: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+];
+
+fn ensure_font() -> Result<(), String> {
+    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let candidates: Vec<PathBuf> = std::env::var_os("UWNAV_FONT")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(FONT_CANDIDATES.iter().map(PathBuf::from))
+            .collect();
+        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
+            "no TrueType font found: install fonts-dejavu-core or set UWNAV_FONT".to_string()
+        })?;
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        // plotters keeps registered fonts for the whole process; leaking the bytes once is the
+        // price of its `&'static` API.
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| format!("{}: not a usable TrueType font", path.display()))
+    })
+    .clone()
+}
+
+/// One curve on a plot.
+#[derive(Debug, Clone)]
+pub struct Series<'a> {
+    pub label: &'a str,
+    pub trajectory: &'a Trajectory,
+}
+
+const COLOURS: [RGBColor; 6] = [
+    BLACK,
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(230, 159, 0),
+];
+
+fn plot_error(path: &Path) -> impl Fn(String) -> TrajError + '_ {
+    move |reason| TrajError::Plot {
+        path: path.to_path_buf(),
+        reason,
+    }
+}
+
+/// The two axes with the largest spread of the first series, so a KITTI (x-z) and a
+/// EuRoC/underwater (x-y) run both show their ground track.
+fn top_view_axes(trajectory: &Trajectory) -> (usize, usize) {
+    let spread: [f64; 3] = std::array::from_fn(|axis| {
+        let range = padded_range(trajectory.isometries().map(|p| p.translation.vector[axis]));
+        range.end - range.start
+    });
+    let dropped = (0..3)
+        .min_by(|&a, &b| spread[a].total_cmp(&spread[b]))
+        .unwrap_or(2);
+    let kept: Vec<usize> = (0..3).filter(|a| *a != dropped).collect();
+    (kept[0], kept[1])
+}
+
+fn padded_range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    if !lo.is_finite() {
+        return 0.0..1.0;
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-3);
+    (lo - pad)..(hi + pad)
+}
+
+/// Top view of a reference and estimates (already aligned), equal axis scale.
+pub fn trajectories_top_view(
+    path: &Path,
+    title: &str,
+    series: &[Series<'_>],
+) -> Result<(), TrajError> {
+    let err = plot_error(path);
+    ensure_font().map_err(&err)?;
+    let first = series
+        .first()
+        .ok_or_else(|| err("nothing to plot".into()))?;
+    let (a, b) = top_view_axes(first.trajectory);
+    let all = || series.iter().flat_map(|s| s.trajectory.isometries());
+    let mut xr = padded_range(all().map(|p| p.translation.vector[a]));
+    let mut yr = padded_range(all().map(|p| p.translation.vector[b]));
+    // Equal scale: widen the narrower range to the plot's 4:3 pixel aspect.
+    let (w, h) = (xr.end - xr.start, yr.end - yr.start);
+    if w / h > 4.0 / 3.0 {
+        let extra = (w * 0.75 - h) / 2.0;
+        yr = (yr.start - extra)..(yr.end + extra);
+    } else {
+        let extra = (h * 4.0 / 3.0 - w) / 2.0;
+        xr = (xr.start - extra)..(xr.end + extra);
+    }
+    let root = BitMapBackend::new(path, (1000, 750)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let axis = ["x", "y", "z"];
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(xr, yr)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("{} [m]", axis[a]))
+        .y_desc(format!("{} [m]", axis[b]))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    for (k, s) in series.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        let points = s
+            .trajectory
+            .isometries()
+            .map(|p| (p.translation.vector[a], p.translation.vector[b]));
+        chart
+            .draw_series(LineSeries::new(points, colour.stroke_width(2)))
+            .map_err(|e| err(e.to_string()))?
+            .label(s.label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+/// Error against time (seconds from the first stamp), one curve per labelled series.
+pub fn error_over_time(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+) -> Result<(), TrajError> {
+    let err = plot_error(path);
+    ensure_font().map_err(&err)?;
+    let all = || series.iter().flat_map(|(_, v)| v.iter().copied());
+    let xr = padded_range(all().map(|p| p.0));
+    let yr = 0.0..padded_range(all().map(|p| p.1)).end;
+    let root = BitMapBackend::new(path, (1000, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(xr, yr)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("time [s]")
+        .y_desc(y_label)
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    for (k, (label, values)) in series.iter().enumerate() {
+        let colour = COLOURS[(k + 1) % COLOURS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                values.iter().copied(),
+                colour.stroke_width(2),
+            ))
+            .map_err(|e| err(e.to_string()))?
+            .label(*label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))
+}

@@ -1,0 +1,397 @@
+//! `cargo xtask eval`: the measurements, written to `target/eval/report.{json,md}`.
+//!
+//! With no subcommand every section that exists runs on its embedded default data: the shared
+//! datasets when `../shared` is there, else the small copies in `fixtures/`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use serde_json::{Value, json};
+use uw_traj::plot::{self, Series};
+use uw_traj::{
+    Alignment, Association, DeltaUnit, EvalConfig, PoseRelation, RpeConfig, TrajReport, Trajectory,
+    TrajectoryFormat, ape, evaluate,
+};
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    #[command(subcommand)]
+    what: Option<EvalTask>,
+    /// Where to write the report (default: target/eval).
+    #[arg(long, global = true)]
+    out: Option<PathBuf>,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum EvalTask {
+    /// Compare an estimated trajectory with a reference (APE, RPE, drift), as evo does.
+    Traj(TrajArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct TrajArgs {
+    /// Reference trajectory file.
+    #[arg(long = "ref")]
+    reference: PathBuf,
+    /// Estimated trajectory file.
+    #[arg(long = "est")]
+    estimate: PathBuf,
+    /// Format of the reference.
+    #[arg(long, value_enum)]
+    format: Format,
+    /// Format of the estimate: as the reference, except TUM when the reference is EuRoC.
+    #[arg(long, value_enum)]
+    est_format: Option<Format>,
+    /// Times file for a KITTI reference (one number per line).
+    #[arg(long)]
+    ref_times: Option<PathBuf>,
+    /// Times file for a KITTI estimate.
+    #[arg(long)]
+    est_times: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "se3")]
+    align: AlignArg,
+    /// Fit the alignment on the first N poses only.
+    #[arg(long)]
+    n_align: Option<usize>,
+    /// RPE step.
+    #[arg(long, default_value_t = 1.0)]
+    delta: f64,
+    #[arg(long, value_enum, default_value = "frames")]
+    delta_unit: DeltaArg,
+    /// RPE over all pairs instead of consecutive ones.
+    #[arg(long)]
+    all_pairs: bool,
+    /// Choose RPE pairs on the reference (evo chooses them on the estimate).
+    #[arg(long)]
+    pairs_from_reference: bool,
+    /// Association: largest time difference, seconds.
+    #[arg(long, default_value_t = 0.01)]
+    t_max_diff: f64,
+    /// Association: offset added to the estimate's times, seconds.
+    #[arg(long, default_value_t = 0.0)]
+    t_offset: f64,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Format {
+    Tum,
+    Kitti,
+    Euroc,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum AlignArg {
+    Se3,
+    Sim3,
+    Scale,
+    None,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum DeltaArg {
+    M,
+    Frames,
+}
+
+impl From<Format> for TrajectoryFormat {
+    fn from(f: Format) -> Self {
+        match f {
+            Format::Tum => TrajectoryFormat::Tum,
+            Format::Kitti => TrajectoryFormat::Kitti,
+            Format::Euroc => TrajectoryFormat::Euroc,
+        }
+    }
+}
+
+impl From<AlignArg> for Alignment {
+    fn from(a: AlignArg) -> Self {
+        match a {
+            AlignArg::Se3 => Alignment::Se3,
+            AlignArg::Sim3 => Alignment::Sim3,
+            AlignArg::Scale => Alignment::Scale,
+            AlignArg::None => Alignment::None,
+        }
+    }
+}
+
+pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
+    let out = args.out.unwrap_or_else(|| root.join("target").join("eval"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    match args.what {
+        Some(EvalTask::Traj(t)) => traj(&t, &out),
+        None => default_report(root, &out),
+    }
+}
+
+fn read_trajectory(path: &Path, format: Format, times: Option<&Path>) -> Result<Trajectory> {
+    Ok(match format {
+        Format::Kitti => uw_traj::read_kitti(path, times)?,
+        other => uw_traj::read(path, other.into(), Default::default())?,
+    })
+}
+
+fn traj(args: &TrajArgs, out: &Path) -> Result<()> {
+    let est_format = args.est_format.unwrap_or(match args.format {
+        Format::Euroc => Format::Tum,
+        other => other,
+    });
+    let reference = read_trajectory(&args.reference, args.format, args.ref_times.as_deref())?;
+    let estimate = read_trajectory(&args.estimate, est_format, args.est_times.as_deref())?;
+    let has_times = |f: Format, t: &Option<PathBuf>| f != Format::Kitti || t.is_some();
+    let config = EvalConfig {
+        association: (has_times(args.format, &args.ref_times)
+            && has_times(est_format, &args.est_times))
+        .then_some(Association {
+            max_diff_s: args.t_max_diff,
+            offset_s: args.t_offset,
+        }),
+        alignment: args.align.into(),
+        align_first_n: args.n_align,
+        rpe: RpeConfig {
+            delta: args.delta,
+            unit: match args.delta_unit {
+                DeltaArg::M => DeltaUnit::Meters,
+                DeltaArg::Frames => DeltaUnit::Frames,
+            },
+            all_pairs: args.all_pairs,
+            relation: PoseRelation::TranslationPart,
+            pairs_from_reference: args.pairs_from_reference,
+        },
+        drift_step_frames: 10,
+    };
+    let report = compare_and_plot(&reference, &estimate, &config, out, "estimate")?;
+    let json = json!({
+        "reference": args.reference,
+        "estimate": args.estimate,
+        "ape": report.ape,
+        "rpe": report.rpe,
+        "drift_pct": report.drift_pct,
+        "drift_deg_per_100m": report.drift_deg_per_100m,
+        "endpoint_drift_pct": report.endpoint_drift_pct,
+        "length_m": report.length_m,
+        "matched_poses": report.matched_poses,
+        "alignment": report.alignment,
+        "scale": report.sim3.scale,
+        "config": report.config,
+    });
+    write_json(&out.join("traj.json"), &json)?;
+    print_traj(&report);
+    println!("wrote {}", out.join("traj.json").display());
+    Ok(())
+}
+
+/// Evaluates, then draws `traj_top.png` and `ape_over_time.png` in `out`.
+fn compare_and_plot(
+    reference: &Trajectory,
+    estimate: &Trajectory,
+    config: &EvalConfig,
+    out: &Path,
+    label: &str,
+) -> Result<TrajReport> {
+    let (report, matches) = evaluate(reference, estimate, config)?;
+    plot::trajectories_top_view(
+        &out.join("traj_top.png"),
+        &format!("trajectories ({:?} aligned)", config.alignment),
+        &[
+            Series {
+                label: "reference",
+                trajectory: &matches.reference,
+            },
+            Series {
+                label,
+                trajectory: &matches.estimate,
+            },
+        ],
+    )?;
+    let t0 = matches.reference.stamps_s().next().unwrap_or(0.0);
+    let errors: Vec<(f64, f64)> = matches
+        .reference
+        .stamps_s()
+        .map(|t| t - t0)
+        .zip(ape(&matches, PoseRelation::TranslationPart))
+        .collect();
+    plot::error_over_time(
+        &out.join("ape_over_time.png"),
+        "APE (translation)",
+        "error [m]",
+        &[(label, errors)],
+    )?;
+    Ok(report)
+}
+
+fn print_traj(r: &TrajReport) {
+    println!("matched poses     {}", r.matched_poses);
+    println!("path length       {:.3} m", r.length_m);
+    println!(
+        "alignment         {:?} (scale {:.6})",
+        r.alignment, r.sim3.scale
+    );
+    println!(
+        "APE  rmse/mean/median/max  {:.6} / {:.6} / {:.6} / {:.6} m",
+        r.ape.rmse, r.ape.mean, r.ape.median, r.ape.max
+    );
+    println!(
+        "RPE  rmse/mean/median/max  {:.6} / {:.6} / {:.6} / {:.6} m ({} pairs)",
+        r.rpe.rmse, r.rpe.mean, r.rpe.median, r.rpe.max, r.rpe.count
+    );
+    if let Some(d) = r.drift {
+        println!(
+            "drift             {:.3} % , {:.3} deg/100 m ({:?} segments, {})",
+            d.translation_pct, d.rotation_deg_per_100m, d.segments, d.count
+        );
+    }
+    if let Some(e) = r.endpoint_drift_pct {
+        println!("endpoint drift    {e:.3} %");
+    }
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}
+
+/// One section of the report: a titled table with the data and settings it came from.
+struct Section {
+    title: String,
+    data: String,
+    settings: String,
+    header: Vec<&'static str>,
+    rows: Vec<Vec<String>>,
+    json: Value,
+}
+
+/// The embedded default: every evaluation that exists, on the default data.
+fn default_report(root: &Path, out: &Path) -> Result<()> {
+    let sections = vec![traj_reference_section(root, out)?];
+    let mut md = String::from("# uwnav evaluation report\n\nMade by `cargo xtask eval`.\n");
+    for s in &sections {
+        let _ = write!(
+            md,
+            "\n## {}\n\nData: {}\n\nSettings: {}\n\n",
+            s.title, s.data, s.settings
+        );
+        let _ = writeln!(md, "| {} |", s.header.join(" | "));
+        let _ = writeln!(md, "|{}", "---|".repeat(s.header.len()));
+        for row in &s.rows {
+            let _ = writeln!(md, "| {} |", row.join(" | "));
+        }
+    }
+    let json = json!({
+        "generated_by": "cargo xtask eval",
+        "sections": sections.iter().map(|s| json!({
+            "title": s.title, "data": s.data, "settings": s.settings, "results": s.json,
+        })).collect::<Vec<_>>(),
+    });
+    write_json(&out.join("report.json"), &json)?;
+    std::fs::write(out.join("report.md"), &md)?;
+    println!("{md}");
+    println!(
+        "wrote {} and {}",
+        out.join("report.json").display(),
+        out.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// Trajectory metrics on KITTI 00 (ORB-SLAM2 estimate against ground truth) beside evo's
+/// published figures: the check that every later localisation number is measured right.
+fn traj_reference_section(root: &Path, out: &Path) -> Result<Section> {
+    let shared =
+        uw_core::data::shared_dataset("trajectory_reference").map_err(anyhow::Error::msg)?;
+    let (dir, source) = match shared {
+        Some(d) => (d, "shared/datasets/trajectory_reference"),
+        None => (
+            root.join("fixtures").join("trajectory"),
+            "fixtures/trajectory (first 300 poses)",
+        ),
+    };
+    let times = dir.join("KITTI_00_gt_times.txt");
+    let reference = uw_traj::read_kitti(&dir.join("KITTI_00_gt.txt"), Some(&times))?;
+    let estimate = uw_traj::read_kitti(&dir.join("KITTI_00_ORB.txt"), None)?;
+    let base = EvalConfig {
+        association: None,
+        ..EvalConfig::default()
+    };
+    let section_out = out.join("traj_kitti00");
+    std::fs::create_dir_all(&section_out)?;
+    let ape_report = compare_and_plot(&reference, &estimate, &base, &section_out, "ORB-SLAM2")?;
+    let rpe_config = EvalConfig {
+        alignment: Alignment::None,
+        rpe: RpeConfig {
+            delta: 10.0,
+            unit: DeltaUnit::Meters,
+            ..RpeConfig::default()
+        },
+        ..base
+    };
+    let (rpe_report, _) = evaluate(&reference, &estimate, &rpe_config)?;
+    let evo = |name: &str| -> Result<Option<Value>> {
+        let path = dir.join(name);
+        if !path.is_file() {
+            return Ok(None);
+        }
+        Ok(Some(serde_json::from_str(&std::fs::read_to_string(
+            &path,
+        )?)?))
+    };
+    let evo_ape = evo("evo_KITTI_00_ORB_ape_se3.json")?;
+    let evo_rpe = evo("evo_KITTI_00_ORB_rpe_delta10m.json")?;
+    let mut rows = Vec::new();
+    for (metric, ours, published) in [
+        (
+            "APE rmse (SE3 Umeyama) [m]",
+            ape_report.ape.rmse,
+            evo_ape.as_ref().map(|v| &v["rmse"]),
+        ),
+        (
+            "APE mean [m]",
+            ape_report.ape.mean,
+            evo_ape.as_ref().map(|v| &v["mean"]),
+        ),
+        (
+            "RPE rmse (10 m, consecutive, unaligned) [m]",
+            rpe_report.rpe.rmse,
+            evo_rpe.as_ref().map(|v| &v["rmse"]),
+        ),
+        (
+            "RPE mean [m]",
+            rpe_report.rpe.mean,
+            evo_rpe.as_ref().map(|v| &v["mean"]),
+        ),
+    ] {
+        let published = published.and_then(Value::as_f64);
+        rows.push(vec![
+            metric.to_string(),
+            format!("{ours:.7}"),
+            published.map_or("-".into(), |p| format!("{p:.7}")),
+            published.map_or("-".into(), |p| format!("{:.1e}", ((ours - p) / p).abs())),
+        ]);
+    }
+    if ape_report.matched_poses == 0 {
+        bail!("no poses matched in {}", dir.display());
+    }
+    rows.push(vec![
+        "drift (KITTI segments) [%]".into(),
+        ape_report
+            .drift_pct
+            .map_or("-".into(), |d| format!("{d:.3}")),
+        "-".into(),
+        "-".into(),
+    ]);
+    Ok(Section {
+        title: "Trajectory metrics against evo (KITTI 00, ORB-SLAM2)".into(),
+        data: format!(
+            "{source}: {} poses, {:.1} m",
+            ape_report.matched_poses, ape_report.length_m
+        ),
+        settings:
+            "APE translation part after SE(3) Umeyama; RPE translation, delta 10 m, pairs on the \
+                   estimate, unaligned; plots in traj_kitti00/"
+                .into(),
+        header: vec!["metric", "uwnav", "evo (published)", "relative difference"],
+        rows,
+        json: json!({ "ape": ape_report, "rpe": rpe_report, "evo_ape": evo_ape, "evo_rpe": evo_rpe }),
+    })
+}

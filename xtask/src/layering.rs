@@ -1,0 +1,158 @@
+//! The layering rule: the light crates never pull in the heavy native dependencies, so a user can
+//! take `uw-ekf`, `uw-grid`, `uw-plan` or `uw-traj` from crates.io without ONNX Runtime or
+//! OpenCV on the machine.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::Path;
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+
+/// Crates that must stay light.
+pub const GUARDED: &[&str] = &["uw-core", "uw-ekf", "uw-grid", "uw-plan", "uw-traj"];
+/// Packages they must not reach through normal dependencies.
+pub const FORBIDDEN: &[&str] = &["ort", "ort-sys", "opencv", "opencv-binding-generator"];
+
+/// Runs `cargo metadata` (all features, so an optional dependency cannot hide) and fails with the
+/// offending dependency chains.
+pub fn check_workspace(root: &Path) -> Result<()> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["metadata", "--format-version", "1", "--all-features"])
+        .current_dir(root)
+        .output()
+        .context("could not run cargo metadata")?;
+    if !out.status.success() {
+        bail!(
+            "cargo metadata failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let metadata: Value = serde_json::from_slice(&out.stdout).context("cargo metadata output")?;
+    let found = violations(&metadata, GUARDED, FORBIDDEN)?;
+    if !found.is_empty() {
+        bail!("layering violated:\n  {}", found.join("\n  "));
+    }
+    eprintln!(
+        "layering: {} depend on none of {}",
+        GUARDED.join(", "),
+        FORBIDDEN.join(", ")
+    );
+    Ok(())
+}
+
+/// Every chain of normal dependencies from a guarded crate to a forbidden package, as
+/// `a -> b -> c`.
+pub fn violations(metadata: &Value, guarded: &[&str], forbidden: &[&str]) -> Result<Vec<String>> {
+    let packages = metadata["packages"]
+        .as_array()
+        .context("metadata without packages")?;
+    let name_of: HashMap<&str, &str> = packages
+        .iter()
+        .filter_map(|p| Some((p["id"].as_str()?, p["name"].as_str()?)))
+        .collect();
+    let nodes = metadata["resolve"]["nodes"]
+        .as_array()
+        .context("metadata without resolve")?;
+    let mut normal_deps: HashMap<&str, Vec<&str>> = HashMap::new();
+    for node in nodes {
+        let id = node["id"].as_str().context("node without id")?;
+        let deps = node["deps"]
+            .as_array()
+            .map(Vec::as_slice)
+            .unwrap_or_default();
+        let normal = deps.iter().filter(|d| {
+            d["dep_kinds"]
+                .as_array()
+                .is_some_and(|kinds| kinds.iter().any(|k| k["kind"].is_null()))
+        });
+        normal_deps.insert(id, normal.filter_map(|d| d["pkg"].as_str()).collect());
+    }
+    let mut found = Vec::new();
+    for start in name_of
+        .iter()
+        .filter(|(_, n)| guarded.contains(n))
+        .map(|(id, _)| *id)
+    {
+        // Breadth-first with parents, so the report shows the shortest chain.
+        let mut parent: HashMap<&str, &str> = HashMap::new();
+        let mut queue = VecDeque::from([start]);
+        parent.insert(start, start);
+        while let Some(id) = queue.pop_front() {
+            if forbidden.contains(&name_of.get(id).copied().unwrap_or_default()) {
+                let mut chain = vec![id];
+                let mut at = id;
+                while at != start {
+                    at = parent[at];
+                    chain.push(at);
+                }
+                let names: Vec<&str> = chain.iter().rev().map(|i| name_of[i]).collect();
+                found.push(names.join(" -> "));
+                continue;
+            }
+            for dep in normal_deps.get(id).map(Vec::as_slice).unwrap_or_default() {
+                if !parent.contains_key(dep) {
+                    parent.insert(dep, id);
+                    queue.push_back(dep);
+                }
+            }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+
+    fn dep(pkg: &str, kind: Option<&str>) -> Value {
+        json!({ "name": pkg, "pkg": pkg, "dep_kinds": [{ "kind": kind, "target": null }] })
+    }
+
+    fn metadata(edges: &[(&str, Vec<Value>)]) -> Value {
+        let packages: Vec<Value> = edges
+            .iter()
+            .map(|(id, _)| json!({ "id": id, "name": id }))
+            .collect();
+        let nodes: Vec<Value> = edges
+            .iter()
+            .map(|(id, deps)| json!({ "id": id, "deps": deps }))
+            .collect();
+        json!({ "packages": packages, "resolve": { "nodes": nodes } })
+    }
+
+    #[test]
+    fn reports_transitive_forbidden_dependency() -> Result<()> {
+        let m = metadata(&[
+            ("uw-plan", vec![dep("uw-core", None), dep("helper", None)]),
+            ("uw-core", vec![]),
+            ("helper", vec![dep("ort", None)]),
+            ("ort", vec![]),
+        ]);
+        assert_eq!(
+            violations(&m, GUARDED, FORBIDDEN)?,
+            vec!["uw-plan -> helper -> ort"]
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn dev_dependencies_are_allowed() -> Result<()> {
+        let m = metadata(&[
+            ("uw-ekf", vec![dep("opencv", Some("dev"))]),
+            ("opencv", vec![]),
+        ]);
+        assert!(violations(&m, GUARDED, FORBIDDEN)?.is_empty());
+        Ok(())
+    }
+
+    #[test]
+    fn this_workspace_is_layered() -> Result<()> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        check_workspace(&root)
+    }
+}

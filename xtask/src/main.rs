@@ -1,0 +1,119 @@
+//! `cargo xtask`: the project's two entry points.
+//!
+//! - `cargo xtask test`: provisions what the build needs (Debian packages, the ONNX Runtime
+//!   library, cargo-deny), then runs fmt, clippy, every test, doc tests, cargo-deny and the
+//!   layering check.
+//! - `cargo xtask eval`: runs every evaluation that exists on its embedded default data and
+//!   writes `target/eval/report.{json,md}`.
+//!
+//! Dependencies: `clap` for the command line, `anyhow` for errors (a binary), `serde_json` for
+//! `cargo metadata` and the reports; the `uw-*` crates because eval composes them.
+
+mod eval;
+mod layering;
+mod provision;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(name = "cargo xtask", about = "uwnav project automation")]
+struct Cli {
+    #[command(subcommand)]
+    command: Task,
+}
+
+#[derive(Subcommand, Debug)]
+enum Task {
+    /// Provision, then run fmt, clippy, all tests, doc tests, cargo-deny and the layering check.
+    Test {
+        /// Skip provisioning (for machines set up by hand).
+        #[arg(long)]
+        no_provision: bool,
+    },
+    /// Measure the stages; with no subcommand, everything on the embedded default data.
+    Eval(eval::EvalArgs),
+    /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
+    Provision,
+    /// Only run the layering check.
+    Layering,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let root = workspace_root()?;
+    match cli.command {
+        Task::Test { no_provision } => test(&root, no_provision),
+        Task::Eval(args) => eval::run(&root, args),
+        Task::Provision => provision::all(&root).map(|_| ()),
+        Task::Layering => layering::check_workspace(&root),
+    }
+}
+
+/// The directory holding the workspace `Cargo.toml` (xtask lives one below it).
+fn workspace_root() -> Result<PathBuf> {
+    let manifest_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    manifest_dir
+        .parent()
+        .map(PathBuf::from)
+        .context("xtask must live in a directory inside the workspace")
+}
+
+fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
+    let tools = if no_provision {
+        provision::Tools::existing(root)
+    } else {
+        provision::all(root)?
+    };
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let run = |what: &str, args: &[&str]| -> Result<()> {
+        eprintln!("\n==> {what}: cargo {}", args.join(" "));
+        let status = Command::new(&cargo)
+            .args(args)
+            .current_dir(root)
+            .envs(tools.env())
+            .status()
+            .with_context(|| format!("could not start cargo for {what}"))?;
+        if !status.success() {
+            bail!("{what} failed ({status})");
+        }
+        Ok(())
+    };
+    run("format", &["fmt", "--all", "--", "--check"])?;
+    run(
+        "clippy",
+        &[
+            "clippy",
+            "--workspace",
+            "--all-targets",
+            "--",
+            "-D",
+            "warnings",
+        ],
+    )?;
+    if provision::has_nextest() {
+        run(
+            "tests",
+            &["nextest", "run", "--workspace", "--no-fail-fast"],
+        )?;
+    } else {
+        run("tests", &["test", "--workspace", "--no-fail-fast"])?;
+    }
+    run("doc tests", &["test", "--workspace", "--doc"])?;
+    eprintln!("\n==> layering");
+    layering::check_workspace(root)?;
+    eprintln!("\n==> cargo deny check bans licenses sources");
+    let status = Command::new(&tools.cargo_deny)
+        .args(["--offline", "check", "bans", "licenses", "sources"])
+        .current_dir(root)
+        .status()
+        .with_context(|| format!("could not start {}", tools.cargo_deny.display()))?;
+    if !status.success() {
+        bail!("cargo deny failed ({status})");
+    }
+    eprintln!("\nall checks passed");
+    Ok(())
+}
