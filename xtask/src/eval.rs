@@ -193,7 +193,7 @@ fn compare_and_plot(
     let (report, matches) = evaluate(reference, estimate, config)?;
     plot::trajectories_top_view(
         &out.join("traj_top.png"),
-        &format!("trajectories ({:?} aligned)", config.alignment),
+        &format!("trajectories ({} alignment)", config.alignment),
         &[
             Series {
                 label: "reference",

@@ -16,6 +16,17 @@ pub enum Alignment {
     None,
 }
 
+impl std::fmt::Display for Alignment {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Alignment::Se3 => "SE(3)",
+            Alignment::Sim3 => "Sim(3)",
+            Alignment::Scale => "scale",
+            Alignment::None => "no",
+        })
+    }
+}
+
 /// A similarity `p ↦ s R p + t`, taking estimate coordinates to reference coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sim3 {

@@ -286,7 +286,87 @@ pub fn endpoint_drift_pct(matches: &Matches) -> Option<f64> {
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::{Translation3, UnitQuaternion};
+    use uw_core::{StampedPose, Timestamp};
+
     use super::*;
+
+    /// A straight 1000 m run along x, one pose per metre; the estimate stretched by `scale`.
+    fn straight(scale: f64) -> Matches {
+        let make = |s: f64| Trajectory {
+            poses: (0..=1000)
+                .map(|i| StampedPose {
+                    stamp: Timestamp::from_nanos(i * 1_000_000_000),
+                    world_from_body: Isometry3::from_parts(
+                        Translation3::new(i as f64 * s, 0.0, 0.0),
+                        UnitQuaternion::identity(),
+                    ),
+                })
+                .collect(),
+        };
+        Matches {
+            reference: make(1.0),
+            estimate: make(scale),
+        }
+    }
+
+    #[test]
+    fn drift_of_a_stretched_run_is_the_stretch() -> Result<(), String> {
+        let m = straight(1.01);
+        let kitti = drift(&m, DriftSegments::Kitti, 10).ok_or("no segment")?;
+        // Segments end at the first frame beyond L, i.e. L + 1 m: error 0.01 (L + 1) / L.
+        let expected: f64 = (1..=8)
+            .map(|k| 100.0 * 0.01 * (100.0 * k as f64 + 1.0) / (100.0 * k as f64))
+            .sum::<f64>()
+            / 8.0;
+        assert_eq!(kitti.segments, DriftSegments::Kitti);
+        assert!(
+            (kitti.translation_pct - expected).abs() < 0.01,
+            "{kitti:?} vs {expected}"
+        );
+        assert!(kitti.rotation_deg_per_100m.abs() < 1e-9);
+        let scaled = drift(&m, DriftSegments::Scaled, 10).ok_or("no segment")?;
+        assert!((scaled.translation_pct - 1.0).abs() < 0.02, "{scaled:?}");
+        let endpoint = endpoint_drift_pct(&m).ok_or("no endpoint")?;
+        assert!((endpoint - 1.0).abs() < 1e-9, "{endpoint}");
+        assert!(
+            drift(&straight(1.0), DriftSegments::Kitti, 10)
+                .is_some_and(|d| d.translation_pct < 1e-9)
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn rpe_pairs_by_frames_and_metres() {
+        let m = straight(1.0);
+        let frames = RpeConfig {
+            delta: 10.0,
+            ..RpeConfig::default()
+        };
+        assert_eq!(rpe_pairs(&m.reference, &frames)[..2], [(0, 10), (10, 20)]);
+        let all = RpeConfig {
+            all_pairs: true,
+            ..frames
+        };
+        assert_eq!(rpe_pairs(&m.reference, &all).len(), 1001 - 10);
+        let metres = RpeConfig {
+            delta: 10.0,
+            unit: DeltaUnit::Meters,
+            ..RpeConfig::default()
+        };
+        // As evo: the first mark is where 10 m have accumulated, not index 0.
+        assert_eq!(rpe_pairs(&m.reference, &metres)[..2], [(10, 20), (20, 30)]);
+        assert!(
+            rpe(
+                &m,
+                &RpeConfig {
+                    delta: 5000.0,
+                    ..metres
+                }
+            )
+            .is_err()
+        );
+    }
 
     #[test]
     fn stats_of_known_values() -> Result<(), String> {
