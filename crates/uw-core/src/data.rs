@@ -36,3 +36,18 @@ pub fn shared_dataset(name: &str) -> Result<Option<PathBuf>, String> {
     eprintln!("skipping: dataset {} not present", path.display());
     Ok(None)
 }
+
+/// A TrueType font for plot labels: `$UWNAV_FONT` if set, else DejaVu Sans where Debian's
+/// `fonts-dejavu-core` puts it. Plotting crates register it with their renderer.
+pub fn find_font() -> Option<PathBuf> {
+    const CANDIDATES: &[&str] = &[
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    ];
+    std::env::var_os("UWNAV_FONT")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain(CANDIDATES.iter().map(PathBuf::from))
+        .find(|p| p.is_file())
+}

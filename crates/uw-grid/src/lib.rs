@@ -1,5 +1,27 @@
-//! Decision, part one: the semantic grid (passable, class, priority, biological weight,
-//! localisation error) at 10 cm.
+//! Decision, part one: the semantic grid the planner reads.
 //!
-//! Status: not implemented yet. This crate will implement [`uw_core::GridMapper`]. It must never
-//! depend on `ort` or `opencv` (checked by `cargo xtask test`).
+//! [`SemanticGrid`] is a 2-D raster over the world's horizontal plane (10 cm cells by default).
+//! Each cell holds: obstacle evidence (map points inside the obstacle height band), per-class
+//! observation counts (majority class), cleaning priority, biological weight, localisation error
+//! `err_loc` and an observation count. It implements [`uw_core::GridMapper`]: map points,
+//! detections and fused poses are integrated incrementally, and [`SemanticGrid::cost_map`]
+//! derives the planner's view:
+//!
+//! - **blocked**: cells with at least `min_obstacle_hits` points in the band, or whose majority
+//!   class is an obstacle class (ROV, biological), inflated by `vehicle_radius_m`; biological
+//!   cells are inflated by the larger `bio_clearance_m` instead.
+//! - **bio_weight**: 1 inside the biological clearance, falling linearly to 0 at
+//!   `bio_clearance_m + bio_soft_margin_m`.
+//! - **err_loc_m**: `min over poses (σ_i + err_growth_per_m · d(cell, p_i))`, capped at
+//!   `err_loc_max_m`, where `σ_i` is the horizontal 1-σ position error of the fused pose `i`:
+//!   small along the trajectory, growing away from it. Cells never near the trajectory hold the
+//!   cap.
+//!
+//! Dependencies: `nalgebra` (points), `serde`/`serde_json` (save and load), `plotters` (PNG
+//! render with a legend, pure Rust), `thiserror` (the crate's error).
+
+mod grid;
+mod render;
+
+pub use grid::{GridConfig, GridError, SemanticGrid, Target};
+pub use render::Overlay;

@@ -5,31 +5,21 @@
 //! `fonts-dejavu-core` (provisioned by `cargo xtask test`). That keeps the crate free of
 //! fontconfig/freetype system libraries.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
 use crate::{TrajError, Trajectory};
 
-const FONT_CANDIDATES: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-];
-
-fn ensure_font() -> Result<(), String> {
+/// Registers the font with plotters once per process.
+pub fn ensure_font() -> Result<(), String> {
     static FONT: OnceLock<Result<(), String>> = OnceLock::new();
     FONT.get_or_init(|| {
-        let candidates: Vec<PathBuf> = std::env::var_os("UWNAV_FONT")
-            .map(PathBuf::from)
-            .into_iter()
-            .chain(FONT_CANDIDATES.iter().map(PathBuf::from))
-            .collect();
-        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
+        let path = uw_core::data::find_font().ok_or_else(|| {
             "no TrueType font found: install fonts-dejavu-core or set UWNAV_FONT".to_string()
         })?;
-        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
         // plotters keeps registered fonts for the whole process; leaking the bytes once is the
         // price of its `&'static` API.
         let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());

@@ -1,0 +1,727 @@
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Point2, Point3};
+use serde::{Deserialize, Serialize};
+use uw_core::{
+    ClassId, CostMap, Detection, GridGeometry, GridMapper, MapObservation, PoseWithCovariance,
+    SemanticMapPoint, StageError, StageErrorKind,
+};
+
+/// Errors of the grid crate.
+#[derive(Debug, thiserror::Error)]
+pub enum GridError {
+    #[error("invalid grid configuration: {0}")]
+    Config(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{path}: layers do not match the grid size ({reason})")]
+    Corrupt { path: PathBuf, reason: String },
+    #[error("non-finite value in observation: {0}")]
+    NonFinite(&'static str),
+    #[error("render {path}: {reason}")]
+    Render { path: PathBuf, reason: String },
+}
+
+impl From<GridError> for StageError {
+    fn from(e: GridError) -> Self {
+        let kind = match e {
+            GridError::NonFinite(_) => StageErrorKind::InvalidInput,
+            _ => StageErrorKind::Fatal,
+        };
+        StageError::new("grid", kind, e)
+    }
+}
+
+/// Everything that shapes the grid; the defaults are the paper's 10 cm grid with a 0.3 m
+/// vehicle radius.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct GridConfig {
+    pub resolution_m: f64,
+    /// World position of the grid's lower-left corner.
+    pub origin_m: [f64; 2],
+    pub width_m: f64,
+    pub height_m: f64,
+    /// World z range in which a map point is obstacle evidence; points below it (the seabed)
+    /// and above it (the surface) are not.
+    pub obstacle_band_m: [f64; 2],
+    pub min_obstacle_hits: u32,
+    pub vehicle_radius_m: f64,
+    /// Cells closer than this to a biological cell are blocked.
+    pub bio_clearance_m: f64,
+    /// Beyond the clearance, `bio_weight` falls from 1 to 0 over this distance.
+    pub bio_soft_margin_m: f64,
+    pub err_growth_per_m: f64,
+    pub err_loc_max_m: f64,
+    pub num_classes: u16,
+    pub obstacle_classes: Vec<ClassId>,
+    pub bio_classes: Vec<ClassId>,
+    pub target_classes: Vec<ClassId>,
+    /// Detections are placed at the median depth of map points seen inside the box when at
+    /// least this many are there, else at the observation's `range_m`.
+    pub min_points_in_box: usize,
+}
+
+impl Default for GridConfig {
+    fn default() -> Self {
+        Self {
+            resolution_m: 0.1,
+            origin_m: [0.0, 0.0],
+            width_m: 50.0,
+            height_m: 50.0,
+            obstacle_band_m: [-1e9, 1e9],
+            min_obstacle_hits: 3,
+            vehicle_radius_m: 0.3,
+            bio_clearance_m: 1.0,
+            bio_soft_margin_m: 1.0,
+            err_growth_per_m: 0.05,
+            err_loc_max_m: 2.0,
+            num_classes: 3,
+            obstacle_classes: vec![ClassId::ROV],
+            bio_classes: vec![ClassId::BIO],
+            target_classes: vec![ClassId::PLASTIC],
+            min_points_in_box: 3,
+        }
+    }
+}
+
+/// A connected patch of target-class cells: something to collect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Target {
+    pub position_m: Point2<f64>,
+    pub class_id: ClassId,
+    pub priority: f32,
+    pub cells: usize,
+}
+
+/// The semantic grid; see the crate docs for what each layer means.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SemanticGrid {
+    config: GridConfig,
+    geometry: GridGeometry,
+    obstacle_hits: Vec<u32>,
+    /// `num_classes` counts per cell.
+    class_counts: Vec<u32>,
+    priority: Vec<f32>,
+    observations: Vec<u32>,
+    err_loc_m: Vec<f32>,
+    /// Positions of integrated map points, for placing detections.
+    points: Vec<Point3<f64>>,
+    /// Observations that fell outside the grid.
+    pub out_of_bounds: u64,
+}
+
+impl SemanticGrid {
+    pub fn new(config: GridConfig) -> Result<Self, GridError> {
+        let bad = |what: &str| GridError::Config(what.to_string());
+        if !(config.width_m > 0.0 && config.height_m > 0.0) {
+            return Err(bad("width_m and height_m must be > 0"));
+        }
+        for (name, v) in [
+            ("vehicle_radius_m", config.vehicle_radius_m),
+            ("bio_clearance_m", config.bio_clearance_m),
+            ("bio_soft_margin_m", config.bio_soft_margin_m),
+            ("err_growth_per_m", config.err_growth_per_m),
+            ("err_loc_max_m", config.err_loc_max_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(GridError::Config(format!(
+                    "{name} must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        if config.num_classes == 0 {
+            return Err(bad("num_classes must be > 0"));
+        }
+        let width = (config.width_m / config.resolution_m).ceil() as usize;
+        let height = (config.height_m / config.resolution_m).ceil() as usize;
+        let geometry = GridGeometry::new(
+            Point2::new(config.origin_m[0], config.origin_m[1]),
+            config.resolution_m,
+            width,
+            height,
+        )
+        .map_err(|e| GridError::Config(e.to_string()))?;
+        let n = geometry.len();
+        Ok(Self {
+            obstacle_hits: vec![0; n],
+            class_counts: vec![0; n * usize::from(config.num_classes)],
+            priority: vec![0.0; n],
+            observations: vec![0; n],
+            err_loc_m: vec![config.err_loc_max_m as f32; n],
+            points: Vec::new(),
+            out_of_bounds: 0,
+            geometry,
+            config,
+        })
+    }
+
+    pub fn geometry(&self) -> &GridGeometry {
+        &self.geometry
+    }
+
+    pub fn config(&self) -> &GridConfig {
+        &self.config
+    }
+
+    /// Majority class of a cell, `None` when never labelled.
+    pub fn class_at(&self, col: usize, row: usize) -> Option<ClassId> {
+        let k = usize::from(self.config.num_classes);
+        let i = self.geometry.index(col, row);
+        let counts = &self.class_counts[i * k..(i + 1) * k];
+        let (best, count) = counts
+            .iter()
+            .enumerate()
+            .max_by_key(|(c, n)| (**n, std::cmp::Reverse(*c)))?;
+        // `best` < num_classes, a u16.
+        (*count > 0).then_some(ClassId(best as u16))
+    }
+
+    pub fn priority_at(&self, col: usize, row: usize) -> f32 {
+        self.priority[self.geometry.index(col, row)]
+    }
+
+    pub fn observations_at(&self, col: usize, row: usize) -> u32 {
+        self.observations[self.geometry.index(col, row)]
+    }
+
+    pub fn err_loc_at(&self, col: usize, row: usize) -> f32 {
+        self.err_loc_m[self.geometry.index(col, row)]
+    }
+
+    /// Adds evidence that something of `class` (or untyped obstacle evidence when `None`) is at
+    /// `point_in_world`.
+    fn add_point(
+        &mut self,
+        point_in_world: &Point3<f64>,
+        class: Option<ClassId>,
+        priority: f32,
+        hit: bool,
+    ) {
+        match self.geometry.cell_of(&point_in_world.xy()) {
+            Some((col, row)) => {
+                self.add_to_cell(self.geometry.index(col, row), class, priority, hit)
+            }
+            None => self.out_of_bounds += 1,
+        }
+    }
+
+    fn add_to_cell(&mut self, i: usize, class: Option<ClassId>, priority: f32, hit: bool) {
+        self.observations[i] += 1;
+        if hit {
+            self.obstacle_hits[i] += 1;
+        }
+        if let Some(c) = class.filter(|c| c.0 < self.config.num_classes) {
+            self.class_counts[i * usize::from(self.config.num_classes) + usize::from(c.0)] += 1;
+            self.priority[i] = self.priority[i].max(priority);
+        }
+    }
+
+    fn in_band(&self, z: f64) -> bool {
+        (self.config.obstacle_band_m[0]..=self.config.obstacle_band_m[1]).contains(&z)
+    }
+
+    /// Integrates labelled map points; each point should be given once (the result does not
+    /// depend on order).
+    pub fn integrate_points(&mut self, points: &[SemanticMapPoint]) -> Result<(), GridError> {
+        if points
+            .iter()
+            .any(|p| !p.point_in_world.coords.iter().all(|v| v.is_finite()))
+        {
+            return Err(GridError::NonFinite("map point"));
+        }
+        for p in points {
+            let hit = self.in_band(p.point_in_world.z);
+            self.add_point(&p.point_in_world, p.class_id, p.cleaning_priority, hit);
+            self.points.push(p.point_in_world);
+        }
+        Ok(())
+    }
+
+    /// Lowers `err_loc` around a fused pose.
+    pub fn integrate_pose(&mut self, pose: &PoseWithCovariance) -> Result<(), GridError> {
+        let sigma = pose.horizontal_sigma_m();
+        let position = pose.world_from_body.translation.vector;
+        if !sigma.is_finite() || !position.iter().all(|v| v.is_finite()) {
+            return Err(GridError::NonFinite("pose"));
+        }
+        let (cap, growth) = (self.config.err_loc_max_m, self.config.err_growth_per_m);
+        if sigma >= cap {
+            return Ok(());
+        }
+        let reach_m = if growth > 0.0 {
+            (cap - sigma) / growth
+        } else {
+            f64::INFINITY
+        };
+        let g = self.geometry;
+        let res = g.resolution_m;
+        let reach_cells = (reach_m / res).ceil().min((g.width + g.height) as f64) as i64;
+        let cx = ((position.x - g.origin_m.x) / res).floor() as i64;
+        let cy = ((position.y - g.origin_m.y) / res).floor() as i64;
+        let (w, h) = (g.width as i64, g.height as i64);
+        for row in (cy - reach_cells).max(0)..(cy + reach_cells + 1).min(h) {
+            for col in (cx - reach_cells).max(0)..(cx + reach_cells + 1).min(w) {
+                // Casts: both are inside [0, size).
+                let centre = g.center_of(col as usize, row as usize);
+                let d = ((centre.x - position.x).powi(2) + (centre.y - position.y).powi(2)).sqrt();
+                let err = (sigma + growth * d).min(cap) as f32;
+                let i = g.index(col as usize, row as usize);
+                if err < self.err_loc_m[i] {
+                    self.err_loc_m[i] = err;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Places detections seen from `world_from_camera`: at the median depth of map points
+    /// inside the box when enough are there, else at `range_m`; the footprint is the box's
+    /// width at that depth.
+    pub fn integrate_detections(
+        &mut self,
+        world_from_camera: &nalgebra::Isometry3<f64>,
+        intrinsics: &uw_core::CameraIntrinsics,
+        detections: &[Detection],
+        range_m: f64,
+    ) -> Result<(), GridError> {
+        if !range_m.is_finite() || range_m <= 0.0 {
+            return Err(GridError::NonFinite("detection range"));
+        }
+        let camera_from_world = world_from_camera.inverse();
+        let points_in_camera: Vec<Point3<f64>> = self
+            .points
+            .iter()
+            .map(|p| camera_from_world * p)
+            .filter(|p| p.z > 0.0)
+            .collect();
+        for d in detections {
+            let mut depths: Vec<f64> = points_in_camera
+                .iter()
+                .filter(|p| {
+                    intrinsics
+                        .project(p)
+                        .is_some_and(|px| d.bbox.contains(px.x as f32, px.y as f32))
+                })
+                .map(|p| p.z)
+                .collect();
+            let depth = if depths.len() >= self.config.min_points_in_box {
+                depths.sort_by(f64::total_cmp);
+                depths[depths.len() / 2]
+            } else {
+                range_m
+            };
+            let (u, v) = d.bbox.center();
+            let centre = world_from_camera
+                * intrinsics.unproject(&Point2::new(f64::from(u), f64::from(v)), depth);
+            let radius_m =
+                0.5 * f64::from(d.bbox.width().max(d.bbox.height())) * depth / intrinsics.fx;
+            let hit = self.in_band(centre.z);
+            let Some((col, row)) = self.geometry.cell_of(&centre.xy()) else {
+                self.out_of_bounds += 1;
+                continue;
+            };
+            // Every cell whose centre lies in the footprint disc (never less than the cell
+            // holding the centre): a lattice disc is 8-connected, so one object is one target.
+            let res = self.geometry.resolution_m;
+            let radius_m = radius_m.max(0.75 * res);
+            let reach = (radius_m / res).ceil() as i64 + 1;
+            let footprint: Vec<usize> = (-reach..=reach)
+                .flat_map(|dy| (-reach..=reach).map(move |dx| (dx, dy)))
+                .filter_map(|(dx, dy)| {
+                    let j = offset_index(&self.geometry, col, row, dx, dy)?;
+                    let c = self
+                        .geometry
+                        .center_of(j % self.geometry.width, j / self.geometry.width);
+                    let inside = (c - centre.xy()).norm() <= radius_m || (dx, dy) == (0, 0);
+                    inside.then_some(j)
+                })
+                .collect();
+            for j in footprint {
+                self.add_to_cell(j, Some(d.class_id), d.cleaning_priority, hit);
+            }
+        }
+        Ok(())
+    }
+
+    /// The planner's view (see the crate docs).
+    pub fn cost_map(&self) -> CostMap {
+        let g = self.geometry;
+        let mut map = CostMap::free(g);
+        map.err_loc_m.clone_from(&self.err_loc_m);
+        let res = g.resolution_m;
+        let vehicle = disc_offsets(self.config.vehicle_radius_m / res);
+        let bio_outer_m = self.config.bio_clearance_m + self.config.bio_soft_margin_m;
+        let bio_disc = disc_offsets(bio_outer_m / res);
+        for row in 0..g.height {
+            for col in 0..g.width {
+                let i = g.index(col, row);
+                let class = self.class_at(col, row);
+                let is_target = class.is_some_and(|c| self.config.target_classes.contains(&c));
+                let is_bio = class.is_some_and(|c| self.config.bio_classes.contains(&c));
+                let is_obstacle = class.is_some_and(|c| self.config.obstacle_classes.contains(&c))
+                    || (!is_target && self.obstacle_hits[i] >= self.config.min_obstacle_hits);
+                if is_bio {
+                    for &(dx, dy, d_cells) in &bio_disc {
+                        let Some(j) = offset_index(&g, col, row, dx, dy) else {
+                            continue;
+                        };
+                        let d_m = d_cells * res;
+                        if d_m <= self.config.bio_clearance_m {
+                            map.blocked[j] = true;
+                            map.bio_weight[j] = 1.0;
+                        } else {
+                            let w = 1.0
+                                - (d_m - self.config.bio_clearance_m)
+                                    / self.config.bio_soft_margin_m.max(1e-9);
+                            map.bio_weight[j] = map.bio_weight[j].max(w.clamp(0.0, 1.0) as f32);
+                        }
+                    }
+                } else if is_obstacle {
+                    for &(dx, dy, _) in &vehicle {
+                        if let Some(j) = offset_index(&g, col, row, dx, dy) {
+                            map.blocked[j] = true;
+                        }
+                    }
+                }
+            }
+        }
+        map
+    }
+
+    /// Connected (8-neighbour) patches of target-class cells, largest priority first.
+    pub fn targets(&self) -> Vec<Target> {
+        let g = self.geometry;
+        let is_target = |col: usize, row: usize| {
+            self.class_at(col, row)
+                .filter(|c| self.config.target_classes.contains(c))
+        };
+        let mut seen = vec![false; g.len()];
+        let mut targets = Vec::new();
+        for row in 0..g.height {
+            for col in 0..g.width {
+                let Some(class_id) = is_target(col, row) else {
+                    continue;
+                };
+                if seen[g.index(col, row)] {
+                    continue;
+                }
+                let mut stack = vec![(col, row)];
+                seen[g.index(col, row)] = true;
+                let (mut sum, mut cells, mut priority) =
+                    (nalgebra::Vector2::zeros(), 0usize, 0.0f32);
+                while let Some((c, r)) = stack.pop() {
+                    sum += g.center_of(c, r).coords;
+                    cells += 1;
+                    priority = priority.max(self.priority_at(c, r));
+                    for (dx, dy) in NEIGHBOURS {
+                        let Some(j) = offset_index(&g, c, r, dx, dy) else {
+                            continue;
+                        };
+                        let (nc, nr) = (j % g.width, j / g.width);
+                        if !seen[j] && is_target(nc, nr).is_some() {
+                            seen[j] = true;
+                            stack.push((nc, nr));
+                        }
+                    }
+                }
+                targets.push(Target {
+                    position_m: Point2::from(sum / cells as f64),
+                    class_id,
+                    priority,
+                    cells,
+                });
+            }
+        }
+        targets.sort_by(|a, b| b.priority.total_cmp(&a.priority));
+        targets
+    }
+
+    /// Saves the grid as JSON.
+    pub fn save(&self, path: &Path) -> Result<(), GridError> {
+        let text = serde_json::to_string(self).map_err(|source| GridError::Json {
+            path: path.into(),
+            source,
+        })?;
+        std::fs::write(path, text).map_err(|source| GridError::Io {
+            path: path.into(),
+            source,
+        })
+    }
+
+    /// Loads a grid saved by [`SemanticGrid::save`], checking that every layer fits the size.
+    pub fn load(path: &Path) -> Result<Self, GridError> {
+        let text = std::fs::read_to_string(path).map_err(|source| GridError::Io {
+            path: path.into(),
+            source,
+        })?;
+        let grid: SemanticGrid = serde_json::from_str(&text).map_err(|source| GridError::Json {
+            path: path.into(),
+            source,
+        })?;
+        let n = grid.geometry.len();
+        let k = usize::from(grid.config.num_classes);
+        let sizes = [
+            grid.obstacle_hits.len() == n,
+            grid.class_counts.len() == n * k,
+            grid.priority.len() == n,
+            grid.observations.len() == n,
+            grid.err_loc_m.len() == n,
+        ];
+        if sizes.contains(&false) {
+            return Err(GridError::Corrupt {
+                path: path.into(),
+                reason: format!("{n} cells expected"),
+            });
+        }
+        Ok(grid)
+    }
+}
+
+pub(crate) const NEIGHBOURS: [(i64, i64); 8] = [
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+];
+
+/// Offsets within `radius_cells` with their distance in cells.
+fn disc_offsets(radius_cells: f64) -> Vec<(i64, i64, f64)> {
+    let r = radius_cells.ceil() as i64;
+    let mut v = Vec::new();
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let d = ((dx * dx + dy * dy) as f64).sqrt();
+            if d <= radius_cells + 1e-9 {
+                v.push((dx, dy, d));
+            }
+        }
+    }
+    v
+}
+
+fn offset_index(g: &GridGeometry, col: usize, row: usize, dx: i64, dy: i64) -> Option<usize> {
+    let (c, r) = (col as i64 + dx, row as i64 + dy);
+    (c >= 0 && r >= 0 && c < g.width as i64 && r < g.height as i64)
+        .then(|| g.index(c as usize, r as usize))
+}
+
+impl GridMapper for SemanticGrid {
+    fn integrate(&mut self, observation: &MapObservation) -> Result<(), StageError> {
+        match observation {
+            MapObservation::MapPoints(points) => self.integrate_points(points)?,
+            MapObservation::Pose(pose) => self.integrate_pose(pose)?,
+            MapObservation::Detections {
+                world_from_camera,
+                intrinsics,
+                detections,
+                range_m,
+            } => self.integrate_detections(world_from_camera, intrinsics, detections, *range_m)?,
+        }
+        Ok(())
+    }
+
+    fn cost_map(&self) -> CostMap {
+        SemanticGrid::cost_map(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3};
+    use proptest::prelude::*;
+    use uw_core::{BoundingBox, CameraIntrinsics, Timestamp};
+
+    use super::*;
+
+    fn grid() -> Result<SemanticGrid, GridError> {
+        SemanticGrid::new(GridConfig {
+            width_m: 10.0,
+            height_m: 10.0,
+            obstacle_band_m: [-5.0, -1.0],
+            ..GridConfig::default()
+        })
+    }
+
+    fn point(x: f64, y: f64, z: f64, class: Option<ClassId>) -> SemanticMapPoint {
+        SemanticMapPoint {
+            point_in_world: Point3::new(x, y, z),
+            class_id: class,
+            cleaning_priority: if class == Some(ClassId::PLASTIC) {
+                1.0
+            } else {
+                0.0
+            },
+            observations: 1,
+        }
+    }
+
+    fn cell(g: &SemanticGrid, x: f64, y: f64) -> Result<usize, String> {
+        let (c, r) = g.geometry().cell_of(&Point2::new(x, y)).ok_or("outside")?;
+        Ok(g.geometry().index(c, r))
+    }
+
+    #[test]
+    fn obstacle_points_block_with_inflation_but_seabed_does_not()
+    -> Result<(), Box<dyn std::error::Error>> {
+        let mut g = grid()?;
+        let points: Vec<_> = (0..3)
+            .map(|_| point(5.05, 5.05, -3.0, None))
+            .chain((0..9).map(|_| point(2.05, 2.05, -8.0, None)))
+            .collect();
+        g.integrate_points(&points)?;
+        let m = g.cost_map();
+        assert!(m.blocked[cell(&g, 5.05, 5.05)?]);
+        assert!(
+            m.blocked[cell(&g, 5.3, 5.05)?],
+            "inflated by the 0.3 m radius"
+        );
+        assert!(!m.blocked[cell(&g, 5.5, 5.05)?]);
+        assert!(
+            !m.blocked[cell(&g, 2.05, 2.05)?],
+            "seabed below the band is not an obstacle"
+        );
+        assert_eq!(g.observations_at(20, 20), 9);
+        Ok(())
+    }
+
+    #[test]
+    fn bio_cells_get_clearance_and_soft_weight() -> Result<(), Box<dyn std::error::Error>> {
+        let mut g = grid()?;
+        g.integrate_points(&[point(5.05, 5.05, -3.0, Some(ClassId::BIO))])?;
+        let m = g.cost_map();
+        assert!(m.blocked[cell(&g, 5.95, 5.05)?], "within the 1 m clearance");
+        let soft = cell(&g, 6.55, 5.05)?;
+        assert!(!m.blocked[soft]);
+        assert!(
+            (m.bio_weight[soft] - 0.5).abs() < 0.06,
+            "{}",
+            m.bio_weight[soft]
+        );
+        assert_eq!(m.bio_weight[cell(&g, 7.5, 5.05)?], 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn err_loc_grows_away_from_the_trajectory() -> Result<(), Box<dyn std::error::Error>> {
+        let mut g = grid()?;
+        let mut cov = Matrix6::zeros();
+        cov[(0, 0)] = 0.04;
+        cov[(1, 1)] = 0.01;
+        let pose = PoseWithCovariance::new(
+            Timestamp::new(0.0)?,
+            Isometry3::translation(2.05, 2.05, -3.0),
+            cov,
+        )?;
+        g.integrate(&MapObservation::Pose(pose))?;
+        assert!((g.err_loc_at(20, 20) - 0.2).abs() < 1e-6);
+        assert!((g.err_loc_at(40, 20) - (0.2 + 0.05 * 2.0)).abs() < 1e-5);
+        assert_eq!(
+            g.err_loc_at(99, 99),
+            2.0f32.min(0.2 + 0.05 * (2.0f32 * 7.9f32.powi(2)).sqrt())
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn detections_are_placed_at_range_and_form_targets() -> Result<(), Box<dyn std::error::Error>> {
+        let mut g = grid()?;
+        let k = CameraIntrinsics::new(500.0, 500.0, 320.0, 240.0, 640, 480)?;
+        // Camera 4 m above (2, 3), looking straight down: optical z = world -z.
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let world_from_camera =
+            Isometry3::from_parts(nalgebra::Translation3::new(2.0, 3.0, 1.0), down);
+        let d = Detection {
+            bbox: BoundingBox::new(300.0, 220.0, 340.0, 260.0)?,
+            class_id: ClassId::PLASTIC,
+            score: 0.9,
+            cleaning_priority: 1.0,
+        };
+        g.integrate(&MapObservation::Detections {
+            world_from_camera,
+            intrinsics: k,
+            detections: vec![d],
+            range_m: 4.0,
+        })?;
+        let targets = g.targets();
+        assert_eq!(targets.len(), 1, "{targets:?}");
+        let t = &targets[0];
+        assert!((t.position_m - Point2::new(2.0, 3.0)).norm() < 0.1, "{t:?}");
+        assert_eq!(t.priority, 1.0);
+        assert!(t.cells >= 9, "a 40 px box at 4 m is 0.32 m wide: {t:?}");
+        Ok(())
+    }
+
+    #[test]
+    fn save_load_round_trip_and_corruption() -> Result<(), Box<dyn std::error::Error>> {
+        let mut g = grid()?;
+        g.integrate_points(&[point(1.0, 1.0, -3.0, Some(ClassId::ROV))])?;
+        let path = std::env::temp_dir().join(format!("uw-grid-{}.json", std::process::id()));
+        g.save(&path)?;
+        assert_eq!(SemanticGrid::load(&path)?, g);
+        std::fs::write(&path, "{\"broken\": ")?;
+        let e = SemanticGrid::load(&path)
+            .map(|_| ())
+            .map_err(|e| e.to_string());
+        assert!(
+            e.as_ref()
+                .is_err_and(|m| m.contains(&path.display().to_string())),
+            "{e:?}"
+        );
+        std::fs::remove_file(&path)?;
+        Ok(())
+    }
+
+    #[test]
+    fn nan_points_are_rejected_and_state_untouched() -> Result<(), Box<dyn std::error::Error>> {
+        let mut g = grid()?;
+        let before = g.clone();
+        let r = g.integrate(&MapObservation::MapPoints(vec![
+            point(1.0, 1.0, -3.0, None),
+            point(f64::NAN, 1.0, 0.0, None),
+        ]));
+        assert_eq!(
+            r.map_err(|e| e.kind).err(),
+            Some(StageErrorKind::InvalidInput)
+        );
+        assert_eq!(g, before);
+        Ok(())
+    }
+
+    proptest! {
+        #[test]
+        fn point_order_does_not_matter(
+            pts in prop::collection::vec((0.0f64..10.0, 0.0f64..10.0, -6.0f64..0.0, 0u16..4), 1..80),
+            seed in any::<u64>(),
+        ) {
+            let labelled: Vec<SemanticMapPoint> = pts.iter()
+                .map(|&(x, y, z, c)| point(x, y, z, (c < 3).then_some(ClassId(c))))
+                .collect();
+            let mut shuffled = labelled.clone();
+            let mut state = seed;
+            for i in (1..shuffled.len()).rev() {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                shuffled.swap(i, (state >> 33) as usize % (i + 1));
+            }
+            let (mut a, mut b) = (grid().map_err(|e| TestCaseError::fail(e.to_string()))?, grid().map_err(|e| TestCaseError::fail(e.to_string()))?);
+            a.integrate_points(&labelled).map_err(|e| TestCaseError::fail(e.to_string()))?;
+            b.integrate_points(&shuffled).map_err(|e| TestCaseError::fail(e.to_string()))?;
+            prop_assert_eq!(a.cost_map(), b.cost_map());
+            prop_assert_eq!(a.targets(), b.targets());
+        }
+    }
+}
