@@ -1,5 +1,50 @@
-//! Decision, part two: route planning on the semantic grid.
+//! Decision, part two: routes on the semantic grid.
 //!
-//! Status: not implemented yet. This crate will implement [`uw_core::Planner`] (A* over
-//! (cell, heading) with the paper's semantic cost, B-spline smoothing, tour ordering). It must
-//! never depend on `ort` or `opencv` (checked by `cargo xtask test`).
+//! # Search
+//! [`AStarPlanner`] searches the 8-connected grid of a [`uw_core::CostMap`]: moves of 1 and
+//! √2 cells, never into a blocked cell, and a diagonal move only when both cells it passes
+//! between are free (no corner cutting).
+//!
+//! - [`Mode::Plain`]: `f = g + h` with `g` the path length in cells. With the Euclidean or
+//!   octile heuristic this is textbook A* with a consistent heuristic, so the path is a
+//!   shortest one (the tests reproduce every Moving AI scenario's optimal length).
+//! - [`Mode::Semantic`]: the paper's cost. Entering cell `c'` from `c` costs
+//!   `step + w_err · err_loc(c') + w_bio · bio_weight(c') + w_smooth · (1 − cos θ)`, with `step`
+//!   1 or √2, `err_loc` in metres, `bio_weight` in [0, 1] and `θ` the turn between the incoming
+//!   and outgoing move (0 for the first move). Because the turn depends on the incoming
+//!   direction, the search runs over (cell, heading) states, 8 headings plus "no heading" at the
+//!   start, so that `g` is well defined (reading the turn off a parent pointer, as the paper
+//!   does, makes the cost depend on expansion order). Every added term is ≥ 0, so each step
+//!   costs at least its geometric length and the Euclidean and octile heuristics stay
+//!   admissible and consistent: the semantic mode returns a path of minimum *semantic* cost.
+//! - [`Heuristic::Manhattan`] overestimates diagonal moves (2 against √2) and is **not
+//!   admissible**: it is offered because the paper names it, and trades optimality for fewer
+//!   expansions.
+//!
+//! # Smoothing
+//! The cell path is shortcut (a straight segment replaces a run of cells when every cell it
+//! touches is free and it passes no closer to biological cells than the cells it replaces),
+//! then each corner is rounded by the quadratic uniform B-spline of the shortcut polygon
+//! (corner `P` between segment midpoints `A`, `B` becomes the curve with control points
+//! `A, P, B`). A rounding whose samples would enter a blocked cell is shrunk, and after three
+//! tries the sharp corner is kept: the smooth route falls back to the raw path exactly where it
+//! must.
+//!
+//! # Missions
+//! [`plan_mission`] orders debris targets (priority-weighted nearest neighbour, improved by
+//! 2-opt on the priority-weighted arrival distance) using true path distances, and chains
+//! semantic routes; unreachable targets are reported, not fatal.
+//!
+//! Dependencies: `nalgebra` (points), `serde` (configuration and results), `thiserror` (the
+//! crate's error). Dev: `movingai` (benchmark maps and scenarios), `pathfinding` (the A* we
+//! compare against), `criterion`, `proptest`.
+
+mod astar;
+mod metrics;
+mod mission;
+mod smooth;
+
+pub use astar::{AStarPlanner, GridPath, Heuristic, Mode, PlanError, PlannerConfig};
+pub use metrics::{RouteMetrics, route_metrics};
+pub use mission::{MissionPlan, MissionTarget, plan_mission};
+pub use smooth::smooth_path;
