@@ -140,16 +140,22 @@ impl Ord for Node {
     }
 }
 
-/// A* over a cost map; keeps its search buffers between calls (generation-stamped, so a new
+/// Per-state search record, kept together so one cache line serves a lookup.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    g: f64,
+    parent: u32,
+    /// `2 * generation` when opened in this search, `+ 1` once closed; older values mean
+    /// "not seen", so a new search needs no clearing.
+    tag: u32,
+}
+
+/// A* over a cost map; keeps its search buffers between calls (generation-tagged, so a new
 /// search does not clear them).
 #[derive(Debug, Default)]
 pub struct AStarPlanner {
     pub config: PlannerConfig,
-    g: Vec<f64>,
-    parent: Vec<u32>,
-    /// Generation in which `g`/`parent` were last written.
-    seen: Vec<u32>,
-    closed: Vec<u32>,
+    slots: Vec<Slot>,
     generation: u32,
     heap: BinaryHeap<Node>,
 }
@@ -227,20 +233,23 @@ impl AStarPlanner {
             .ok_or_else(|| {
                 PlanError::Map(format!("{} cells are too many for one search", geo.len()))
             })?;
-        if self.g.len() < states {
-            self.g.resize(states, f64::INFINITY);
-            self.parent.resize(states, NONE);
-            self.seen.resize(states, 0);
-            self.closed.resize(states, 0);
+        if self.slots.len() < states {
+            self.slots.resize(
+                states,
+                Slot {
+                    g: f64::INFINITY,
+                    parent: NONE,
+                    tag: 0,
+                },
+            );
         }
-        self.generation = self.generation.wrapping_add(1);
-        if self.generation == 0 {
-            // Stamps wrapped: clear once every 4 billion searches.
-            self.seen.fill(0);
-            self.closed.fill(0);
+        self.generation += 1;
+        if self.generation >= u32::MAX / 2 {
+            // Tags would wrap: clear once every 2 billion searches.
+            self.slots.iter_mut().for_each(|s| s.tag = 0);
             self.generation = 1;
         }
-        let generation = self.generation;
+        let (open_tag, closed_tag) = (2 * self.generation, 2 * self.generation + 1);
         let heuristic = self.config.heuristic;
         let (gx, gy) = (goal.0 as f64, goal.1 as f64);
         let h_of = |col: usize, row: usize| {
@@ -262,9 +271,11 @@ impl AStarPlanner {
         let start_state =
             geo.index(start.0, start.1) * stride + if semantic { NO_HEADING } else { 0 };
         self.heap.clear();
-        self.g[start_state] = 0.0;
-        self.parent[start_state] = NONE;
-        self.seen[start_state] = generation;
+        self.slots[start_state] = Slot {
+            g: 0.0,
+            parent: NONE,
+            tag: open_tag,
+        };
         // Cast: states < u32::MAX, checked above.
         self.heap.push(Node {
             f: h_of(start.0, start.1),
@@ -276,10 +287,11 @@ impl AStarPlanner {
         let blocked = &map.blocked;
         while let Some(Node { g, state, .. }) = self.heap.pop() {
             let s = state as usize;
-            if self.closed[s] == generation || g > self.g[s] {
+            let slot = &mut self.slots[s];
+            if slot.tag == closed_tag || g > slot.g {
                 continue;
             }
-            self.closed[s] = generation;
+            slot.tag = closed_tag;
             expanded += 1;
             let cell = s / stride;
             if cell == goal_index {
@@ -319,10 +331,14 @@ impl AStarPlanner {
                 }
                 let next_state = next * stride + if semantic { dir } else { 0 };
                 let ng = g + step;
-                if self.seen[next_state] != generation || ng < self.g[next_state] {
-                    self.seen[next_state] = generation;
-                    self.g[next_state] = ng;
-                    self.parent[next_state] = state;
+                let slot = &mut self.slots[next_state];
+                let seen = slot.tag == open_tag || slot.tag == closed_tag;
+                if !seen || (slot.tag == open_tag && ng < slot.g) {
+                    *slot = Slot {
+                        g: ng,
+                        parent: state,
+                        tag: open_tag,
+                    };
                     self.heap.push(Node {
                         f: ng + h_of(nc as usize, nr as usize),
                         g: ng,
@@ -347,7 +363,7 @@ impl AStarPlanner {
         while s != NONE {
             let cell = s as usize / stride;
             cells.push((cell % width, cell / width));
-            s = self.parent[s as usize];
+            s = self.slots[s as usize].parent;
         }
         cells.reverse();
         let length_cells = cells
