@@ -1,4 +1,149 @@
 //! A deterministic, seedable underwater mission simulator with ground truth.
 //!
-//! Status: not implemented yet. It will render camera frames and generate IMU, depth, DVL and
-//! thrust streams as [`uw_core::Measurement`]s, with every object's class and pose known.
+//! [`Simulation::new`] builds a [`World`] (seabed height field with a procedural texture of
+//! sand, ripples, stones and rocks; debris, coral, seaweed, fish and ROVs), flies the vehicle
+//! through its mission with the paper's surge dynamics in a current field, and samples every
+//! sensor. Camera frames are rendered on demand ([`Simulation::render`]) with an underwater
+//! image-formation model, so a long run does not hold a gigabyte of images.
+//!
+//! # Conventions
+//! - World: x east, y north, z up; the surface is z = 0, the seabed near `-seabed_depth_m`.
+//! - Body: x forward, y left, z up. Camera: optical frame (x right, y down, z forward),
+//!   `body_from_camera` looks forward and 45 degrees down.
+//! - IMU sample `k` holds the angular velocity and specific force that are constant over
+//!   `[t_k, t_k + dt)`, the specific force in the body frame at `t_k`: integrating
+//!   `p += v dt + ½ a dt²`, `v += a dt`, `R ← R exp(ω dt)` with `a = R f + g` reproduces the
+//!   ground truth exactly. Gravity is `g = (0, 0, -9.81)`, so a vehicle at rest reads
+//!   `f = (0, 0, +9.81)`.
+//! - Dynamics: `m v' = F − D(v − c)`, `D(x) = Dv x|x| + Dc |x| x` (the paper's
+//!   `F − Dv v² − Dc |v| v` with `v²` read sign-preserving, acting on the velocity relative to
+//!   the water `c`), `m = 50`, `Dv = 0.5`, `Dc = 0.3`.
+//!
+//! # On disk
+//! [`write_sequence`] writes an EuRoC-like folder: `mav0/cam0/data/<ns>.png` and
+//! `mav0/cam0/data.csv`, `mav0/imu0/data.csv` (EuRoC columns), `mav0/depth0/data.csv`,
+//! `mav0/dvl0/data.csv`, `mav0/thrust0/data.csv`, `mav0/pose0/data.csv` (the noisy pose sensor),
+//! `mav0/state_groundtruth_estimate0/data.csv` (EuRoC ground-truth columns), `objects.json`
+//! (every object, class, pose, size, priority) and `sim.json` (configuration, intrinsics,
+//! extrinsics).
+//!
+//! Dependencies: `nalgebra` (geometry), `rand`/`rand_distr` (seeded noise: `StdRng`, so the same
+//! seed gives the same bytes with the same crate versions), `rayon` (rows rendered in parallel),
+//! `image` (PNG output), `serde`/`serde_json` (configuration, `objects.json`), `thiserror`.
+
+mod config;
+mod noise;
+mod output;
+mod render;
+mod sensors;
+mod vehicle;
+mod world;
+
+pub use config::{CurrentConfig, NoiseConfig, Preset, SimConfig, WaterConfig};
+pub use output::write_sequence;
+pub use render::RenderedFrame;
+pub use sensors::GroundTruthState;
+pub use world::{ObjectKind, SimObject, World};
+
+use nalgebra::Isometry3;
+use uw_core::{CameraIntrinsics, Measurement, Timestamp};
+
+/// Errors of the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("invalid simulation configuration: {0}")]
+    Config(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {reason}")]
+    Write {
+        path: std::path::PathBuf,
+        reason: String,
+    },
+    #[error("frame {index} does not exist ({count} frames)")]
+    NoFrame { index: usize, count: usize },
+}
+
+/// One simulated mission: world, ground truth, sensor stream and camera.
+#[derive(Debug)]
+pub struct Simulation {
+    pub config: SimConfig,
+    pub world: World,
+    ground_truth: Vec<GroundTruthState>,
+    measurements: Vec<Measurement>,
+    frame_steps: Vec<usize>,
+    intrinsics: CameraIntrinsics,
+}
+
+impl Simulation {
+    /// Generates the world, flies the mission and samples the sensors.
+    pub fn new(config: SimConfig) -> Result<Self, SimError> {
+        config.validate()?;
+        let world = World::generate(&config);
+        let mut ground_truth = vehicle::fly(&config, &world);
+        let (measurements, frame_steps) = sensors::sample(&config, &mut ground_truth);
+        let intrinsics = config.intrinsics()?;
+        Ok(Self {
+            config,
+            world,
+            ground_truth,
+            measurements,
+            frame_steps,
+            intrinsics,
+        })
+    }
+
+    /// Ground truth at the IMU rate.
+    pub fn ground_truth(&self) -> &[GroundTruthState] {
+        &self.ground_truth
+    }
+
+    /// Every non-camera measurement in timestamp order.
+    pub fn measurements(&self) -> &[Measurement] {
+        &self.measurements
+    }
+
+    pub fn intrinsics(&self) -> &CameraIntrinsics {
+        &self.intrinsics
+    }
+
+    pub fn body_from_camera(&self) -> Isometry3<f64> {
+        config::body_from_camera()
+    }
+
+    pub fn frame_count(&self) -> usize {
+        self.frame_steps.len()
+    }
+
+    pub fn frame_stamp(&self, index: usize) -> Option<Timestamp> {
+        self.frame_steps
+            .get(index)
+            .map(|&k| self.ground_truth[k].stamp)
+    }
+
+    /// Ground truth at the instant of frame `index`.
+    pub fn frame_ground_truth(&self, index: usize) -> Option<&GroundTruthState> {
+        self.frame_steps.get(index).map(|&k| &self.ground_truth[k])
+    }
+
+    /// Renders camera frame `index`.
+    pub fn render(&self, index: usize) -> Result<RenderedFrame, SimError> {
+        let gt = self.frame_ground_truth(index).ok_or(SimError::NoFrame {
+            index,
+            count: self.frame_count(),
+        })?;
+        let world_from_camera = gt.world_from_body * config::body_from_camera();
+        Ok(render::render(
+            &self.world,
+            &self.config,
+            &self.intrinsics,
+            &world_from_camera,
+            gt.stamp,
+            index as u64,
+        ))
+    }
+}

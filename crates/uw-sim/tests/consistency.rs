@@ -1,0 +1,162 @@
+//! Ground truth against the sensors and the renderer.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use uw_core::Measurement;
+use uw_sim::{NoiseConfig, Preset, SimConfig, Simulation};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn short(preset: Preset, seed: u64, noise: NoiseConfig) -> Result<Simulation, uw_sim::SimError> {
+    let mut config = SimConfig::preset(preset, seed);
+    config.duration_s = 12.0;
+    config.noise = noise;
+    Simulation::new(config)
+}
+
+#[test]
+fn same_seed_same_bytes_different_seed_different_world() -> TestResult {
+    let a = short(Preset::Current, 7, NoiseConfig::typical())?;
+    let b = short(Preset::Current, 7, NoiseConfig::typical())?;
+    let c = short(Preset::Current, 8, NoiseConfig::typical())?;
+    assert_eq!(
+        serde_json::to_string(a.measurements())?,
+        serde_json::to_string(b.measurements())?
+    );
+    assert_eq!(
+        serde_json::to_string(&a.world.objects)?,
+        serde_json::to_string(&b.world.objects)?
+    );
+    assert_eq!(a.render(5)?.image.data, b.render(5)?.image.data);
+    assert_ne!(
+        serde_json::to_string(&a.world.objects)?,
+        serde_json::to_string(&c.world.objects)?
+    );
+    assert_ne!(a.render(5)?.image.data, c.render(5)?.image.data);
+    assert_ne!(
+        serde_json::to_string(a.measurements())?,
+        serde_json::to_string(c.measurements())?
+    );
+    Ok(())
+}
+
+#[test]
+fn noise_free_imu_integrates_to_ground_truth() -> TestResult {
+    let sim = short(Preset::Current, 3, NoiseConfig::none())?;
+    let gt = sim.ground_truth();
+    let dt = 1.0 / sim.config.imu_rate_hz;
+    let g = Vector3::new(0.0, 0.0, -9.81);
+    let (mut p, mut v, mut q) = (
+        gt[0].world_from_body.translation.vector,
+        gt[0].velocity_world_mps,
+        gt[0].world_from_body.rotation,
+    );
+    let imu: Vec<_> = sim
+        .measurements()
+        .iter()
+        .filter_map(|m| {
+            if let Measurement::Imu(s) = m {
+                Some(*s)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let steps = (10.0 / dt) as usize;
+    for s in &imu[..steps] {
+        let a = q * s.linear_acceleration_mps2 + g;
+        p += v * dt + a * (0.5 * dt * dt);
+        v += a * dt;
+        q *= UnitQuaternion::from_scaled_axis(s.angular_velocity_radps * dt);
+    }
+    let truth = &gt[steps];
+    let position_error = (p - truth.world_from_body.translation.vector).norm();
+    let travelled: f64 = gt[..=steps]
+        .windows(2)
+        .map(|w| {
+            (w[1].world_from_body.translation.vector - w[0].world_from_body.translation.vector)
+                .norm()
+        })
+        .sum();
+    eprintln!(
+        "after 10 s ({travelled:.2} m): position error {position_error:.2e} m, angle error {:.2e} rad",
+        q.angle_to(&truth.world_from_body.rotation)
+    );
+    assert!(travelled > 3.0, "the vehicle should move: {travelled} m");
+    assert!(position_error < 1e-3, "{position_error} m");
+    assert!(q.angle_to(&truth.world_from_body.rotation) < 1e-6);
+    Ok(())
+}
+
+#[test]
+fn noise_free_dvl_and_depth_match_the_body_motion() -> TestResult {
+    let sim = short(Preset::Current, 4, NoiseConfig::none())?;
+    let gt = sim.ground_truth();
+    let at = |t: f64| {
+        gt.iter().min_by(|a, b| {
+            (a.stamp.as_secs() - t)
+                .abs()
+                .total_cmp(&(b.stamp.as_secs() - t).abs())
+        })
+    };
+    let (mut dvl, mut depth) = (0, 0);
+    for m in sim.measurements() {
+        match m {
+            Measurement::Dvl(s) => {
+                let truth = at(s.stamp.as_secs()).ok_or("no ground truth")?;
+                let expected = truth.world_from_body.rotation.inverse() * truth.velocity_world_mps;
+                assert!(s.bottom_lock);
+                assert!((s.velocity_in_body_mps - expected).norm() < 1e-12);
+                dvl += 1;
+            }
+            Measurement::Depth(s) => {
+                let truth = at(s.stamp.as_secs()).ok_or("no ground truth")?;
+                assert!((s.depth_m + truth.world_from_body.translation.vector.z).abs() < 1e-12);
+                depth += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        dvl >= 50 && depth >= 100,
+        "{dvl} DVL, {depth} depth samples"
+    );
+    Ok(())
+}
+
+#[test]
+fn projected_object_centres_land_on_their_pixels() -> TestResult {
+    let mut checked = 0;
+    for seed in 1..4 {
+        let mut config = SimConfig::preset(Preset::Calm, seed);
+        config.duration_s = 60.0;
+        config.debris = 30;
+        let sim = Simulation::new(config)?;
+        let k = *sim.intrinsics();
+        for frame in (0..sim.frame_count()).step_by(30) {
+            let rendered = sim.render(frame)?;
+            let gt = sim.frame_ground_truth(frame).ok_or("no ground truth")?;
+            let camera_from_world = (gt.world_from_body * sim.body_from_camera()).inverse();
+            for object in &sim.world.objects {
+                let centre = camera_from_world * object.center_at(gt.stamp.as_secs());
+                let Some(px) = k.project(&centre) else {
+                    continue;
+                };
+                if !k.contains(&px) || centre.coords.norm() > 15.0 {
+                    continue;
+                }
+                let i = px.y as usize * k.width_px as usize + px.x as usize;
+                let (id, range) = (rendered.object_ids[i], f64::from(rendered.range_m[i]));
+                // Either the object is there, or something nearer hides its centre.
+                assert!(
+                    id == object.id || range < centre.coords.norm(),
+                    "frame {frame}: object {} ({:?}) projects to {px} but the pixel shows {id} at {range} m",
+                    object.id,
+                    object.kind
+                );
+                checked += usize::from(id == object.id);
+            }
+        }
+    }
+    assert!(checked >= 10, "only {checked} objects seen");
+    Ok(())
+}
