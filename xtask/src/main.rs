@@ -36,6 +36,18 @@ enum Task {
     },
     /// Measure the stages; with no subcommand, everything on the embedded default data.
     Eval(eval::EvalArgs),
+    /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
+    Sim {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value = "calm")]
+        preset: PresetArg,
+        /// Mission length, seconds (default: the preset's).
+        #[arg(long)]
+        duration: Option<f64>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
     Provision,
     /// Only run the layering check.
@@ -48,9 +60,51 @@ fn main() -> Result<()> {
     match cli.command {
         Task::Test { no_provision } => test(&root, no_provision),
         Task::Eval(args) => eval::run(&root, args),
+        Task::Sim {
+            seed,
+            preset,
+            duration,
+            out,
+        } => sim(seed, preset, duration, &out),
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
     }
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum PresetArg {
+    Calm,
+    Current,
+    Turbid,
+}
+
+impl From<PresetArg> for uw_sim::Preset {
+    fn from(p: PresetArg) -> Self {
+        match p {
+            PresetArg::Calm => uw_sim::Preset::Calm,
+            PresetArg::Current => uw_sim::Preset::Current,
+            PresetArg::Turbid => uw_sim::Preset::Turbid,
+        }
+    }
+}
+
+fn sim(seed: u64, preset: PresetArg, duration: Option<f64>, out: &std::path::Path) -> Result<()> {
+    let mut config = uw_sim::SimConfig::preset(preset.into(), seed);
+    if let Some(d) = duration {
+        config.duration_s = d;
+    }
+    let started = std::time::Instant::now();
+    let sim = uw_sim::Simulation::new(config)?;
+    uw_sim::write_sequence(&sim, out)?;
+    println!(
+        "wrote {} frames, {} measurements, {} objects to {} in {:.1} s",
+        sim.frame_count(),
+        sim.measurements().len(),
+        sim.world.objects.len(),
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 /// The directory holding the workspace `Cargo.toml` (xtask lives one below it).

@@ -15,6 +15,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     ] {
         let mut config = uw_sim::SimConfig::preset(preset, 1);
         config.duration_s = 20.0;
+        // Real debris crops when the dataset is beside the checkout.
+        config.debris_texture_root = uw_core::data::shared_dataset("trash_ICRA19")?;
         let sim = uw_sim::Simulation::new(config)?;
         let frame = sim.render(100)?;
         let path = dir.join(format!("sim-{preset:?}.jpg").to_lowercase());
@@ -26,6 +28,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .ok_or("frame buffer does not match its size")?;
         let mut file = std::io::BufWriter::new(std::fs::File::create(&path)?);
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut file, 85).encode_image(&rgb)?;
+        if std::env::var_os("UWNAV_PREVIEW_PNG").is_some() {
+            rgb.save(path.with_extension("png"))?;
+        }
         println!("wrote {}", path.display());
     }
     Ok(())

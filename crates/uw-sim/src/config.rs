@@ -62,6 +62,8 @@ pub struct NoiseConfig {
     pub pose_sigma_rad: f64,
     /// Random-walk drift of the noisy pose sensor, m per sqrt(s).
     pub pose_drift: f64,
+    /// Probability that a depth or pose sample is lost.
+    pub dropout_probability: f64,
 }
 
 impl NoiseConfig {
@@ -80,6 +82,7 @@ impl NoiseConfig {
             pose_sigma_m: 0.0,
             pose_sigma_rad: 0.0,
             pose_drift: 0.0,
+            dropout_probability: 0.0,
         }
     }
 
@@ -99,6 +102,7 @@ impl NoiseConfig {
             pose_sigma_m: 0.05,
             pose_sigma_rad: 0.01,
             pose_drift: 0.01,
+            dropout_probability: 0.02,
         }
     }
 }
@@ -133,6 +137,16 @@ pub struct SimConfig {
     pub water: WaterConfig,
     pub current: CurrentConfig,
     pub noise: NoiseConfig,
+    /// Fly these world waypoints instead of the lawn-mower survey.
+    #[serde(default)]
+    pub waypoints: Option<Vec<[f64; 3]>>,
+    /// Render a right camera this far to the right of the left one (a rectified pair).
+    #[serde(default)]
+    pub stereo_baseline_m: Option<f64>,
+    /// A Trash-ICRA19-layout dataset root: debris objects are textured with real crops of its
+    /// plastic boxes.
+    #[serde(default)]
+    pub debris_texture_root: Option<std::path::PathBuf>,
 }
 
 impl SimConfig {
@@ -176,6 +190,9 @@ impl SimConfig {
                 gust_period_s: 30.0,
             },
             noise: NoiseConfig::typical(),
+            waypoints: None,
+            stereo_baseline_m: None,
+            debris_texture_root: None,
         };
         match preset {
             Preset::Calm => {}
@@ -230,6 +247,15 @@ impl SimConfig {
         if self.altitude_m >= self.seabed_depth_m {
             return Err(SimError::Config(
                 "altitude_m must be below the surface".into(),
+            ));
+        }
+        if self
+            .waypoints
+            .as_ref()
+            .is_some_and(|w| w.len() < 2 || w.iter().flatten().any(|v| !v.is_finite()))
+        {
+            return Err(SimError::Config(
+                "waypoints: at least two, all finite".into(),
             ));
         }
         if self.width_px == 0 || self.height_px == 0 {

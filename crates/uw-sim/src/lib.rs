@@ -83,7 +83,7 @@ impl Simulation {
     /// Generates the world, flies the mission and samples the sensors.
     pub fn new(config: SimConfig) -> Result<Self, SimError> {
         config.validate()?;
-        let world = World::generate(&config);
+        let world = World::generate(&config)?;
         let mut ground_truth = vehicle::fly(&config, &world);
         let (measurements, frame_steps) = sensors::sample(&config, &mut ground_truth);
         let intrinsics = config.intrinsics()?;
@@ -132,11 +132,31 @@ impl Simulation {
 
     /// Renders camera frame `index`.
     pub fn render(&self, index: usize) -> Result<RenderedFrame, SimError> {
+        self.render_from(index, Isometry3::identity())
+    }
+
+    /// Renders the right camera of the stereo pair (`stereo_baseline_m` to the right, same
+    /// orientation: a rectified pair with the left camera's intrinsics).
+    pub fn render_right(&self, index: usize) -> Result<RenderedFrame, SimError> {
+        let baseline = self
+            .config
+            .stereo_baseline_m
+            .ok_or_else(|| SimError::Config("no stereo_baseline_m configured".into()))?;
+        let mut frame = self.render_from(index, Isometry3::translation(baseline, 0.0, 0.0))?;
+        frame.image.camera = "cam1".into();
+        Ok(frame)
+    }
+
+    fn render_from(
+        &self,
+        index: usize,
+        left_from_camera: Isometry3<f64>,
+    ) -> Result<RenderedFrame, SimError> {
         let gt = self.frame_ground_truth(index).ok_or(SimError::NoFrame {
             index,
             count: self.frame_count(),
         })?;
-        let world_from_camera = gt.world_from_body * config::body_from_camera();
+        let world_from_camera = gt.world_from_body * config::body_from_camera() * left_from_camera;
         Ok(render::render(
             &self.world,
             &self.config,

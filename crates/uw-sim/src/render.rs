@@ -8,6 +8,7 @@ use rayon::prelude::*;
 use uw_core::{CameraIntrinsics, ImageFrame, PixelFormat, Timestamp};
 
 use crate::noise::{hash, lattice, value};
+use crate::world::CROP_PX;
 use crate::{SimConfig, World};
 
 /// A rendered frame with, per pixel, which object it shows (0: seabed or open water) and at
@@ -21,8 +22,9 @@ pub struct RenderedFrame {
 
 const MAX_RANGE_M: f64 = 40.0;
 
-struct Visible {
+struct Visible<'a> {
     id: u16,
+    texture: Option<&'a [[u8; 3]]>,
     center: Point3<f64>,
     radii: Vector3<f64>,
     rgb: [f64; 3],
@@ -73,7 +75,11 @@ fn screen_box(
 }
 
 /// Nearest ray parameter of an axis-aligned ellipsoid hit, with the outward normal.
-fn hit_ellipsoid(o: &Point3<f64>, d: &Vector3<f64>, obj: &Visible) -> Option<(f64, Vector3<f64>)> {
+fn hit_ellipsoid(
+    o: &Point3<f64>,
+    d: &Vector3<f64>,
+    obj: &Visible<'_>,
+) -> Option<(f64, Vector3<f64>)> {
     let inv = obj.radii.map(|r| 1.0 / r);
     let oc = (o - obj.center).component_mul(&inv);
     let dd = d.component_mul(&inv);
@@ -108,15 +114,20 @@ pub fn render(
     let o = Point3::from(world_from_camera.translation.vector);
     let r = world_from_camera.rotation;
     let t_s = stamp.as_secs();
-    let visible: Vec<Visible> = world
+    let visible: Vec<Visible<'_>> = world
         .objects
         .iter()
         .filter_map(|obj| {
             let center = obj.center_at(t_s);
             let radii = Vector3::new(obj.radius_m, obj.radius_m, obj.half_height_m);
             let (rows, cols) = screen_box(k, &camera_from_world, &center, &radii)?;
+            let texture = obj
+                .texture
+                .and_then(|t| world.crops.get(t))
+                .map(Vec::as_slice);
             Some(Visible {
                 id: obj.id,
+                texture,
                 center,
                 radii,
                 rgb: obj.rgb,
@@ -135,7 +146,7 @@ pub fn render(
         .zip(ranges.par_chunks_mut(w))
         .enumerate()
         .for_each(|(row, ((rgb_row, id_row), range_row))| {
-            let row_objects: Vec<&Visible> = visible
+            let row_objects: Vec<&Visible<'_>> = visible
                 .iter()
                 .filter(|v| v.rows.0 <= row && row < v.rows.1)
                 .collect();
@@ -177,9 +188,25 @@ pub fn render(
                             local.y.atan2(local.x),
                             (local.z / obj.radii.z).clamp(-1.0, 1.0).asin(),
                         );
-                        let pattern =
-                            0.7 + 0.3 * value(seed ^ u64::from(obj.id), az * 2.5, el * 4.0);
-                        best = Some((t, n, obj.rgb.map(|c| c * pattern), obj.id));
+                        let albedo = match obj.texture {
+                            // A real debris photo seen from above: planar projection.
+                            Some(crop) => {
+                                let px = |v: f64| {
+                                    ((v / obj.radii.x * 0.5 + 0.5).clamp(0.0, 0.999)
+                                        * CROP_PX as f64)
+                                        as usize
+                                };
+                                let texel =
+                                    crop[(CROP_PX - 1 - px(local.y)) * CROP_PX + px(local.x)];
+                                texel.map(|c| f64::from(c) / 255.0)
+                            }
+                            None => {
+                                let pattern =
+                                    0.7 + 0.3 * value(seed ^ u64::from(obj.id), az * 2.5, el * 4.0);
+                                obj.rgb.map(|c| c * pattern)
+                            }
+                        };
+                        best = Some((t, n, albedo, obj.id));
                     }
                 }
                 let pixel = match best {

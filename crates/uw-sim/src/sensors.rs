@@ -71,6 +71,9 @@ pub fn sample(
     for k in every(config, config.depth_rate_hz, truth.len()) {
         let s = &truth[k];
         let n: f64 = StandardNormal.sample(&mut rng);
+        if rng.random_bool(noise.dropout_probability.clamp(0.0, 1.0)) {
+            continue;
+        }
         let depth = -s.world_from_body.translation.vector.z + n * depth_sigma;
         out.push((
             k,

@@ -29,9 +29,12 @@ pub fn current(config: &SimConfig, p: &Point3<f64>, t: f64) -> Vector3<f64> {
     Vector3::from(c.mean_mps) + gust
 }
 
-/// Lanes along x, stepping in y, at the survey altitude; then back to the start so that the
+/// The configured waypoints, else lanes along x, stepping in y, at the survey altitude; then back to the start so that the
 /// run revisits it (loop closure), repeated until the duration is used.
 pub fn survey_waypoints(config: &SimConfig, world: &World) -> Vec<Point3<f64>> {
+    if let Some(list) = &config.waypoints {
+        return list.iter().map(|w| Point3::new(w[0], w[1], w[2])).collect();
+    }
     let z = world.mean_seabed_z_m + config.altitude_m;
     let [ax, ay] = config.area_m;
     let (x0, x1) = (1.0, ax - 1.0);

@@ -45,6 +45,8 @@ pub struct SimObject {
     pub cleaning_priority: f32,
     pub obstacle: bool,
     pub rgb: [f64; 3],
+    /// Index into [`World::crops`]: a real debris photo mapped onto the object from above.
+    pub texture: Option<usize>,
     /// Fish only: circle centre, radius, angular speed (rad/s) and phase.
     pub orbit: Option<([f64; 2], f64, f64, f64)>,
 }
@@ -80,12 +82,79 @@ pub struct World {
     /// RGB albedo, row-major.
     texture: Vec<[u8; 3]>,
     pub objects: Vec<SimObject>,
+    /// Debris crops (RGB, `CROP_PX` square) from a Trash-ICRA19-layout dataset.
+    pub crops: Vec<Vec<[u8; 3]>>,
+}
+
+/// Side of a debris crop texture in pixels.
+pub const CROP_PX: usize = 64;
+
+/// Plastic boxes (class 0) of a Trash-ICRA19 train split, cropped and resized, up to `max`,
+/// taken from evenly spaced label files so that they come from many sequences. Files that
+/// cannot be read are skipped (this texture is decoration, not data).
+fn load_crops(root: &std::path::Path, max: usize) -> Result<Vec<Vec<[u8; 3]>>, crate::SimError> {
+    let dir = root.join("dataset").join("train");
+    let mut labels: Vec<std::path::PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|source| crate::SimError::Io {
+            path: dir.clone(),
+            source,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "txt"))
+        .collect();
+    labels.sort();
+    let stride = (labels.len() / (4 * max.max(1))).max(1);
+    let mut crops = Vec::new();
+    for label in labels.iter().step_by(stride) {
+        if crops.len() >= max {
+            break;
+        }
+        let Ok(text) = std::fs::read_to_string(label) else {
+            continue;
+        };
+        let Some(b) = text
+            .lines()
+            .filter_map(|l| {
+                let v: Vec<f64> = l
+                    .split_whitespace()
+                    .filter_map(|f| f.parse().ok())
+                    .collect();
+                (v.len() == 5 && v[0] == 0.0 && v[1..].iter().all(|x| (0.0..=1.0).contains(x)))
+                    .then(|| [v[1], v[2], v[3], v[4]])
+            })
+            .next()
+        else {
+            continue;
+        };
+        let Ok(img) = image::open(label.with_extension("jpg")) else {
+            continue;
+        };
+        let img = img.to_rgb8();
+        let (w, h) = (f64::from(img.width()), f64::from(img.height()));
+        let (x0, y0) = (
+            ((b[0] - b[2] / 2.0) * w).max(0.0) as u32,
+            ((b[1] - b[3] / 2.0) * h).max(0.0) as u32,
+        );
+        let (cw, ch) = (((b[2] * w) as u32).max(2), ((b[3] * h) as u32).max(2));
+        if x0 + cw > img.width() || y0 + ch > img.height() {
+            continue;
+        }
+        let crop = image::imageops::crop_imm(&img, x0, y0, cw, ch).to_image();
+        let small = image::imageops::resize(
+            &crop,
+            CROP_PX as u32,
+            CROP_PX as u32,
+            image::imageops::FilterType::Triangle,
+        );
+        crops.push(small.pixels().map(|p| p.0).collect());
+    }
+    Ok(crops)
 }
 
 const MARGIN_M: f64 = 12.0;
 
 impl World {
-    pub fn generate(config: &SimConfig) -> World {
+    pub fn generate(config: &SimConfig) -> Result<World, crate::SimError> {
         let seed = config.seed;
         let mut rng = StdRng::seed_from_u64(seed ^ 0x5EA_BED);
         let min_m = Point2::new(-MARGIN_M, -MARGIN_M);
@@ -233,9 +302,13 @@ impl World {
             texture_h,
             texture,
             objects: Vec::new(),
+            crops: match &config.debris_texture_root {
+                Some(root) => load_crops(root, config.debris)?,
+                None => Vec::new(),
+            },
         };
         world.objects = place_objects(config, &world, &mut rng);
-        world
+        Ok(world)
     }
 
     /// Seabed height (world z) at a horizontal position, bilinear; the mean outside the field.
@@ -396,6 +469,8 @@ fn place_objects(config: &SimConfig, world: &World, rng: &mut StdRng) -> Vec<Sim
             cleaning_priority: priority,
             obstacle,
             rgb,
+            texture: (kind == ObjectKind::Debris && !world.crops.is_empty())
+                .then(|| objects.len() % world.crops.len()),
             orbit,
         };
         object.position_m = object.center_at(0.0);

@@ -160,3 +160,94 @@ fn projected_object_centres_land_on_their_pixels() -> TestResult {
     assert!(checked >= 10, "only {checked} objects seen");
     Ok(())
 }
+
+#[test]
+fn stereo_pair_has_the_disparity_of_its_baseline() -> TestResult {
+    let mut config = SimConfig::preset(Preset::Calm, 2);
+    config.duration_s = 5.0;
+    config.stereo_baseline_m = Some(0.12);
+    let sim = Simulation::new(config)?;
+    let (left, right) = (sim.render(10)?, sim.render_right(10)?);
+    assert_eq!(right.image.camera, "cam1");
+    let k = sim.intrinsics();
+    // Every seabed pixel of the left image at range r re-appears fx * b / z pixels to the left
+    // in the right image: compare ranges along a row.
+    let w = k.width_px as usize;
+    let row = k.height_px as usize * 3 / 4;
+    let mut matched = 0;
+    for col in 100..540 {
+        let i = row * w + col;
+        let z = f64::from(left.range_m[i])
+            / (1.0
+                + ((col as f64 + 0.5 - k.cx) / k.fx).powi(2)
+                + ((row as f64 + 0.5 - k.cy) / k.fy).powi(2))
+            .sqrt();
+        let shifted = col as f64 - k.fx * 0.12 / z;
+        let j = row * w + shifted.round() as usize;
+        let zr = f64::from(right.range_m[j])
+            / (1.0
+                + ((shifted.round() + 0.5 - k.cx) / k.fx).powi(2)
+                + ((row as f64 + 0.5 - k.cy) / k.fy).powi(2))
+            .sqrt();
+        if (z - zr).abs() < 0.05 {
+            matched += 1;
+        }
+    }
+    assert!(
+        matched > 400,
+        "{matched} of 440 pixels consistent with the baseline"
+    );
+    Ok(())
+}
+
+#[test]
+fn waypoint_missions_are_flown() -> TestResult {
+    let mut config = SimConfig::preset(Preset::Calm, 2);
+    config.duration_s = 40.0;
+    config.waypoints = Some(vec![[2.0, 2.0, -9.5], [8.0, 2.0, -9.5], [8.0, 6.0, -9.5]]);
+    let sim = Simulation::new(config)?;
+    let closest = sim
+        .ground_truth()
+        .iter()
+        .map(|s| (s.world_from_body.translation.vector - Vector3::new(8.0, 2.0, -9.5)).norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        closest < 0.6,
+        "never came within {closest} m of the second waypoint"
+    );
+    let mut bad = SimConfig::preset(Preset::Calm, 2);
+    bad.waypoints = Some(vec![[0.0, 0.0, f64::NAN], [1.0, 1.0, 1.0]]);
+    assert!(Simulation::new(bad).is_err());
+    Ok(())
+}
+
+#[test]
+fn debris_wears_real_trash_icra19_crops() -> TestResult {
+    let Some(root) = uw_core::data::shared_dataset("trash_ICRA19")? else {
+        return Ok(());
+    };
+    let mut config = SimConfig::preset(Preset::Calm, 5);
+    config.duration_s = 5.0;
+    config.debris_texture_root = Some(root);
+    let sim = Simulation::new(config)?;
+    assert_eq!(
+        sim.world.crops.len(),
+        sim.config.debris,
+        "one crop per debris object"
+    );
+    let textured = sim
+        .world
+        .objects
+        .iter()
+        .filter(|o| o.texture.is_some())
+        .count();
+    assert_eq!(
+        textured,
+        sim.world
+            .objects
+            .iter()
+            .filter(|o| o.kind == uw_sim::ObjectKind::Debris)
+            .count()
+    );
+    Ok(())
+}
