@@ -28,6 +28,12 @@ pub struct EvalArgs {
 enum EvalTask {
     /// Compare an estimated trajectory with a reference (APE, RPE, drift), as evo does.
     Traj(TrajArgs),
+    /// Plan a debris-collection tour on a simulated mission's semantic grid.
+    Plan {
+        /// Simulation seed.
+        #[arg(long, default_value_t = 1)]
+        sim: u64,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -121,6 +127,17 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     match args.what {
         Some(EvalTask::Traj(t)) => traj(&t, &out),
+        Some(EvalTask::Plan { sim }) => {
+            let r = crate::plan_eval::evaluate(sim, &out)?;
+            println!("{}\n", r.data);
+            print_table(&crate::plan_eval::HEADER, &r.rows);
+            println!(
+                "wrote {} and {}",
+                out.join("plan.json").display(),
+                out.join("plan.png").display()
+            );
+            Ok(())
+        }
         None => default_report(root, &out),
     }
 }
@@ -247,6 +264,14 @@ fn print_traj(r: &TrajReport) {
     }
 }
 
+fn print_table(header: &[&str], rows: &[Vec<String>]) {
+    println!("| {} |", header.join(" | "));
+    println!("|{}", "---|".repeat(header.len()));
+    for row in rows {
+        println!("| {} |", row.join(" | "));
+    }
+}
+
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
@@ -264,7 +289,20 @@ struct Section {
 
 /// The embedded default: every evaluation that exists, on the default data.
 fn default_report(root: &Path, out: &Path) -> Result<()> {
-    let sections = vec![traj_reference_section(root, out)?];
+    let plan_out = out.join("plan");
+    std::fs::create_dir_all(&plan_out)?;
+    let plan = crate::plan_eval::evaluate(1, &plan_out)?;
+    let sections = vec![
+        traj_reference_section(root, out)?,
+        Section {
+            title: "Table 3: planning on a simulated mission".into(),
+            data: plan.data,
+            settings: "10 cm grid, vehicle radius 0.3 m, bio clearance 1.0 m; semantic: f = g + h + 0.3 err_loc + 0.2 w_bio + 0.1 (1 - cos turn) over (cell, heading), shortcut + B-spline; tour by priority-weighted nearest neighbour + 2-opt; map points and poses from the simulator (no SLAM/EKF yet); plot in plan/plan.png".into(),
+            header: crate::plan_eval::HEADER.to_vec(),
+            rows: plan.rows,
+            json: plan.json,
+        },
+    ];
     let mut md = String::from("# uwnav evaluation report\n\nMade by `cargo xtask eval`.\n");
     for s in &sections {
         let _ = write!(

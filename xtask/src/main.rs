@@ -11,6 +11,7 @@
 
 mod eval;
 mod layering;
+mod plan_eval;
 mod provision;
 
 use std::path::PathBuf;

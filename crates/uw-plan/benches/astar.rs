@@ -97,7 +97,7 @@ fn maze512() {
         }
     }
     let sample: Vec<_> = scen.iter().step_by(8).collect();
-    let mut report = |name: &str, f: &mut dyn FnMut((usize, usize), (usize, usize))| {
+    let report = |name: &str, f: &mut dyn FnMut((usize, usize), (usize, usize))| {
         let mut times = Vec::with_capacity(sample.len());
         for s in &sample {
             let t = Instant::now();
