@@ -28,6 +28,15 @@ pub struct EvalArgs {
 enum EvalTask {
     /// Compare an estimated trajectory with a reference (APE, RPE, drift), as evo does.
     Traj(TrajArgs),
+    /// SLAM alone against PaperEkf and UwEkf on a simulated mission.
+    Localize {
+        #[arg(long, default_value_t = 1)]
+        sim: u64,
+        #[arg(long, value_enum, default_value = "current")]
+        preset: crate::PresetArg,
+        #[arg(long, default_value_t = 120.0)]
+        duration: f64,
+    },
     /// Plan a debris-collection tour on a simulated mission's semantic grid.
     Plan {
         /// Simulation seed.
@@ -127,6 +136,17 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     match args.what {
         Some(EvalTask::Traj(t)) => traj(&t, &out),
+        Some(EvalTask::Localize {
+            sim,
+            preset,
+            duration,
+        }) => {
+            let r = crate::localize_eval::evaluate_sim(sim, preset.into(), duration, &out)?;
+            println!("{}\n", r.data);
+            print_table(&crate::localize_eval::HEADER, &r.rows);
+            println!("wrote {}", out.join("localize.json").display());
+            Ok(())
+        }
         Some(EvalTask::Plan { sim }) => {
             let r = crate::plan_eval::evaluate(sim, &out)?;
             println!("{}\n", r.data);

@@ -11,6 +11,7 @@
 
 mod eval;
 mod layering;
+mod localize_eval;
 mod plan_eval;
 mod provision;
 
