@@ -30,8 +30,12 @@ enum EvalTask {
     Traj(TrajArgs),
     /// SLAM alone against PaperEkf and UwEkf on a simulated mission.
     Localize {
+        /// Simulation seed.
         #[arg(long, default_value_t = 1)]
         sim: u64,
+        /// Run on a EuRoC folder (with mav0/imu0 and mav0/gt0) instead of a simulation.
+        #[arg(long)]
+        euroc: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "current")]
         preset: crate::PresetArg,
         #[arg(long, default_value_t = 120.0)]
@@ -138,10 +142,14 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
         Some(EvalTask::Traj(t)) => traj(&t, &out),
         Some(EvalTask::Localize {
             sim,
+            euroc,
             preset,
             duration,
         }) => {
-            let r = crate::localize_eval::evaluate_sim(sim, preset.into(), duration, &out)?;
+            let r = match euroc {
+                Some(dir) => crate::localize_eval::evaluate_euroc(&dir, &out)?,
+                None => crate::localize_eval::evaluate_sim(sim, preset.into(), duration, &out)?,
+            };
             println!("{}\n", r.data);
             print_table(&crate::localize_eval::HEADER, &r.rows);
             println!("wrote {}", out.join("localize.json").display());
@@ -312,8 +320,20 @@ fn default_report(root: &Path, out: &Path) -> Result<()> {
     let plan_out = out.join("plan");
     std::fs::create_dir_all(&plan_out)?;
     let plan = crate::plan_eval::evaluate(1, &plan_out)?;
+    let localize_out = out.join("localize");
+    std::fs::create_dir_all(&localize_out)?;
+    let localize =
+        crate::localize_eval::evaluate_sim(1, uw_sim::Preset::Current, 120.0, &localize_out)?;
     let sections = vec![
         traj_reference_section(root, out)?,
+        Section {
+            title: "Table 2: localisation, SLAM alone against fusion".into(),
+            data: localize.data,
+            settings: "pose input: the simulator's noisy-pose sensor (5 cm, 0.6 deg white noise plus a 1 cm/sqrt(s) random-walk drift, 2 % dropout) standing in for uw-slam; IMU 200 Hz, depth 10 Hz, DVL 5 Hz with bottom-lock loss; RMSE is APE translation without alignment; drift over 10-80 % path segments; plot in localize/localize_top.png".into(),
+            header: crate::localize_eval::HEADER.to_vec(),
+            rows: localize.rows,
+            json: localize.json,
+        },
         Section {
             title: "Table 3: planning on a simulated mission".into(),
             data: plan.data,

@@ -37,13 +37,14 @@ fn run(estimator: &mut dyn StateEstimator, measurements: &[Measurement]) -> (Tra
         if estimator.process(m).is_err() {
             errors += 1;
         }
-        if matches!(m, Measurement::VisualPose(_)) {
-            if let Some(e) = estimator.estimate() {
-                out.poses.push(StampedPose {
-                    stamp: e.stamp,
-                    world_from_body: e.world_from_body,
-                });
-            }
+        let estimate = matches!(m, Measurement::VisualPose(_))
+            .then(|| estimator.estimate())
+            .flatten();
+        if let Some(e) = estimate {
+            out.poses.push(StampedPose {
+                stamp: e.stamp,
+                world_from_body: e.world_from_body,
+            });
         }
     }
     (out, errors)
@@ -228,5 +229,198 @@ pub fn evaluate_sim(
         data: format!(
             "uw-sim seed {seed}, preset {preset:?}, {duration_s:.0} s; truth at 200 Hz, estimates at the 10 Hz pose instants, no alignment (shared world frame)"
         ),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn figure(r: &LocalizeResult, case: &str, who: &str, what: &str) -> f64 {
+        let key = r.json["results"][case]
+            .as_object()
+            .and_then(|o| o.keys().find(|k| k.starts_with(who)).cloned())
+            .unwrap_or_default();
+        r.json["results"][case][key][what]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    }
+
+    fn rmse(r: &LocalizeResult, case: &str, who: &str) -> f64 {
+        figure(r, case, who, "rmse_m")
+    }
+
+    #[test]
+    fn uwekf_beats_slam_alone_and_the_paper_filter_and_gates_jumps() -> Result<()> {
+        for seed in [1, 2] {
+            let out =
+                std::env::temp_dir().join(format!("uwnav-localize-{seed}-{}", std::process::id()));
+            std::fs::create_dir_all(&out)?;
+            let r = evaluate_sim(seed, Preset::Current, 60.0, &out)?;
+            let (slam, paper, ours) = (
+                rmse(&r, "clean", "SLAM"),
+                rmse(&r, "clean", "PaperEkf"),
+                rmse(&r, "clean", "UwEkf"),
+            );
+            let jumped = rmse(&r, "5 % of poses with 2 m jumps", "UwEkf");
+            eprintln!(
+                "seed {seed}: SLAM {slam:.3}, PaperEkf {paper:.3}, UwEkf {ours:.3}, UwEkf with jumps {jumped:.3}"
+            );
+            assert!(
+                ours < slam && ours < paper,
+                "seed {seed}: {ours} vs SLAM {slam}, paper {paper}"
+            );
+            let drift = |who| figure(&r, "clean", who, "drift_pct");
+            assert!(
+                drift("UwEkf") < drift("SLAM") && drift("UwEkf") < drift("PaperEkf"),
+                "seed {seed}: drift"
+            );
+            assert!(
+                jumped <= 1.2 * ours,
+                "seed {seed}: {jumped} with jumps vs {ours} clean"
+            );
+            let rejected =
+                r.json["results"]["5 % of poses with 2 m jumps"]["uwekf_counts"]["pose_rejected"]
+                    .as_u64()
+                    .unwrap_or(0);
+            assert!(rejected >= 20, "seed {seed}: only {rejected} poses gated");
+            std::fs::remove_dir_all(&out)?;
+        }
+        Ok(())
+    }
+}
+
+/// EuRoC: the real IMU with pose updates made from the ground truth (2 Hz, 5 cm / 1 degree
+/// noise, seed 42), since no SLAM runs on it yet; SLAM alone is those noisy poses.
+pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let truth = uw_traj::read_euroc(&dir.join("mav0/gt0/data.csv"))?;
+    let imu_path = dir.join("mav0/imu0/data.csv");
+    let text = std::fs::read_to_string(&imu_path)?;
+    let mut measurements = Vec::new();
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.starts_with('#') && !l.trim().is_empty())
+    {
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|f| f.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| anyhow::anyhow!("{}:{}: {e}", imu_path.display(), i + 1))?;
+        anyhow::ensure!(
+            v.len() >= 7,
+            "{}:{}: expected 7 columns",
+            imu_path.display(),
+            i + 1
+        );
+        measurements.push(Measurement::Imu(uw_core::ImuSample {
+            stamp: uw_core::Timestamp::from_nanos(v[0] as i64),
+            angular_velocity_radps: nalgebra::Vector3::new(v[1], v[2], v[3]),
+            linear_acceleration_mps2: nalgebra::Vector3::new(v[4], v[5], v[6]),
+        }));
+    }
+    let (first, last) = (
+        measurements.first().map(Measurement::stamp),
+        measurements.last().map(Measurement::stamp),
+    );
+    let (Some(first), Some(last)) = (first, last) else {
+        anyhow::bail!("{}: no IMU samples", imu_path.display())
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(42);
+    let (pn, rn) = (
+        Normal::new(0.0, 0.05)?,
+        Normal::new(0.0, 1f64.to_radians())?,
+    );
+    let mut cov = nalgebra::Matrix6::zeros();
+    for i in 0..3 {
+        cov[(i, i)] = 0.05f64.powi(2);
+        cov[(i + 3, i + 3)] = 1f64.to_radians().powi(2);
+    }
+    let in_window: Vec<&StampedPose> = truth
+        .poses
+        .iter()
+        .filter(|p| p.stamp >= first && p.stamp <= last)
+        .collect();
+    let mut previous: Option<f64> = None;
+    for p in in_window {
+        if previous.is_some_and(|t| p.stamp.as_secs() - t < 0.5 - 1e-6) {
+            continue;
+        }
+        previous = Some(p.stamp.as_secs());
+        let mut n = |d: &Normal<f64>| {
+            nalgebra::Vector3::new(d.sample(&mut rng), d.sample(&mut rng), d.sample(&mut rng))
+        };
+        let (dp, dr) = (n(&pn), n(&rn));
+        let noisy = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::from(p.world_from_body.translation.vector + dp),
+            nalgebra::UnitQuaternion::from_scaled_axis(dr) * p.world_from_body.rotation,
+        );
+        measurements.push(Measurement::VisualPose(uw_core::PoseWithCovariance::new(
+            p.stamp, noisy, cov,
+        )?));
+    }
+    measurements.sort_by(|a, b| a.stamp().total_cmp(&b.stamp()));
+    // Start at the first pose: nothing anchors the filters before it.
+    let start = measurements
+        .iter()
+        .position(|m| matches!(m, Measurement::VisualPose(_)))
+        .unwrap_or(0);
+    let measurements = &measurements[start..];
+    let slam = Trajectory {
+        poses: measurements
+            .iter()
+            .filter_map(|m| match m {
+                Measurement::VisualPose(p) => Some(StampedPose {
+                    stamp: p.stamp,
+                    world_from_body: p.world_from_body,
+                }),
+                _ => None,
+            })
+            .collect(),
+    };
+    let mut paper = PaperEkf::new(PaperEkfConfig::default())?;
+    let (paper_traj, _) = run(&mut paper, measurements);
+    let config = UwEkfConfig {
+        accel_noise_mps2: 0.5,
+        accel_bias_walk: 3e-3,
+        adaptive_forgetting: 1.0,
+        ..UwEkfConfig::default()
+    };
+    let mut ours = UwEkf::new(config)?;
+    let (ours_traj, _) = run(&mut ours, measurements);
+    let mut rows = Vec::new();
+    let mut results = serde_json::Map::new();
+    for (name, inputs, traj) in [
+        ("SLAM alone (ground truth + noise)", "pose 2 Hz", &slam),
+        ("PaperEkf", "pose", &paper_traj),
+        ("UwEkf", "IMU 200 Hz + pose", &ours_traj),
+    ] {
+        let (report, _) = evaluate(&truth, traj, &eval_config())?;
+        rows.push(vec![
+            name.into(),
+            inputs.into(),
+            format!("{:.4}", report.ape.rmse),
+            report.drift_pct.map_or("-".into(), |d| format!("{d:.2}")),
+            report
+                .endpoint_drift_pct
+                .map_or("-".into(), |d| format!("{d:.2}")),
+            "-".into(),
+        ]);
+        results.insert(name.into(), json!({ "rmse_m": report.ape.rmse, "drift_pct": report.drift_pct, "endpoint_drift_pct": report.endpoint_drift_pct }));
+    }
+    let biases = ours
+        .biases()
+        .map(|(g, a)| json!({ "gyro_radps": [g.x, g.y, g.z], "accel_mps2": [a.x, a.y, a.z] }));
+    let json = json!({ "input": "EuRoC V1_02 IMU; pose = ground truth at 2 Hz + 5 cm / 1 deg noise (seed 42)", "results": results, "uwekf_biases": biases });
+    std::fs::write(
+        out.join("localize.json"),
+        serde_json::to_string_pretty(&json)? + "\n",
+    )?;
+    Ok(LocalizeResult {
+        json,
+        rows,
+        data: format!("{}: real IMU, {:.1} s", dir.display(), last - first),
     })
 }

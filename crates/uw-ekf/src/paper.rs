@@ -87,7 +87,10 @@ impl PaperEkf {
             .iter()
             .chain(&config.r_diag)
             .chain(&config.initial_covariance_diag);
-        if all.clone().any(|v| !(v.is_finite() && *v > 0.0)) || !(config.mass_kg > 0.0) {
+        if all
+            .chain(std::iter::once(&config.mass_kg))
+            .any(|v| !(v.is_finite() && *v > 0.0))
+        {
             return Err(EkfError::Config(
                 "mass and every Q, R and P0 entry must be finite and > 0".into(),
             ));
@@ -247,8 +250,7 @@ impl StateEstimator for PaperEkf {
         let pose =
             Isometry3::from_parts(Translation3::new(self.x[0], self.x[1], self.x[2]), rotation);
         // Euler-angle covariance mapped to a world rotation vector: δθ_w = E(angles) δ[φ θ ψ].
-        let (roll, pitch, yaw) = (self.x[3], self.x[4], self.x[5]);
-        let _ = roll;
+        let (pitch, yaw) = (self.x[4], self.x[5]);
         let (sp, cp) = pitch.sin_cos();
         let (sy, cy) = yaw.sin_cos();
         let e = Matrix3::new(cy * cp, -sy, 0.0, sy * cp, cy, 0.0, -sp, 0.0, 1.0);
