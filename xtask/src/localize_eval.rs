@@ -232,64 +232,6 @@ pub fn evaluate_sim(
     })
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn figure(r: &LocalizeResult, case: &str, who: &str, what: &str) -> f64 {
-        let key = r.json["results"][case]
-            .as_object()
-            .and_then(|o| o.keys().find(|k| k.starts_with(who)).cloned())
-            .unwrap_or_default();
-        r.json["results"][case][key][what]
-            .as_f64()
-            .unwrap_or(f64::NAN)
-    }
-
-    fn rmse(r: &LocalizeResult, case: &str, who: &str) -> f64 {
-        figure(r, case, who, "rmse_m")
-    }
-
-    #[test]
-    fn uwekf_beats_slam_alone_and_the_paper_filter_and_gates_jumps() -> Result<()> {
-        for seed in [1, 2] {
-            let out =
-                std::env::temp_dir().join(format!("uwnav-localize-{seed}-{}", std::process::id()));
-            std::fs::create_dir_all(&out)?;
-            let r = evaluate_sim(seed, Preset::Current, 60.0, &out)?;
-            let (slam, paper, ours) = (
-                rmse(&r, "clean", "SLAM"),
-                rmse(&r, "clean", "PaperEkf"),
-                rmse(&r, "clean", "UwEkf"),
-            );
-            let jumped = rmse(&r, "5 % of poses with 2 m jumps", "UwEkf");
-            eprintln!(
-                "seed {seed}: SLAM {slam:.3}, PaperEkf {paper:.3}, UwEkf {ours:.3}, UwEkf with jumps {jumped:.3}"
-            );
-            assert!(
-                ours < slam && ours < paper,
-                "seed {seed}: {ours} vs SLAM {slam}, paper {paper}"
-            );
-            let drift = |who| figure(&r, "clean", who, "drift_pct");
-            assert!(
-                drift("UwEkf") < drift("SLAM") && drift("UwEkf") < drift("PaperEkf"),
-                "seed {seed}: drift"
-            );
-            assert!(
-                jumped <= 1.2 * ours,
-                "seed {seed}: {jumped} with jumps vs {ours} clean"
-            );
-            let rejected =
-                r.json["results"]["5 % of poses with 2 m jumps"]["uwekf_counts"]["pose_rejected"]
-                    .as_u64()
-                    .unwrap_or(0);
-            assert!(rejected >= 20, "seed {seed}: only {rejected} poses gated");
-            std::fs::remove_dir_all(&out)?;
-        }
-        Ok(())
-    }
-}
-
 /// EuRoC: the real IMU with pose updates made from the ground truth (2 Hz, 5 cm / 1 degree
 /// noise, seed 42), since no SLAM runs on it yet; SLAM alone is those noisy poses.
 pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
@@ -423,4 +365,62 @@ pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
         rows,
         data: format!("{}: real IMU, {:.1} s", dir.display(), last - first),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn figure(r: &LocalizeResult, case: &str, who: &str, what: &str) -> f64 {
+        let key = r.json["results"][case]
+            .as_object()
+            .and_then(|o| o.keys().find(|k| k.starts_with(who)).cloned())
+            .unwrap_or_default();
+        r.json["results"][case][key][what]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    }
+
+    fn rmse(r: &LocalizeResult, case: &str, who: &str) -> f64 {
+        figure(r, case, who, "rmse_m")
+    }
+
+    #[test]
+    fn uwekf_beats_slam_alone_and_the_paper_filter_and_gates_jumps() -> Result<()> {
+        for seed in [1, 2] {
+            let out =
+                std::env::temp_dir().join(format!("uwnav-localize-{seed}-{}", std::process::id()));
+            std::fs::create_dir_all(&out)?;
+            let r = evaluate_sim(seed, Preset::Current, 60.0, &out)?;
+            let (slam, paper, ours) = (
+                rmse(&r, "clean", "SLAM"),
+                rmse(&r, "clean", "PaperEkf"),
+                rmse(&r, "clean", "UwEkf"),
+            );
+            let jumped = rmse(&r, "5 % of poses with 2 m jumps", "UwEkf");
+            eprintln!(
+                "seed {seed}: SLAM {slam:.3}, PaperEkf {paper:.3}, UwEkf {ours:.3}, UwEkf with jumps {jumped:.3}"
+            );
+            assert!(
+                ours < slam && ours < paper,
+                "seed {seed}: {ours} vs SLAM {slam}, paper {paper}"
+            );
+            let drift = |who| figure(&r, "clean", who, "drift_pct");
+            assert!(
+                drift("UwEkf") < drift("SLAM") && drift("UwEkf") < drift("PaperEkf"),
+                "seed {seed}: drift"
+            );
+            assert!(
+                jumped <= 1.2 * ours,
+                "seed {seed}: {jumped} with jumps vs {ours} clean"
+            );
+            let rejected =
+                r.json["results"]["5 % of poses with 2 m jumps"]["uwekf_counts"]["pose_rejected"]
+                    .as_u64()
+                    .unwrap_or(0);
+            assert!(rejected >= 20, "seed {seed}: only {rejected} poses gated");
+            std::fs::remove_dir_all(&out)?;
+        }
+        Ok(())
+    }
 }
