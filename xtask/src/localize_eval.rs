@@ -50,6 +50,21 @@ fn run(estimator: &mut dyn StateEstimator, measurements: &[Measurement]) -> (Tra
     (out, errors)
 }
 
+/// The pose measurements alone: what "SLAM alone" is measured on.
+fn pose_inputs(measurements: &[Measurement]) -> Trajectory {
+    let poses = measurements
+        .iter()
+        .filter_map(|m| match m {
+            Measurement::VisualPose(p) => Some(StampedPose {
+                stamp: p.stamp,
+                world_from_body: p.world_from_body,
+            }),
+            _ => None,
+        })
+        .collect();
+    Trajectory { poses }
+}
+
 fn eval_config() -> EvalConfig {
     EvalConfig {
         association: Some(Association {
@@ -114,18 +129,7 @@ pub fn evaluate_sim(
     let mut results = serde_json::Map::new();
     let mut plotted = Vec::new();
     for (case, measurements) in [("clean", &clean), ("5 % of poses with 2 m jumps", &jumps)] {
-        let slam = Trajectory {
-            poses: measurements
-                .iter()
-                .filter_map(|m| match m {
-                    Measurement::VisualPose(p) => Some(StampedPose {
-                        stamp: p.stamp,
-                        world_from_body: p.world_from_body,
-                    }),
-                    _ => None,
-                })
-                .collect(),
-        };
+        let slam = pose_inputs(measurements);
         let mut paper = PaperEkf::new(PaperEkfConfig::default())?;
         let (paper_traj, paper_errors) = run(&mut paper, measurements);
         let mut ours = UwEkf::new(UwEkfConfig::default())?;
@@ -310,18 +314,7 @@ pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
         .position(|m| matches!(m, Measurement::VisualPose(_)))
         .unwrap_or(0);
     let measurements = &measurements[start..];
-    let slam = Trajectory {
-        poses: measurements
-            .iter()
-            .filter_map(|m| match m {
-                Measurement::VisualPose(p) => Some(StampedPose {
-                    stamp: p.stamp,
-                    world_from_body: p.world_from_body,
-                }),
-                _ => None,
-            })
-            .collect(),
-    };
+    let slam = pose_inputs(measurements);
     let mut paper = PaperEkf::new(PaperEkfConfig::default())?;
     let (paper_traj, _) = run(&mut paper, measurements);
     let config = UwEkfConfig {

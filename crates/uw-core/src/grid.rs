@@ -75,6 +75,19 @@ impl GridGeometry {
     }
 }
 
+/// The eight neighbour offsets `(dcol, drow)` of a cell, counter-clockwise from +x; the index
+/// is the heading in multiples of 45 degrees.
+pub const NEIGHBOURS_8: [(i64, i64); 8] = [
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+];
+
 /// The planner's view of the world: a raster of what matters for a route.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CostMap {

@@ -424,7 +424,7 @@ impl SemanticGrid {
                     sum += g.center_of(c, r).coords;
                     cells += 1;
                     priority = priority.max(self.priority_at(c, r));
-                    for (dx, dy) in NEIGHBOURS {
+                    for (dx, dy) in uw_core::NEIGHBOURS_8 {
                         let Some(j) = offset_index(&g, c, r, dx, dy) else {
                             continue;
                         };
@@ -487,17 +487,6 @@ impl SemanticGrid {
         Ok(grid)
     }
 }
-
-pub(crate) const NEIGHBOURS: [(i64, i64); 8] = [
-    (1, 0),
-    (1, 1),
-    (0, 1),
-    (-1, 1),
-    (-1, 0),
-    (-1, -1),
-    (0, -1),
-    (1, -1),
-];
 
 /// Offsets within `radius_cells` with their distance in cells.
 fn disc_offsets(radius_cells: f64) -> Vec<(i64, i64, f64)> {

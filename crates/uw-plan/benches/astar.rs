@@ -28,16 +28,7 @@ fn pathfinding_astar(m: &CostMap, start: (usize, usize), goal: (usize, usize)) -
         &(start.0 as i64, start.1 as i64),
         |&(c, r)| {
             let mut next = Vec::with_capacity(8);
-            for (dx, dy) in [
-                (1, 0),
-                (1, 1),
-                (0, 1),
-                (-1, 1),
-                (-1, 0),
-                (-1, -1),
-                (0, -1),
-                (1, -1),
-            ] {
+            for (dx, dy) in uw_core::NEIGHBOURS_8 {
                 let diagonal = dx != 0 && dy != 0;
                 if free(c + dx, r + dy) && (!diagonal || (free(c + dx, r) && free(c, r + dy))) {
                     next.push((

@@ -98,17 +98,6 @@ pub struct GridPath {
     pub expanded: usize,
 }
 
-/// Moves, counter-clockwise from +x; index = heading.
-pub(crate) const MOVES: [(i64, i64); 8] = [
-    (1, 0),
-    (1, 1),
-    (0, 1),
-    (-1, 1),
-    (-1, 0),
-    (-1, -1),
-    (0, -1),
-    (1, -1),
-];
 const NO_HEADING: usize = 8;
 const NONE: u32 = u32::MAX;
 
@@ -299,7 +288,7 @@ impl AStarPlanner {
             }
             let heading_in = s % stride;
             let (col, row) = ((cell % w) as i64, (cell / w) as i64);
-            for (dir, &(dx, dy)) in MOVES.iter().enumerate() {
+            for (dir, &(dx, dy)) in uw_core::NEIGHBOURS_8.iter().enumerate() {
                 let (nc, nr) = (col + dx, row + dy);
                 if nc < 0 || nr < 0 || nc >= w as i64 || nr >= h as i64 {
                     continue;

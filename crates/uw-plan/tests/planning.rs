@@ -308,16 +308,7 @@ fn dijkstra_length(m: &CostMap) -> Option<f64> {
         &(0i64, 0i64),
         |&(c, r)| {
             let mut next = Vec::new();
-            for (dx, dy) in [
-                (1, 0),
-                (1, 1),
-                (0, 1),
-                (-1, 1),
-                (-1, 0),
-                (-1, -1),
-                (0, -1),
-                (1, -1),
-            ] {
+            for (dx, dy) in uw_core::NEIGHBOURS_8 {
                 let diagonal = dx != 0 && dy != 0;
                 if free(c + dx, r + dy) && (!diagonal || (free(c + dx, r) && free(c, r + dy))) {
                     next.push((

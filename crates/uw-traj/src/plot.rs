@@ -8,6 +8,7 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use crate::{TrajError, Trajectory};
@@ -117,27 +118,15 @@ pub fn trajectories_top_view(
         .y_desc(format!("{} [m]", axis[b]))
         .draw()
         .map_err(|e| err(e.to_string()))?;
-    for (k, s) in series.iter().enumerate() {
-        let colour = COLOURS[k % COLOURS.len()];
-        let points = s
+    let lines = series.iter().enumerate().map(|(k, s)| {
+        let points: Vec<(f64, f64)> = s
             .trajectory
             .isometries()
-            .map(|p| (p.translation.vector[a], p.translation.vector[b]));
-        chart
-            .draw_series(LineSeries::new(points, colour.stroke_width(2)))
-            .map_err(|e| err(e.to_string()))?
-            .label(s.label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
+            .map(|p| (p.translation.vector[a], p.translation.vector[b]))
+            .collect();
+        (s.label, points, COLOURS[k % COLOURS.len()])
+    });
+    draw_lines(&mut chart, lines).map_err(&err)?;
     root.present().map_err(|e| err(e.to_string()))
 }
 
@@ -168,15 +157,31 @@ pub fn error_over_time(
         .y_desc(y_label)
         .draw()
         .map_err(|e| err(e.to_string()))?;
-    for (k, (label, values)) in series.iter().enumerate() {
-        let colour = COLOURS[(k + 1) % COLOURS.len()];
+    let lines = series
+        .iter()
+        .enumerate()
+        .map(|(k, (label, values))| (*label, values.clone(), COLOURS[(k + 1) % COLOURS.len()]));
+    draw_lines(&mut chart, lines).map_err(&err)?;
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Curves with a legend entry each, and the legend box.
+fn draw_lines<'a, 'b, 'l>(
+    chart: &mut Chart<'a, 'b>,
+    lines: impl Iterator<Item = (&'l str, Vec<(f64, f64)>, RGBColor)>,
+) -> Result<(), String>
+where
+    'l: 'a,
+    'b: 'a,
+{
+    for (label, points, colour) in lines {
         chart
-            .draw_series(LineSeries::new(
-                values.iter().copied(),
-                colour.stroke_width(2),
-            ))
-            .map_err(|e| err(e.to_string()))?
-            .label(*label)
+            .draw_series(LineSeries::new(points, colour.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(label)
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
@@ -187,6 +192,5 @@ pub fn error_over_time(
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
         .draw()
-        .map_err(|e| err(e.to_string()))?;
-    root.present().map_err(|e| err(e.to_string()))
+        .map_err(|e| e.to_string())
 }
