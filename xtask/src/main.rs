@@ -7,12 +7,10 @@
 //!   writes `target/eval/report.{json,md}`.
 //!
 //! Dependencies: `clap` for the command line, `anyhow` for errors (a binary), `serde_json` for
-//! `cargo metadata` and the reports; the `uw-*` crates because eval composes them.
+//! `cargo metadata`. Nothing else: xtask must build before the system libraries the stages
+//! need are installed, so measurements live in `uw-pipeline`'s `uwnav-eval` binary.
 
-mod eval;
 mod layering;
-mod localize_eval;
-mod plan_eval;
 mod provision;
 
 use std::path::PathBuf;
@@ -36,19 +34,18 @@ enum Task {
         #[arg(long)]
         no_provision: bool,
     },
-    /// Measure the stages; with no subcommand, everything on the embedded default data.
-    Eval(eval::EvalArgs),
-    /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
+    /// Measure the stages (runs `uwnav-eval eval` after provisioning); with no arguments,
+    /// everything on the embedded default data. `cargo xtask eval --help` lists the rest.
+    #[command(disable_help_flag = true)]
+    Eval {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Simulate a mission and write it in the EuRoC-like layout (`uwnav-eval sim`).
+    #[command(disable_help_flag = true)]
     Sim {
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        #[arg(long, value_enum, default_value = "calm")]
-        preset: PresetArg,
-        /// Mission length, seconds (default: the preset's).
-        #[arg(long)]
-        duration: Option<f64>,
-        #[arg(long)]
-        out: PathBuf,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
     },
     /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
     Provision,
@@ -61,52 +58,11 @@ fn main() -> Result<()> {
     let root = workspace_root()?;
     match cli.command {
         Task::Test { no_provision } => test(&root, no_provision),
-        Task::Eval(args) => eval::run(&root, args),
-        Task::Sim {
-            seed,
-            preset,
-            duration,
-            out,
-        } => sim(seed, preset, duration, &out),
+        Task::Eval { args } => run_tool(&root, "eval", &args),
+        Task::Sim { args } => run_tool(&root, "sim", &args),
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
     }
-}
-
-#[derive(clap::ValueEnum, Clone, Copy, Debug)]
-pub enum PresetArg {
-    Calm,
-    Current,
-    Turbid,
-}
-
-impl From<PresetArg> for uw_sim::Preset {
-    fn from(p: PresetArg) -> Self {
-        match p {
-            PresetArg::Calm => uw_sim::Preset::Calm,
-            PresetArg::Current => uw_sim::Preset::Current,
-            PresetArg::Turbid => uw_sim::Preset::Turbid,
-        }
-    }
-}
-
-fn sim(seed: u64, preset: PresetArg, duration: Option<f64>, out: &std::path::Path) -> Result<()> {
-    let mut config = uw_sim::SimConfig::preset(preset.into(), seed);
-    if let Some(d) = duration {
-        config.duration_s = d;
-    }
-    let started = std::time::Instant::now();
-    let sim = uw_sim::Simulation::new(config)?;
-    uw_sim::write_sequence(&sim, out)?;
-    println!(
-        "wrote {} frames, {} measurements, {} objects to {} in {:.1} s",
-        sim.frame_count(),
-        sim.measurements().len(),
-        sim.world.objects.len(),
-        out.display(),
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
 }
 
 /// The directory holding the workspace `Cargo.toml` (xtask lives one below it).
@@ -116,6 +72,32 @@ fn workspace_root() -> Result<PathBuf> {
         .parent()
         .map(PathBuf::from)
         .context("xtask must live in a directory inside the workspace")
+}
+
+/// Provisions, then runs the measurement binary with the provisioned environment.
+fn run_tool(root: &std::path::Path, command: &str, args: &[String]) -> Result<()> {
+    let tools = provision::all(root)?;
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(cargo)
+        .args([
+            "run",
+            "--quiet",
+            "-p",
+            "uw-pipeline",
+            "--bin",
+            "uwnav-eval",
+            "--",
+            command,
+        ])
+        .args(args)
+        .current_dir(root)
+        .envs(tools.env())
+        .status()
+        .context("could not start cargo run for uwnav-eval")?;
+    if !status.success() {
+        bail!("uwnav-eval {command} failed ({status})");
+    }
+    Ok(())
 }
 
 fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {

@@ -1,4 +1,4 @@
-//! `cargo xtask eval plan`: the decision layer on a simulated mission (the paper's Table 3).
+//! `cargo xtask eval plan` (`uwnav-eval eval plan`): the decision layer on a simulated mission (the paper's Table 3).
 //!
 //! The grid is built the way the pipeline builds it: labelled map points on every object and
 //! unlabelled ones on the seabed (standing in for `uw-slam`'s semantic map, taken from the

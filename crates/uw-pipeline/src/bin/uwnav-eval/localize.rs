@@ -1,4 +1,4 @@
-//! `cargo xtask eval localize`: SLAM alone against the paper's EKF and ours (Table 2).
+//! `cargo xtask eval localize` (`uwnav-eval eval localize`): SLAM alone against the paper's EKF and ours (Table 2).
 //!
 //! On a simulated mission the pose input is the simulator's noisy-pose sensor (drifting, as
 //! visual SLAM does) until `uw-slam` feeds real SLAM poses; the report says so.

@@ -1,4 +1,5 @@
-//! `cargo xtask eval`: the measurements, written to `target/eval/report.{json,md}`.
+//! `uwnav-eval eval` (run by `cargo xtask eval`): the measurements, written to
+//! `target/eval/report.{json,md}`.
 //!
 //! With no subcommand every section that exists runs on its embedded default data: the shared
 //! datasets when `../shared` is there, else the small copies in `fixtures/`.
@@ -147,18 +148,18 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
             duration,
         }) => {
             let r = match euroc {
-                Some(dir) => crate::localize_eval::evaluate_euroc(&dir, &out)?,
-                None => crate::localize_eval::evaluate_sim(sim, preset.into(), duration, &out)?,
+                Some(dir) => crate::localize::evaluate_euroc(&dir, &out)?,
+                None => crate::localize::evaluate_sim(sim, preset.into(), duration, &out)?,
             };
             println!("{}\n", r.data);
-            print_table(&crate::localize_eval::HEADER, &r.rows);
+            print_table(&crate::localize::HEADER, &r.rows);
             println!("wrote {}", out.join("localize.json").display());
             Ok(())
         }
         Some(EvalTask::Plan { sim }) => {
-            let r = crate::plan_eval::evaluate(sim, &out)?;
+            let r = crate::plan::evaluate(sim, &out)?;
             println!("{}\n", r.data);
-            print_table(&crate::plan_eval::HEADER, &r.rows);
+            print_table(&crate::plan::HEADER, &r.rows);
             println!(
                 "wrote {} and {}",
                 out.join("plan.json").display(),
@@ -319,18 +320,17 @@ struct Section {
 fn default_report(root: &Path, out: &Path) -> Result<()> {
     let plan_out = out.join("plan");
     std::fs::create_dir_all(&plan_out)?;
-    let plan = crate::plan_eval::evaluate(1, &plan_out)?;
+    let plan = crate::plan::evaluate(1, &plan_out)?;
     let localize_out = out.join("localize");
     std::fs::create_dir_all(&localize_out)?;
-    let localize =
-        crate::localize_eval::evaluate_sim(1, uw_sim::Preset::Current, 120.0, &localize_out)?;
+    let localize = crate::localize::evaluate_sim(1, uw_sim::Preset::Current, 120.0, &localize_out)?;
     let sections = vec![
         traj_reference_section(root, out)?,
         Section {
             title: "Table 2: localisation, SLAM alone against fusion".into(),
             data: localize.data,
             settings: "pose input: the simulator's noisy-pose sensor (5 cm, 0.6 deg white noise plus a 1 cm/sqrt(s) random-walk drift, 2 % dropout) standing in for uw-slam; IMU 200 Hz, depth 10 Hz, DVL 5 Hz with bottom-lock loss; RMSE is APE translation without alignment; drift over 10-80 % path segments; plot in localize/localize_top.png".into(),
-            header: crate::localize_eval::HEADER.to_vec(),
+            header: crate::localize::HEADER.to_vec(),
             rows: localize.rows,
             json: localize.json,
         },
@@ -338,7 +338,7 @@ fn default_report(root: &Path, out: &Path) -> Result<()> {
             title: "Table 3: planning on a simulated mission".into(),
             data: plan.data,
             settings: "10 cm grid, vehicle radius 0.3 m, bio clearance 1.0 m; semantic: f = g + h + 0.3 err_loc + 0.2 w_bio + 0.1 (1 - cos turn) over (cell, heading), shortcut + B-spline; tour by priority-weighted nearest neighbour + 2-opt; map points and poses from the simulator (no SLAM/EKF yet); plot in plan/plan.png".into(),
-            header: crate::plan_eval::HEADER.to_vec(),
+            header: crate::plan::HEADER.to_vec(),
             rows: plan.rows,
             json: plan.json,
         },

@@ -1,0 +1,97 @@
+//! `uwnav-eval`: the measurement binary behind `cargo xtask eval` and `cargo xtask sim`.
+//!
+//! It lives here, not in xtask, because it composes the stages: xtask must build on a machine
+//! that has none of the stages' system libraries yet, so that it can install them first.
+//! Dependencies: `clap` (command line), `anyhow` (a binary's errors), `serde_json` (reports),
+//! `rand`/`rand_distr` (the seeded noise of the EuRoC pose input), `nalgebra`, and the stage
+//! crates it measures.
+
+mod localize;
+mod plan;
+mod report;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "uwnav-eval",
+    about = "uwnav measurements and simulated sequences"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Measure the stages; with no subcommand, everything on the embedded default data.
+    Eval(report::EvalArgs),
+    /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
+    Sim {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value = "calm")]
+        preset: PresetArg,
+        /// Mission length, seconds (default: the preset's).
+        #[arg(long)]
+        duration: Option<f64>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> Result<()> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .nth(2)
+        .map(PathBuf::from)
+        .context("uw-pipeline must sit at <root>/crates/uw-pipeline")?;
+    match Cli::parse().command {
+        Command::Eval(args) => report::run(&root, args),
+        Command::Sim {
+            seed,
+            preset,
+            duration,
+            out,
+        } => sim(seed, preset, duration, &out),
+    }
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum PresetArg {
+    Calm,
+    Current,
+    Turbid,
+}
+
+impl From<PresetArg> for uw_sim::Preset {
+    fn from(p: PresetArg) -> Self {
+        match p {
+            PresetArg::Calm => uw_sim::Preset::Calm,
+            PresetArg::Current => uw_sim::Preset::Current,
+            PresetArg::Turbid => uw_sim::Preset::Turbid,
+        }
+    }
+}
+
+fn sim(seed: u64, preset: PresetArg, duration: Option<f64>, out: &std::path::Path) -> Result<()> {
+    let mut config = uw_sim::SimConfig::preset(preset.into(), seed);
+    if let Some(d) = duration {
+        config.duration_s = d;
+    }
+    let started = std::time::Instant::now();
+    let sim = uw_sim::Simulation::new(config)?;
+    uw_sim::write_sequence(&sim, out)?;
+    println!(
+        "wrote {} frames, {} measurements, {} objects to {} in {:.1} s",
+        sim.frame_count(),
+        sim.measurements().len(),
+        sim.world.objects.len(),
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
