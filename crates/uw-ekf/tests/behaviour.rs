@@ -277,3 +277,20 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn configs_read_from_toml_with_paper_defaults() -> TestResult {
+    let paper: PaperEkfConfig = toml::from_str("adaptive_q = false\n")?;
+    assert_eq!(paper.q_diag, [1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6]);
+    assert_eq!(paper.r_diag, [1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5]);
+    assert_eq!(
+        (paper.mass_kg, paper.dv, paper.dc, paper.adaptive_q),
+        (50.0, 0.5, 0.3, false)
+    );
+    let ours: UwEkfConfig =
+        toml::from_str("gating = false\nmap_scale = 0.5\nestimate_map_scale = true\n")?;
+    assert!(!ours.gating && ours.estimate_map_scale && ours.map_scale == 0.5);
+    let back: UwEkfConfig = toml::from_str(&toml::to_string(&ours)?)?;
+    assert_eq!(back, ours);
+    Ok(())
+}

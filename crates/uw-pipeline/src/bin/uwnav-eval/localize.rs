@@ -327,12 +327,17 @@ pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
     let (ours_traj, _) = run(&mut ours, measurements);
     let mut rows = Vec::new();
     let mut results = serde_json::Map::new();
+    let mut plotted = Vec::new();
     for (name, inputs, traj) in [
         ("SLAM alone (ground truth + noise)", "pose 2 Hz", &slam),
         ("PaperEkf", "pose", &paper_traj),
         ("UwEkf", "IMU 200 Hz + pose", &ours_traj),
     ] {
-        let (report, _) = evaluate(&truth, traj, &eval_config())?;
+        let (report, matches) = evaluate(&truth, traj, &eval_config())?;
+        plotted.push((
+            name.split(' ').next().unwrap_or(name).to_string(),
+            matches.estimate,
+        ));
         rows.push(vec![
             name.into(),
             inputs.into(),
@@ -345,6 +350,20 @@ pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
         ]);
         results.insert(name.into(), json!({ "rmse_m": report.ape.rmse, "drift_pct": report.drift_pct, "endpoint_drift_pct": report.endpoint_drift_pct }));
     }
+    let series: Vec<Series<'_>> = std::iter::once(Series {
+        label: "ground truth",
+        trajectory: &truth,
+    })
+    .chain(plotted.iter().map(|(l, t)| Series {
+        label: l.as_str(),
+        trajectory: t,
+    }))
+    .collect();
+    plot::trajectories_top_view(
+        &out.join("localize_top.png"),
+        "localisation on EuRoC V1_02",
+        &series,
+    )?;
     let biases = ours
         .biases()
         .map(|(g, a)| json!({ "gyro_radps": [g.x, g.y, g.z], "accel_mps2": [a.x, a.y, a.z] }));
@@ -414,6 +433,45 @@ mod tests {
             assert!(rejected >= 20, "seed {seed}: only {rejected} poses gated");
             std::fs::remove_dir_all(&out)?;
         }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod scale_tests {
+    use super::*;
+
+    #[test]
+    fn monocular_map_scale_is_estimated_from_depth_dvl_and_imu() -> Result<()> {
+        // SLAM in map units of half a metre: every pose position divided by 2.
+        let mut config = SimConfig::preset(Preset::Calm, 3);
+        config.duration_s = 60.0;
+        let sim = Simulation::new(config)?;
+        let measurements: Vec<Measurement> = sim
+            .measurements()
+            .iter()
+            .map(|m| match m {
+                Measurement::VisualPose(p) => {
+                    let mut q = p.clone();
+                    q.world_from_body.translation.vector /= 2.0;
+                    q.covariance.fixed_view_mut::<3, 3>(0, 0).scale_mut(0.25);
+                    Measurement::VisualPose(q)
+                }
+                other => other.clone(),
+            })
+            .collect();
+        let mut ekf = UwEkf::new(UwEkfConfig {
+            estimate_map_scale: true,
+            map_scale: 1.5,
+            gating: false,
+            ..UwEkfConfig::default()
+        })?;
+        for m in &measurements {
+            let _ = ekf.process_measurement(m);
+        }
+        let scale = ekf.map_scale();
+        eprintln!("estimated map scale {scale:.4} (true 2)");
+        assert!((scale - 2.0).abs() < 0.05, "{scale}");
         Ok(())
     }
 }
