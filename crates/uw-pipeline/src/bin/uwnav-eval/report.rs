@@ -271,7 +271,7 @@ fn print_traj(r: &TrajReport) {
     println!("matched poses     {}", r.matched_poses);
     println!("path length       {:.3} m", r.length_m);
     println!(
-        "alignment         {:?} (scale {:.6})",
+        "alignment         {} (scale {:.6})",
         r.alignment, r.sim3.scale
     );
     println!(
