@@ -1,0 +1,153 @@
+//! COCO-style AP against pycocotools on a fixed fixture. `fixtures/coco/make_fixture.py` made
+//! the ground truth, the predictions and pycocotools' figures once (it says how to rerun it);
+//! here we read the same files and must agree to 0.002 (in practice to rounding).
+
+use std::path::PathBuf;
+
+use proptest::prelude::*;
+use uw_core::{BoundingBox, ClassId};
+use uw_detect::dataset::{GtBox, ImageRecord};
+use uw_detect::metrics::{Prediction, coco, ultralytics};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn fixture(name: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/coco")
+        .join(name);
+    Ok(serde_json::from_str(&std::fs::read_to_string(path)?)?)
+}
+
+fn bbox(v: &serde_json::Value) -> Result<BoundingBox, Box<dyn std::error::Error>> {
+    let n = |i: usize| v[i].as_f64().ok_or("bbox value");
+    let (x, y, w, h) = (n(0)? as f32, n(1)? as f32, n(2)? as f32, n(3)? as f32);
+    Ok(BoundingBox::new(x, y, x + w, y + h)?)
+}
+
+fn load() -> Result<(Vec<ImageRecord>, Vec<Prediction>), Box<dyn std::error::Error>> {
+    let gt = fixture("ground_truth.json")?;
+    let mut images: Vec<ImageRecord> = gt["images"]
+        .as_array()
+        .ok_or("images")?
+        .iter()
+        .map(|i| ImageRecord {
+            id: i["id"].as_u64().unwrap_or(0),
+            path: PathBuf::from(i["file_name"].as_str().unwrap_or("")),
+            sequence: String::new(),
+            width: i["width"].as_u64().unwrap_or(0) as u32,
+            height: i["height"].as_u64().unwrap_or(0) as u32,
+            boxes: Vec::new(),
+            overlays: Vec::new(),
+            materials: Vec::new(),
+        })
+        .collect();
+    for a in gt["annotations"].as_array().ok_or("annotations")? {
+        let id = a["image_id"].as_u64().ok_or("image_id")? as usize;
+        let class = ClassId(a["category_id"].as_u64().ok_or("category")? as u16 - 1);
+        images[id].boxes.push(GtBox {
+            class_id: class,
+            bbox: bbox(&a["bbox"])?,
+            truncated: false,
+            difficult: false,
+        });
+    }
+    let predictions = fixture("predictions.json")?
+        .as_array()
+        .ok_or("predictions")?
+        .iter()
+        .map(|p| {
+            Ok(Prediction {
+                image_id: p["image_id"].as_u64().ok_or("image_id")?,
+                class_id: ClassId(p["category_id"].as_u64().ok_or("category")? as u16 - 1),
+                bbox: bbox(&p["bbox"])?,
+                score: p["score"].as_f64().ok_or("score")? as f32,
+            })
+        })
+        .collect::<Result<Vec<_>, Box<dyn std::error::Error>>>()?;
+    Ok((images, predictions))
+}
+
+#[test]
+fn coco_style_ap_matches_pycocotools() -> TestResult {
+    let (images, predictions) = load()?;
+    let reference = fixture("pycocotools.json")?;
+    let ours = coco(&images, &predictions, 3);
+    let close = |a: f64, b: &serde_json::Value, what: &str| -> TestResult {
+        let b = b.as_f64().ok_or("reference value")?;
+        assert!((a - b).abs() <= 0.002, "{what}: ours {a}, pycocotools {b}");
+        Ok(())
+    };
+    eprintln!(
+        "COCO-style mAP@0.5 {:.6} (pycocotools {}), mAP@0.5:0.95 {:.6} (pycocotools {})",
+        ours.map50, reference["map50"], ours.map50_95, reference["map50_95"]
+    );
+    close(ours.map50, &reference["map50"], "mAP@0.5")?;
+    close(ours.map50_95, &reference["map50_95"], "mAP@0.5:0.95")?;
+    for c in &ours.per_class {
+        let r = &reference["per_class"][(c.class_id.0 + 1).to_string()];
+        close(c.ap50.ok_or("ap50")?, &r["ap50"], "class AP50")?;
+        close(c.ap50_95.ok_or("ap50_95")?, &r["ap50_95"], "class AP50:95")?;
+    }
+    let u = ultralytics(&images, &predictions, 3);
+    eprintln!(
+        "ultralytics-style mAP@0.5 {:.6}, mAP@0.5:0.95 {:.6}",
+        u.map50, u.map50_95
+    );
+    // Matching by IoU and trapezoid integration of the envelope score higher than COCO's
+    // score-ordered matching and step sum on the same detections.
+    assert!(
+        u.map50 > ours.map50 && u.map50 < ours.map50 + 0.1,
+        "{} vs {}",
+        u.map50,
+        ours.map50
+    );
+    Ok(())
+}
+
+#[test]
+fn perfect_predictions_score_one_and_none_score_zero() -> TestResult {
+    let (images, _) = load()?;
+    let perfect: Vec<Prediction> = images
+        .iter()
+        .flat_map(|i| {
+            i.boxes.iter().map(move |b| Prediction {
+                image_id: i.id,
+                class_id: b.class_id,
+                bbox: b.bbox,
+                score: 0.9,
+            })
+        })
+        .collect();
+    let c = coco(&images, &perfect, 3);
+    assert!(
+        (c.map50 - 1.0).abs() < 1e-9 && (c.map50_95 - 1.0).abs() < 1e-9,
+        "{c:?}"
+    );
+    // Ultralytics' integration drops half of the last recall step: a perfect detector scores
+    // 0.995, as ultralytics itself reports.
+    let u = ultralytics(&images, &perfect, 3);
+    assert!(
+        (u.map50 - 0.995).abs() < 1e-9 && (u.map50_95 - 0.995).abs() < 1e-9,
+        "{u:?}"
+    );
+    let none = coco(&images, &[], 3);
+    assert_eq!((none.map50, none.map50_95), (0.0, 0.0));
+    Ok(())
+}
+
+proptest! {
+    #[test]
+    fn metrics_do_not_depend_on_prediction_order(seed in any::<u64>()) {
+        let (images, mut predictions) = load().map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let (a, b) = (coco(&images, &predictions, 3), ultralytics(&images, &predictions, 3));
+        let mut state = seed;
+        for i in (1..predictions.len()).rev() {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            predictions.swap(i, (state >> 33) as usize % (i + 1));
+        }
+        let (a2, b2) = (coco(&images, &predictions, 3), ultralytics(&images, &predictions, 3));
+        // The fixture's scores are distinct, so no tie rule is involved.
+        prop_assert_eq!(a, a2);
+        prop_assert_eq!(b, b2);
+    }
+}
