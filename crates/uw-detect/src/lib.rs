@@ -9,6 +9,8 @@
 //!   detections per image and class) and ultralytics-style (matching by IoU, 101-point
 //!   interpolation integrated with the trapezoid rule, the way most YOLO papers report mAP).
 //! - [`coco`]: COCO ground-truth and results JSON, so pycocotools can recompute our figures.
+//! - [`postprocess`]: ultralytics' letterbox geometry, decoding of `[1, 4 + nc, N]` outputs,
+//!   class-aware NMS and the map back to image pixels with cleaning priorities.
 //!
 //! `YoloDetector` (an `ort`-backed [`uw_core::Detector`]) and the underwater enhancement are
 //! still to come; nothing here pretends to detect.
@@ -19,6 +21,7 @@
 pub mod coco;
 pub mod dataset;
 pub mod metrics;
+pub mod postprocess;
 
 use std::path::PathBuf;
 
