@@ -81,7 +81,7 @@ pub fn decode(output: &[f32], classes: usize, n: usize, conf: f32) -> Vec<Candid
                 class = c;
             }
         }
-        if !(best >= conf) {
+        if best.is_nan() || best < conf {
             continue;
         }
         let (cx, cy, w, h) = (
