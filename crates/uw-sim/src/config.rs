@@ -62,8 +62,16 @@ pub struct NoiseConfig {
     pub pose_sigma_rad: f64,
     /// Random-walk drift of the noisy pose sensor, m per sqrt(s).
     pub pose_drift: f64,
-    /// Probability that a depth or pose sample is lost.
+    /// Probability that a depth, pose or thrust sample is lost.
     pub dropout_probability: f64,
+    /// Probability that an IMU sample or a camera frame is lost.
+    #[serde(default)]
+    pub imu_dropout_probability: f64,
+    #[serde(default)]
+    pub camera_dropout_probability: f64,
+    /// Gaussian noise on the reported thrust, newtons.
+    #[serde(default)]
+    pub thrust_sigma_n: f64,
 }
 
 impl NoiseConfig {
@@ -83,6 +91,9 @@ impl NoiseConfig {
             pose_sigma_rad: 0.0,
             pose_drift: 0.0,
             dropout_probability: 0.0,
+            imu_dropout_probability: 0.0,
+            camera_dropout_probability: 0.0,
+            thrust_sigma_n: 0.0,
         }
     }
 
@@ -103,6 +114,9 @@ impl NoiseConfig {
             pose_sigma_rad: 0.01,
             pose_drift: 0.01,
             dropout_probability: 0.02,
+            imu_dropout_probability: 0.0,
+            camera_dropout_probability: 0.0,
+            thrust_sigma_n: 0.2,
         }
     }
 }

@@ -50,10 +50,16 @@ pub fn sample(
     let dt = 1.0 / config.imu_rate_hz;
     let mut gyro_bias = gaussian3(&mut rng, noise.gyro_bias_initial);
     let mut accel_bias = gaussian3(&mut rng, noise.accel_bias_initial);
+    // Losses and thrust noise draw from their own stream, so switching them on leaves every
+    // other sensor's noise as it was.
+    let mut loss = StdRng::seed_from_u64(config.seed ^ 0xD209_0u64);
+    let lost = |rng: &mut StdRng, p: f64| rng.random_bool(p.clamp(0.0, 1.0));
     let mut out: Vec<(usize, u8, Measurement)> = Vec::new();
+    let mut imu_lost = Vec::with_capacity(truth.len());
     for (k, s) in truth.iter_mut().enumerate() {
         s.gyro_bias_radps = gyro_bias;
         s.accel_bias_mps2 = accel_bias;
+        imu_lost.push(lost(&mut loss, noise.imu_dropout_probability));
         let imu = ImuSample {
             stamp: s.stamp,
             angular_velocity_radps: s.angular_velocity_body_radps
@@ -109,14 +115,17 @@ pub fn sample(
                 bottom_lock: locked,
             }),
         ));
-        out.push((
-            k,
-            3,
-            Measurement::Thrust(ThrustSample {
-                stamp: s.stamp,
-                force_in_body_n: s.thrust_body_n,
-            }),
-        ));
+        if !lost(&mut loss, noise.dropout_probability) {
+            let force = s.thrust_body_n + gaussian3(&mut loss, noise.thrust_sigma_n);
+            out.push((
+                k,
+                3,
+                Measurement::Thrust(ThrustSample {
+                    stamp: s.stamp,
+                    force_in_body_n: force,
+                }),
+            ));
+        }
     }
     let mut drift = Vector3::zeros();
     let pose_dt = 1.0 / config.pose_rate_hz;
@@ -140,6 +149,11 @@ pub fn sample(
         out.push((k, 4, Measurement::VisualPose(pose)));
     }
     out.sort_by_key(|(k, kind, _)| (*k, *kind));
-    let frames = every(config, config.camera_rate_hz, truth.len()).collect();
-    (out.into_iter().map(|(_, _, m)| m).collect(), frames)
+    let frames = every(config, config.camera_rate_hz, truth.len())
+        .filter(|_| !lost(&mut loss, noise.camera_dropout_probability))
+        .collect();
+    let out = out
+        .into_iter()
+        .filter(|(k, kind, _)| !(*kind == 0 && imu_lost[*k]));
+    (out.map(|(_, _, m)| m).collect(), frames)
 }

@@ -251,3 +251,23 @@ fn debris_wears_real_trash_icra19_crops() -> TestResult {
     );
     Ok(())
 }
+
+#[test]
+fn every_sensor_can_drop_out() -> TestResult {
+    let mut noise = NoiseConfig::typical();
+    noise.imu_dropout_probability = 0.1;
+    noise.camera_dropout_probability = 0.2;
+    noise.dropout_probability = 0.3;
+    let sim = short(Preset::Calm, 9, noise)?;
+    let count =
+        |f: fn(&Measurement) -> bool| sim.measurements().iter().filter(|m| f(m)).count() as f64;
+    let steps = sim.ground_truth().len() as f64;
+    let imu = count(|m| matches!(m, Measurement::Imu(_))) / steps;
+    let thrust = count(|m| matches!(m, Measurement::Thrust(_))) / (steps / 40.0);
+    let depth = count(|m| matches!(m, Measurement::Depth(_))) / (steps / 20.0);
+    let frames = sim.frame_count() as f64 / (steps / 20.0);
+    eprintln!("kept: IMU {imu:.3}, thrust {thrust:.3}, depth {depth:.3}, frames {frames:.3}");
+    assert!((imu - 0.9).abs() < 0.02 && (frames - 0.8).abs() < 0.1);
+    assert!((thrust - 0.7).abs() < 0.15 && (depth - 0.7).abs() < 0.1);
+    Ok(())
+}
