@@ -52,7 +52,7 @@ pub fn sample(
     let mut accel_bias = gaussian3(&mut rng, noise.accel_bias_initial);
     // Losses and thrust noise draw from their own stream, so switching them on leaves every
     // other sensor's noise as it was.
-    let mut loss = StdRng::seed_from_u64(config.seed ^ 0xD209_0u64);
+    let mut loss = StdRng::seed_from_u64(config.seed ^ 0x000D_2090_u64);
     let lost = |rng: &mut StdRng, p: f64| rng.random_bool(p.clamp(0.0, 1.0));
     let mut out: Vec<(usize, u8, Measurement)> = Vec::new();
     let mut imu_lost = Vec::with_capacity(truth.len());
