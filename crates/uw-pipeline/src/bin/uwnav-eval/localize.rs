@@ -65,6 +65,26 @@ fn pose_inputs(measurements: &[Measurement]) -> Trajectory {
     Trajectory { poses }
 }
 
+/// `localize_top.png`: ground truth and each labelled estimate from above.
+fn plot_against_truth(
+    out: &Path,
+    title: &str,
+    truth: &Trajectory,
+    estimates: &[(String, Trajectory)],
+) -> Result<()> {
+    let series: Vec<Series<'_>> = std::iter::once(Series {
+        label: "ground truth",
+        trajectory: truth,
+    })
+    .chain(estimates.iter().map(|(l, t)| Series {
+        label: l.as_str(),
+        trajectory: t,
+    }))
+    .collect();
+    plot::trajectories_top_view(&out.join("localize_top.png"), title, &series)?;
+    Ok(())
+}
+
 fn eval_config() -> EvalConfig {
     EvalConfig {
         association: Some(Association {
@@ -197,20 +217,7 @@ pub fn evaluate_sim(
         );
         results.insert(case.to_string(), Value::Object(case_json));
     }
-    let series: Vec<Series<'_>> = std::iter::once(Series {
-        label: "ground truth",
-        trajectory: &truth,
-    })
-    .chain(plotted.iter().map(|(l, t)| Series {
-        label: l.as_str(),
-        trajectory: t,
-    }))
-    .collect();
-    plot::trajectories_top_view(
-        &out.join("localize_top.png"),
-        "localisation on a simulated mission",
-        &series,
-    )?;
+    plot_against_truth(out, "localisation on a simulated mission", &truth, &plotted)?;
     let true_bias = sim.ground_truth().last().map(|s| {
         json!({
             "gyro_radps": [s.gyro_bias_radps.x, s.gyro_bias_radps.y, s.gyro_bias_radps.z],
@@ -350,20 +357,7 @@ pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
         ]);
         results.insert(name.into(), json!({ "rmse_m": report.ape.rmse, "drift_pct": report.drift_pct, "endpoint_drift_pct": report.endpoint_drift_pct }));
     }
-    let series: Vec<Series<'_>> = std::iter::once(Series {
-        label: "ground truth",
-        trajectory: &truth,
-    })
-    .chain(plotted.iter().map(|(l, t)| Series {
-        label: l.as_str(),
-        trajectory: t,
-    }))
-    .collect();
-    plot::trajectories_top_view(
-        &out.join("localize_top.png"),
-        "localisation on EuRoC V1_02",
-        &series,
-    )?;
+    plot_against_truth(out, "localisation on EuRoC V1_02", &truth, &plotted)?;
     let biases = ours
         .biases()
         .map(|(g, a)| json!({ "gyro_radps": [g.x, g.y, g.z], "accel_mps2": [a.x, a.y, a.z] }));
