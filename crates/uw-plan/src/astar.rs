@@ -145,6 +145,8 @@ struct Slot {
 pub struct AStarPlanner {
     pub config: PlannerConfig,
     slots: Vec<Slot>,
+    /// Semantic mode: per cell, the cost of its first expanded heading state.
+    cell_first: Vec<Slot>,
     generation: u32,
     heap: BinaryHeap<Node>,
 }
@@ -222,6 +224,16 @@ impl AStarPlanner {
             .ok_or_else(|| {
                 PlanError::Map(format!("{} cells are too many for one search", geo.len()))
             })?;
+        if semantic && self.cell_first.len() < geo.len() {
+            self.cell_first.resize(
+                geo.len(),
+                Slot {
+                    g: f64::INFINITY,
+                    parent: NONE,
+                    tag: 0,
+                },
+            );
+        }
         if self.slots.len() < states {
             self.slots.resize(
                 states,
@@ -235,7 +247,10 @@ impl AStarPlanner {
         self.generation += 1;
         if self.generation >= u32::MAX / 2 {
             // Tags would wrap: clear once every 2 billion searches.
-            self.slots.iter_mut().for_each(|s| s.tag = 0);
+            self.slots
+                .iter_mut()
+                .chain(self.cell_first.iter_mut())
+                .for_each(|s| s.tag = 0);
             self.generation = 1;
         }
         let (open_tag, closed_tag) = (2 * self.generation, 2 * self.generation + 1);
@@ -255,6 +270,7 @@ impl AStarPlanner {
             self.config.w_smooth,
         );
         // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
+        let max_turn = w_smooth * 2.0;
         let turn_cost: [f64; 5] =
             std::array::from_fn(|k| 1.0 - (k as f64 * std::f64::consts::FRAC_PI_4).cos());
         let start_state =
@@ -281,8 +297,26 @@ impl AStarPlanner {
                 continue;
             }
             slot.tag = closed_tag;
-            expanded += 1;
             let cell = s / stride;
+            if semantic {
+                // Dominance: heading states of one cell share h, so they leave the heap in
+                // order of g. A later one can only save on its next turn, at most the largest
+                // turn cost, so if it is behind by that much every continuation from it is
+                // matched by the same continuation from the first: skip it (exact).
+                let first = &mut self.cell_first[cell];
+                if first.tag == open_tag {
+                    if g >= first.g + max_turn {
+                        continue;
+                    }
+                } else {
+                    *first = Slot {
+                        g,
+                        parent: NONE,
+                        tag: open_tag,
+                    };
+                }
+            }
+            expanded += 1;
             if cell == goal_index {
                 return Ok(self.reconstruct(s, stride, w, g, expanded));
             }
@@ -320,6 +354,13 @@ impl AStarPlanner {
                 }
                 let next_state = next * stride + if semantic { dir } else { 0 };
                 let ng = g + step;
+                // The same dominance, applied before the heap sees the state.
+                if semantic {
+                    let first = &self.cell_first[next];
+                    if first.tag == open_tag && ng >= first.g + max_turn {
+                        continue;
+                    }
+                }
                 let slot = &mut self.slots[next_state];
                 let seen = slot.tag == open_tag || slot.tag == closed_tag;
                 if !seen || (slot.tag == open_tag && ng < slot.g) {

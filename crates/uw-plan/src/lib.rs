@@ -17,6 +17,10 @@
 //!   does, makes the cost depend on expansion order). Every added term is ≥ 0, so each step
 //!   costs at least its geometric length and the Euclidean and octile heuristics stay
 //!   admissible and consistent: the semantic mode returns a path of minimum *semantic* cost.
+//!   Heading states are pruned by dominance, exactly: the states of one cell leave the heap in
+//!   order of `g` (they share `h`), and one that trails the cell's first by at least the largest
+//!   turn cost (`2 w_smooth`) can be replaced, in any continuation, by that first one at no extra
+//!   cost. A proptest checks the result against a brute-force Dijkstra over all states.
 //! - [`Heuristic::Manhattan`] overestimates diagonal moves (2 against √2) and is **not
 //!   admissible**: it is offered because the paper names it, and trades optimality for fewer
 //!   expansions.

@@ -380,3 +380,53 @@ proptest! {
         }
     }
 }
+
+/// The semantic cost by brute force: `pathfinding`'s Dijkstra over every (cell, heading) state,
+/// costs in integer nano-units.
+fn semantic_dijkstra(m: &CostMap, w_err: f64, w_bio: f64, w_smooth: f64) -> Option<f64> {
+    let (w, h) = (m.geometry.width as i64, m.geometry.height as i64);
+    let free =
+        |c: i64, r: i64| c >= 0 && r >= 0 && c < w && r < h && !m.blocked[(r * w + c) as usize];
+    let goal = (w - 1, h - 1);
+    pathfinding::prelude::dijkstra(
+        &(0i64, 0i64, 8usize),
+        |&(c, r, heading)| {
+            let mut next = Vec::new();
+            for (dir, &(dx, dy)) in uw_core::NEIGHBOURS_8.iter().enumerate() {
+                let diagonal = dx != 0 && dy != 0;
+                if !(free(c + dx, r + dy) && (!diagonal || (free(c + dx, r) && free(c, r + dy)))) {
+                    continue;
+                }
+                let i = ((r + dy) * w + c + dx) as usize;
+                let mut cost = if diagonal {
+                    std::f64::consts::SQRT_2
+                } else {
+                    1.0
+                };
+                cost += w_err * f64::from(m.err_loc_m[i]) + w_bio * f64::from(m.bio_weight[i]);
+                if heading != 8 {
+                    let diff = (dir + 8 - heading) % 8;
+                    cost += w_smooth
+                        * (1.0 - (diff.min(8 - diff) as f64 * std::f64::consts::FRAC_PI_4).cos());
+                }
+                next.push(((c + dx, r + dy, dir), (cost * 1e9).round() as u64));
+            }
+            next
+        },
+        |&(c, r, _)| (c, r) == goal,
+    )
+    .map(|(_, cost)| cost as f64 / 1e9)
+}
+
+proptest! {
+    #[test]
+    fn semantic_mode_finds_the_semantic_optimum(m in random_map(), w_err in 0.0f64..1.0, w_bio in 0.0f64..1.0, w_smooth in 0.0f64..1.0) {
+        let goal = (m.geometry.width - 1, m.geometry.height - 1);
+        let mut p = AStarPlanner::new(PlannerConfig { w_err_loc: w_err, w_bio, w_smooth, smoothing: false, ..PlannerConfig::default() });
+        match (p.search(&m, (0, 0), goal), semantic_dijkstra(&m, w_err, w_bio, w_smooth)) {
+            (Ok(path), Some(best)) => prop_assert!((path.cost - best).abs() < 1e-6 * best.max(1.0), "A* {} vs optimum {}", path.cost, best),
+            (Err(PlanError::NoPath { .. }), None) => {}
+            (got, want) => prop_assert!(false, "A* {:?} but Dijkstra {:?}", got, want),
+        }
+    }
+}
