@@ -28,6 +28,18 @@ pub struct ClassAp {
     pub ap50_95: Option<f64>,
 }
 
+impl ClassAp {
+    /// A class no image contains: both methods define no AP for it.
+    fn without_ground_truth(class_id: ClassId) -> Self {
+        Self {
+            class_id,
+            ground_truth: 0,
+            ap50: None,
+            ap50_95: None,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ApReport {
     pub map50: f64,
@@ -141,12 +153,7 @@ pub fn coco(images: &[ImageRecord], predictions: &[Prediction], classes: usize) 
             scored.extend(dts.iter().zip(matched_per_dt).map(|(d, m)| (d.score, m)));
         }
         if n_gt == 0 {
-            per_class.push(ClassAp {
-                class_id: class,
-                ground_truth: 0,
-                ap50: None,
-                ap50_95: None,
-            });
+            per_class.push(ClassAp::without_ground_truth(class));
             curves.push(vec![0.0; 101]);
             continue;
         }
@@ -290,12 +297,7 @@ pub fn ultralytics(images: &[ImageRecord], predictions: &[Prediction], classes: 
             .filter(|b| b.class_id == class)
             .count();
         if n_l == 0 {
-            per_class.push(ClassAp {
-                class_id: class,
-                ground_truth: 0,
-                ap50: None,
-                ap50_95: None,
-            });
+            per_class.push(ClassAp::without_ground_truth(class));
             curves.push(vec![0.0; 101]);
             continue;
         }
