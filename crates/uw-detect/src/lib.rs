@@ -1,6 +1,8 @@
 //! Perception: finds plastic, biological matter and ROVs in underwater images.
 //!
-//! Status: the data and measurement half is here; the detector is not yet.
+//! - [`yolo`]: [`YoloDetector`], an `ort`-backed [`uw_core::Detector`] for ultralytics YOLOv8
+//!   exports (ONNX Runtime loaded at run time by default; tract behind the `tract` feature).
+//! - [`enhance`]: underwater colour compensation and CLAHE on OpenCV, switchable per step.
 //! - [`dataset`]: the Trash-ICRA19 release layout (and a plain YOLO `images/` + `labels/`
 //!   layout), with every problem reported by file and line and the reading carried on, and a
 //!   deterministic sequence-disjoint holdout split.
@@ -12,16 +14,24 @@
 //! - [`postprocess`]: ultralytics' letterbox geometry, decoding of `[1, 4 + nc, N]` outputs,
 //!   class-aware NMS and the map back to image pixels with cleaning priorities.
 //!
-//! `YoloDetector` (an `ort`-backed [`uw_core::Detector`]) and the underwater enhancement are
-//! still to come; nothing here pretends to detect.
 //!
-//! Dependencies: `image` (JPEG decoding, so a corrupt file is caught), `roxmltree` (the VOC XML
-//! annotations), `serde`/`serde_json` (COCO files), `thiserror`.
+//! Dependencies: `ort` (ONNX Runtime's API; `load-dynamic`, so no library is linked at build
+//! time), `opencv` (resize exactly as ultralytics' cv2 does, JPEG decoding as `cv2.imread`,
+//! CLAHE and colour conversions), `prost` (reads the ONNX initializers for the parameter count),
+//! `image` (the dataset reader's decode check, so a corrupt file is caught), `roxmltree` (the VOC
+//! XML annotations), `serde`/`serde_json` (configuration and COCO files), `thiserror`;
+//! optionally `ort-tract` (the pure-Rust engine).
 
 pub mod coco;
 pub mod dataset;
+pub mod enhance;
 pub mod metrics;
+mod onnx_params;
 pub mod postprocess;
+pub mod yolo;
+
+pub use enhance::Enhancement;
+pub use yolo::{Backend, DetectorConfig, StepTimes, YoloDetector};
 
 use std::path::PathBuf;
 
@@ -41,4 +51,12 @@ pub enum DetectError {
     Strict(dataset::Problem),
     #[error("{path}: {reason}")]
     Json { path: PathBuf, reason: String },
+    #[error("inference backend: {0}")]
+    Backend(String),
+    #[error("model {path}: {reason}")]
+    Model { path: PathBuf, reason: String },
+    #[error("{path}: {reason}")]
+    Image { path: PathBuf, reason: String },
+    #[error("opencv: {0}")]
+    OpenCv(#[from] opencv::Error),
 }

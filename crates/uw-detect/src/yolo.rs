@@ -1,0 +1,514 @@
+//! [`YoloDetector`]: runs an ultralytics-exported YOLOv8 detection model through `ort`.
+//!
+//! The pipeline per image is ultralytics' own: optional [`Enhancement`], letterbox with
+//! `cv2.resize(INTER_LINEAR)` and grey-114 padding, BGR to RGB, `/255`, NCHW `f32`; then the
+//! `[1, 4 + nc, N]` output is decoded, filtered by class-aware NMS and mapped back to the
+//! original pixels ([`crate::postprocess`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use opencv::core::{self, Mat, Scalar, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+use ort::environment::{Environment, EnvironmentBuilder};
+use ort::session::Session;
+use ort::value::TensorRef;
+use serde::{Deserialize, Serialize};
+use uw_core::{Detection, ImageFrame, PixelFormat, StageError, StageErrorKind};
+
+use crate::DetectError;
+use crate::enhance::Enhancement;
+use crate::postprocess::{self, Letterbox};
+
+/// Which inference engine runs the model. One per process: ONNX Runtime's API table is global.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// ONNX Runtime loaded at run time from `ORT_DYLIB_PATH` (`cargo xtask provision`).
+    #[default]
+    OnnxRuntime,
+    /// The pure-Rust tract engine behind `ort`'s API (feature `tract`).
+    Tract,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::OnnxRuntime => "onnxruntime",
+            Backend::Tract => "tract",
+        }
+    }
+}
+
+/// Everything that decides what a [`YoloDetector`] outputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    pub backend: Backend,
+    /// Minimum class score kept: 0.25 for prediction, 0.001 for mAP evaluation.
+    pub conf: f32,
+    /// NMS IoU threshold.
+    pub iou: f32,
+    pub max_det: usize,
+    /// Intra-op threads; 0 means one per available core.
+    pub threads: usize,
+    /// One class name per line, used when the model carries no `names` metadata.
+    pub names_file: Option<PathBuf>,
+    /// Cleaning priority per class name; a class not listed gets 0.
+    pub priorities: Vec<(String, f32)>,
+    pub enhancement: Enhancement,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            backend: Backend::default(),
+            conf: 0.25,
+            iou: 0.7,
+            max_det: 300,
+            threads: 0,
+            names_file: None,
+            priorities: vec![
+                ("plastic".into(), 1.0),
+                ("bio".into(), 0.0),
+                ("rov".into(), 0.0),
+            ],
+            enhancement: Enhancement::default(),
+        }
+    }
+}
+
+impl DetectorConfig {
+    /// The settings mAP is measured with: every candidate down to 0.001.
+    pub fn evaluation() -> Self {
+        Self {
+            conf: 0.001,
+            ..Self::default()
+        }
+    }
+}
+
+/// Wall time of the three steps of one image, in milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepTimes {
+    pub preprocess_ms: f64,
+    pub inference_ms: f64,
+    pub postprocess_ms: f64,
+}
+
+/// A YOLOv8-layout ONNX model ready to run.
+#[derive(Debug)]
+pub struct YoloDetector {
+    session: Session,
+    input_name: String,
+    /// Network input, width then height.
+    input_w: u32,
+    input_h: u32,
+    class_names: Vec<String>,
+    priorities: Vec<f32>,
+    config: DetectorConfig,
+    params: u64,
+    model: PathBuf,
+    last_times: StepTimes,
+}
+
+static BACKEND: OnceLock<Result<(Backend, Environment), String>> = OnceLock::new();
+
+/// Makes `backend` the process's engine on first use; later calls must ask for the same one.
+fn init_backend(backend: Backend) -> Result<&'static Environment, DetectError> {
+    let chosen = BACKEND.get_or_init(|| {
+        let builder = load_backend(backend)?;
+        let env = builder
+            .with_name("uwnav")
+            .build()
+            .map_err(|e| format!("cannot start {}: {e}", backend.name()))?;
+        Ok((backend, env))
+    });
+    match chosen {
+        Ok((b, env)) if *b == backend => Ok(env),
+        Ok((b, _)) => Err(DetectError::Backend(format!(
+            "this process already runs {}; {} cannot be loaded beside it",
+            b.name(),
+            backend.name()
+        ))),
+        Err(reason) => Err(DetectError::Backend(reason.clone())),
+    }
+}
+
+fn load_backend(backend: Backend) -> Result<EnvironmentBuilder, String> {
+    match backend {
+        Backend::OnnxRuntime => load_onnxruntime(),
+        Backend::Tract => load_tract(),
+    }
+}
+
+#[cfg(not(feature = "tract"))]
+fn load_onnxruntime() -> Result<EnvironmentBuilder, String> {
+    const HINT: &str = "run `cargo xtask provision`, then set ORT_DYLIB_PATH to the \
+        libonnxruntime.so it prints (cargo xtask eval/test set it themselves)";
+    let path = std::env::var_os("ORT_DYLIB_PATH")
+        .filter(|p| !p.is_empty())
+        .ok_or_else(|| format!("ONNX Runtime library not configured: {HINT}"))?;
+    if !Path::new(&path).is_file() {
+        return Err(format!(
+            "ORT_DYLIB_PATH={} is not a file: {HINT}",
+            Path::new(&path).display()
+        ));
+    }
+    // Loading explicitly turns a bad library into an error here instead of a panic inside
+    // `ort` on first use.
+    ort::init_from(&path).map_err(|e| {
+        format!(
+            "cannot load ONNX Runtime from {}: {e}",
+            Path::new(&path).display()
+        )
+    })
+}
+
+#[cfg(feature = "tract")]
+fn load_onnxruntime() -> Result<EnvironmentBuilder, String> {
+    Err("this build has the `tract` feature, which replaces ONNX Runtime; \
+         choose backend = \"tract\" or build without the feature"
+        .into())
+}
+
+#[cfg(feature = "tract")]
+fn load_tract() -> Result<EnvironmentBuilder, String> {
+    ort::set_api(ort_tract::api());
+    Ok(ort::init())
+}
+
+#[cfg(not(feature = "tract"))]
+fn load_tract() -> Result<EnvironmentBuilder, String> {
+    Err("the tract backend needs uw-detect's `tract` feature".into())
+}
+
+fn model_error(path: &Path, reason: impl std::fmt::Display) -> DetectError {
+    DetectError::Model {
+        path: path.to_path_buf(),
+        reason: reason.to_string(),
+    }
+}
+
+impl YoloDetector {
+    pub fn load(model: &Path, config: DetectorConfig) -> Result<Self, DetectError> {
+        let env = init_backend(config.backend)?;
+        let bytes = std::fs::read(model).map_err(|source| DetectError::Io {
+            path: model.to_path_buf(),
+            source,
+        })?;
+        let params = crate::onnx_params::count(&bytes).map_err(|e| model_error(model, e))?;
+        let threads = match config.threads {
+            0 => std::thread::available_parallelism().map_or(1, usize::from),
+            n => n,
+        };
+        let session = Session::builder(env)
+            .and_then(|b| Ok(b.with_intra_threads(threads)?))
+            .and_then(|mut b| b.commit_from_memory(&bytes))
+            .map_err(|e| model_error(model, e))?;
+        let input = session
+            .inputs()
+            .first()
+            .ok_or_else(|| model_error(model, "the model has no input"))?;
+        let input_name = input.name().to_string();
+        let dims: Vec<i64> = input
+            .dtype()
+            .tensor_shape()
+            .map(|s| s.iter().copied().collect())
+            .unwrap_or_default();
+        let metadata = session.metadata().map_err(|e| model_error(model, e))?;
+        let (input_h, input_w) = input_size(&dims, metadata.custom("imgsz").as_deref())
+            .ok_or_else(|| model_error(model, format!("input {input_name} is {dims:?}, expected [1, 3, H, W]")))?;
+        let class_names = match metadata.custom("names") {
+            Some(names) => parse_names(&names).map_err(|e| model_error(model, e))?,
+            None => read_names_file(model, config.names_file.as_deref())?,
+        };
+        drop(metadata);
+        let priorities = class_names
+            .iter()
+            .map(|name| {
+                config
+                    .priorities
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map_or(0.0, |(_, p)| *p)
+            })
+            .collect();
+        Ok(Self {
+            session,
+            input_name,
+            input_w,
+            input_h,
+            class_names,
+            priorities,
+            config,
+            params,
+            model: model.to_path_buf(),
+            last_times: StepTimes::default(),
+        })
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    /// Parameters stored in the model's initializers.
+    pub fn parameter_count(&self) -> u64 {
+        self.params
+    }
+
+    /// Network input size, width then height.
+    pub fn input_size(&self) -> (u32, u32) {
+        (self.input_w, self.input_h)
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.config.backend
+    }
+
+    /// Timings of the last image detected.
+    pub fn last_times(&self) -> StepTimes {
+        self.last_times
+    }
+
+    /// Enhancement and letterbox of an 8-bit BGR image: the network input (NCHW, RGB, [0, 1])
+    /// and the geometry to map boxes back.
+    pub fn preprocess(&self, bgr: &Mat) -> Result<(Vec<f32>, Letterbox), DetectError> {
+        let enhanced;
+        let image = if self.config.enhancement.is_identity() {
+            bgr
+        } else {
+            enhanced = self.config.enhancement.apply(bgr)?;
+            &enhanced
+        };
+        letterbox_tensor(image, self.input_w, self.input_h)
+    }
+
+    /// Runs the network on a prepared input and returns its raw `[4 + nc, N]` output.
+    pub fn infer(&mut self, input: &[f32]) -> Result<(Vec<f32>, usize), DetectError> {
+        let shape = [1usize, 3, self.input_h as usize, self.input_w as usize];
+        let tensor = TensorRef::from_array_view((shape, input))
+            .map_err(|e| model_error(&self.model, e))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => tensor])
+            .map_err(|e| model_error(&self.model, e))?;
+        let (out_shape, data) = outputs[0]
+            .try_extract_tensor::<f32>()
+            .map_err(|e| model_error(&self.model, e))?;
+        let nc = self.class_names.len();
+        let n = match out_shape[..] {
+            [1, rows, n] if rows == (4 + nc) as i64 && n >= 0 => n as usize,
+            _ => {
+                return Err(model_error(
+                    &self.model,
+                    format!(
+                        "output is {:?}, expected [1, {}, N] for {nc} classes",
+                        &out_shape[..],
+                        4 + nc
+                    ),
+                ));
+            }
+        };
+        Ok((data.to_vec(), n))
+    }
+
+    /// Detections in an 8-bit BGR image, in its pixels.
+    pub fn detect_bgr(&mut self, bgr: &Mat) -> Result<Vec<Detection>, DetectError> {
+        let t0 = Instant::now();
+        let (input, letterbox) = self.preprocess(bgr)?;
+        let t1 = Instant::now();
+        let (raw, n) = self.infer(&input)?;
+        let t2 = Instant::now();
+        let nc = self.class_names.len();
+        let kept = postprocess::nms(
+            postprocess::decode(&raw, nc, n, self.config.conf),
+            self.config.iou,
+            self.config.max_det,
+        );
+        let (w, h) = (bgr.cols() as u32, bgr.rows() as u32);
+        let detections = postprocess::to_detections(&kept, &letterbox, w, h, &self.priorities);
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        self.last_times = StepTimes {
+            preprocess_ms: ms(t0, t1),
+            inference_ms: ms(t1, t2),
+            postprocess_ms: ms(t2, Instant::now()),
+        };
+        Ok(detections)
+    }
+}
+
+impl uw_core::Detector for YoloDetector {
+    fn detect(&mut self, frame: &ImageFrame) -> Result<Vec<Detection>, StageError> {
+        let bgr = frame_to_bgr(frame)
+            .map_err(|e| StageError::new("detect", StageErrorKind::InvalidInput, e))?;
+        self.detect_bgr(&bgr)
+            .map_err(|e| StageError::new("detect", StageErrorKind::Fatal, e))
+    }
+
+    fn class_names(&self) -> &[String] {
+        &self.class_names
+    }
+}
+
+/// Reads an image file as 8-bit BGR, as `cv2.imread` does.
+pub fn read_bgr(path: &Path) -> Result<Mat, DetectError> {
+    let bytes = std::fs::read(path).map_err(|source| DetectError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let image = opencv::imgcodecs::imdecode(
+        &core::Vector::<u8>::from_slice(&bytes),
+        opencv::imgcodecs::IMREAD_COLOR,
+    )?;
+    if image.empty() {
+        return Err(DetectError::Image {
+            path: path.to_path_buf(),
+            reason: "not a decodable image".into(),
+        });
+    }
+    Ok(image)
+}
+
+/// An [`ImageFrame`] as an owned 8-bit BGR `Mat`.
+pub fn frame_to_bgr(frame: &ImageFrame) -> Result<Mat, DetectError> {
+    let (w, h) = (frame.width_px as i32, frame.height_px as i32);
+    let (channels, code) = match frame.format {
+        PixelFormat::Rgb8 => (3, imgproc::COLOR_RGB2BGR),
+        PixelFormat::Gray8 => (1, imgproc::COLOR_GRAY2BGR),
+    };
+    let flat = Mat::new_rows_cols_with_data(h, w * channels, &frame.data)?;
+    let shaped = flat.reshape(channels, h)?;
+    let mut bgr = Mat::default();
+    imgproc::cvt_color(&shaped, &mut bgr, code, 0)?;
+    Ok(bgr)
+}
+
+/// Ultralytics' `LetterBox(auto=False)` then `[..., ::-1].transpose(2, 0, 1) / 255`.
+pub fn letterbox_tensor(bgr: &Mat, dst_w: u32, dst_h: u32) -> Result<(Vec<f32>, Letterbox), DetectError> {
+    let (src_w, src_h) = (bgr.cols() as u32, bgr.rows() as u32);
+    let lb = Letterbox::new(src_w, src_h, dst_w, dst_h);
+    let mut resized = Mat::default();
+    let resized_ref = if (lb.resized_w, lb.resized_h) == (src_w, src_h) {
+        bgr
+    } else {
+        imgproc::resize(
+            bgr,
+            &mut resized,
+            Size::new(lb.resized_w as i32, lb.resized_h as i32),
+            0.0,
+            0.0,
+            imgproc::INTER_LINEAR,
+        )?;
+        &resized
+    };
+    let mut padded = Mat::default();
+    core::copy_make_border(
+        resized_ref,
+        &mut padded,
+        lb.pad_top as i32,
+        lb.pad_bottom as i32,
+        lb.pad_left as i32,
+        lb.pad_right as i32,
+        core::BORDER_CONSTANT,
+        Scalar::all(114.0),
+    )?;
+    let (w, h) = (padded.cols() as usize, padded.rows() as usize);
+    let bytes = padded.data_bytes()?;
+    let plane = w * h;
+    let mut tensor = vec![0f32; 3 * plane];
+    for (i, px) in bytes.chunks_exact(3).enumerate() {
+        // BGR in, RGB planes out.
+        tensor[i] = f32::from(px[2]) / 255.0;
+        tensor[plane + i] = f32::from(px[1]) / 255.0;
+        tensor[2 * plane + i] = f32::from(px[0]) / 255.0;
+    }
+    Ok((tensor, lb))
+}
+
+/// `(height, width)` from a `[1, 3, H, W]` input, falling back to the `imgsz` metadata
+/// (`"[640, 640]"`) for dynamic dimensions.
+fn input_size(dims: &[i64], imgsz: Option<&str>) -> Option<(u32, u32)> {
+    let [_, 3, h, w] = *dims else { return None };
+    if h > 0 && w > 0 {
+        return Some((u32::try_from(h).ok()?, u32::try_from(w).ok()?));
+    }
+    let values: Vec<u32> = imgsz?
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .map(|v| v.trim().parse().ok())
+        .collect::<Option<_>>()?;
+    match values[..] {
+        [s] => Some((s, s)),
+        [h, w] => Some((h, w)),
+        _ => None,
+    }
+}
+
+/// Ultralytics' `names` metadata, a Python dict literal: `{0: 'plastic', 1: 'bio'}`.
+fn parse_names(text: &str) -> Result<Vec<String>, String> {
+    let body = text.trim().trim_start_matches('{').trim_end_matches('}');
+    let mut names: Vec<(usize, String)> = Vec::new();
+    for entry in body.split(',').filter(|e| !e.trim().is_empty()) {
+        let (key, value) = entry
+            .split_once(':')
+            .ok_or_else(|| format!("names metadata entry {entry:?} is not `id: 'name'`"))?;
+        let id = key
+            .trim()
+            .parse()
+            .map_err(|_| format!("names metadata key {key:?} is not a class id"))?;
+        let name = value.trim().trim_matches(|c| c == '\'' || c == '"').to_string();
+        names.push((id, name));
+    }
+    names.sort();
+    if names.iter().enumerate().any(|(i, (id, _))| i != *id) || names.is_empty() {
+        return Err(format!("names metadata {text:?} does not number classes 0..n"));
+    }
+    Ok(names.into_iter().map(|(_, n)| n).collect())
+}
+
+fn read_names_file(model: &Path, file: Option<&Path>) -> Result<Vec<String>, DetectError> {
+    let file = file.ok_or_else(|| {
+        model_error(model, "the model has no `names` metadata and no names file was given")
+    })?;
+    let text = std::fs::read_to_string(file).map_err(|source| DetectError::Io {
+        path: file.to_path_buf(),
+        source,
+    })?;
+    let names: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(String::from)
+        .collect();
+    if names.is_empty() {
+        return Err(model_error(file, "names file lists no class"));
+    }
+    Ok(names)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_metadata_parses_in_id_order() {
+        assert_eq!(
+            parse_names("{1: 'bio', 0: 'plastic', 2: \"rov\"}"),
+            Ok(vec!["plastic".to_string(), "bio".into(), "rov".into()])
+        );
+        assert!(parse_names("{0: 'a', 2: 'c'}").is_err());
+        assert!(parse_names("plastic").is_err());
+    }
+
+    #[test]
+    fn input_size_from_shape_or_metadata() {
+        assert_eq!(input_size(&[1, 3, 256, 320], None), Some((256, 320)));
+        assert_eq!(input_size(&[1, 3, -1, -1], Some("[480, 640]")), Some((480, 640)));
+        assert_eq!(input_size(&[1, 3, -1, -1], Some("640")), Some((640, 640)));
+        assert_eq!(input_size(&[1, 3, -1, -1], None), None);
+        assert_eq!(input_size(&[1, 640, 640], None), None);
+    }
+}

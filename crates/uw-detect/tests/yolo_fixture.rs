@@ -1,0 +1,183 @@
+//! `YoloDetector` on ONNX Runtime against ultralytics itself. `fixtures/models/make_fixture_model.py`
+//! exported a small YOLOv8 (3 classes, 256x320 input) and stored, for two sample images, the raw
+//! network output on ultralytics' own letterboxed input and ultralytics' final predictions
+//! (`predict`, conf 0.001, IoU 0.7). Matching the raw output checks our decode, letterbox and
+//! tensor layout; matching the predictions checks decode, NMS and the map back to pixels.
+//!
+//! Needs `ORT_DYLIB_PATH` (set by `cargo xtask test`); without it the tests say so and pass,
+//! except in CI (`UWNAV_REQUIRE_SHARED=1`), where its absence fails.
+
+use std::path::{Path, PathBuf};
+
+use opencv::prelude::*;
+use uw_detect::{DetectError, DetectorConfig, YoloDetector, yolo};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures")
+}
+
+/// False (with a message) where ONNX Runtime is not configured and that is allowed.
+fn runtime_available() -> bool {
+    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
+        return true;
+    }
+    assert!(
+        std::env::var("UWNAV_REQUIRE_SHARED").as_deref() != Ok("1"),
+        "ORT_DYLIB_PATH is not set; run the tests through `cargo xtask test`"
+    );
+    eprintln!("skipped: ORT_DYLIB_PATH is not set (run `cargo xtask test`)");
+    false
+}
+
+fn reference() -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    let text = std::fs::read_to_string(fixtures().join("models/reference.json"))?;
+    Ok(serde_json::from_str(&text)?)
+}
+
+fn load(config: DetectorConfig) -> Result<YoloDetector, DetectError> {
+    YoloDetector::load(&fixtures().join("models/tiny-yolov8-3c.onnx"), config)
+}
+
+fn sample(name: &str) -> PathBuf {
+    fixtures().join("trash_icra19_sample/dataset/test").join(name)
+}
+
+#[test]
+fn metadata_shape_and_parameters() -> TestResult {
+    if !runtime_available() {
+        return Ok(());
+    }
+    let reference = reference()?;
+    let detector = load(DetectorConfig::default())?;
+    assert_eq!(
+        uw_core::Detector::class_names(&detector),
+        ["plastic", "bio", "rov"]
+    );
+    assert_eq!(detector.input_size(), (320, 256));
+    assert_eq!(
+        Some(detector.parameter_count()),
+        reference["initializer_params"].as_u64()
+    );
+    Ok(())
+}
+
+#[test]
+fn raw_output_matches_onnxruntime_on_ultralytics_input() -> TestResult {
+    if !runtime_available() {
+        return Ok(());
+    }
+    let reference = reference()?;
+    let mut detector = load(DetectorConfig::evaluation())?;
+    for (name, expected) in reference["images"].as_object().into_iter().flatten() {
+        let stem = name.trim_end_matches(".jpg");
+        let bytes = std::fs::read(fixtures().join(format!("models/{stem}.raw.f32")))?;
+        let want: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let (input, _) = detector.preprocess(&yolo::read_bgr(&sample(name))?)?;
+        let (got, n) = detector.infer(&input)?;
+        assert_eq!(
+            expected["raw_shape"],
+            serde_json::json!([1, 7, n]),
+            "{name}"
+        );
+        let max_diff = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert_eq!(got.len(), want.len());
+        eprintln!("{name}: max |raw diff| {max_diff:e}");
+        assert!(max_diff <= 1e-3, "{name}: max |raw diff| {max_diff}");
+    }
+    Ok(())
+}
+
+#[test]
+fn final_detections_match_ultralytics_predict() -> TestResult {
+    if !runtime_available() {
+        return Ok(());
+    }
+    let reference = reference()?;
+    let mut detector = load(DetectorConfig::evaluation())?;
+    for (name, expected) in reference["images"].as_object().into_iter().flatten() {
+        let image = yolo::read_bgr(&sample(name))?;
+        let got = detector.detect_bgr(&image)?;
+        let want_conf: Vec<f64> = serde_json::from_value(expected["conf"].clone())?;
+        let want_cls: Vec<u16> = serde_json::from_value(expected["cls"].clone())?;
+        let want_xyxy: Vec<[f64; 4]> = serde_json::from_value(expected["xyxy"].clone())?;
+        assert_eq!(got.len(), want_conf.len(), "{name}: detection count");
+        // Near the max_det cut, scores a few ulps apart may swap; the head of the list must agree
+        // exactly in class and closely in box and score.
+        for (i, d) in got.iter().take(100).enumerate() {
+            assert_eq!(d.class_id.0, want_cls[i], "{name} #{i}");
+            assert!((f64::from(d.score) - want_conf[i]).abs() < 1e-4, "{name} #{i}");
+            let b = [d.bbox.x_min, d.bbox.y_min, d.bbox.x_max, d.bbox.y_max];
+            for (g, w) in b.iter().zip(want_xyxy[i]) {
+                assert!((f64::from(*g) - w).abs() < 0.05, "{name} #{i}: {b:?} vs {:?}", want_xyxy[i]);
+            }
+            let priority = if d.class_id.0 == 0 { 1.0 } else { 0.0 };
+            assert_eq!(d.cleaning_priority, priority);
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn detector_trait_on_an_rgb_frame_equals_the_bgr_path() -> TestResult {
+    if !runtime_available() {
+        return Ok(());
+    }
+    let mut detector = load(DetectorConfig::default())?;
+    let name = "bio0015_frame0000087.jpg";
+    let bgr = yolo::read_bgr(&sample(name))?;
+    let direct = detector.detect_bgr(&bgr)?;
+    let mut rgb = opencv::core::Mat::default();
+    opencv::imgproc::cvt_color(&bgr, &mut rgb, opencv::imgproc::COLOR_BGR2RGB, 0)?;
+    let frame = uw_core::ImageFrame::new(
+        uw_core::Timestamp::from_nanos(0),
+        "cam0",
+        rgb.cols() as u32,
+        rgb.rows() as u32,
+        uw_core::PixelFormat::Rgb8,
+        rgb.data_bytes()?.to_vec(),
+    )?;
+    let via_trait = uw_core::Detector::detect(&mut detector, &frame)?;
+    assert!(!direct.is_empty());
+    assert_eq!(direct, via_trait);
+    Ok(())
+}
+
+#[test]
+fn bad_model_files_are_named() -> TestResult {
+    if !runtime_available() {
+        return Ok(());
+    }
+    let missing = fixtures().join("models/no-such-model.onnx");
+    let err = YoloDetector::load(&missing, DetectorConfig::default())
+        .err()
+        .ok_or("a missing model loaded")?;
+    assert!(matches!(err, DetectError::Io { ref path, .. } if path == &missing), "{err}");
+
+    let not_onnx = fixtures().join("models/reference.json");
+    let err = YoloDetector::load(&not_onnx, DetectorConfig::default())
+        .err()
+        .ok_or("a JSON file loaded as a model")?;
+    assert!(err.to_string().starts_with(&format!("model {}:", not_onnx.display())), "{err}");
+    Ok(())
+}
+
+#[test]
+fn corrupt_image_is_an_error_naming_the_file() -> TestResult {
+    let dir = std::env::temp_dir().join(format!("uwnav-corrupt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("broken.jpg");
+    std::fs::write(&path, b"\xff\xd8\xff\xe0 truncated")?;
+    let err = yolo::read_bgr(&path).err().ok_or("garbage decoded")?;
+    assert_eq!(err.to_string(), format!("{}: not a decodable image", path.display()));
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}

@@ -1,0 +1,112 @@
+"""Train a 3-class Trash-ICRA19 detector from scratch and export it to ONNX for uw-detect.
+
+Run through `cargo xtask train`, which owns the virtual environment. Writes, under --out:
+`<name>.onnx`, `<name>.pt`, `<name>.json` (architecture, image size, epochs, split, seed,
+training time, hardware) and the ultralytics run folder.
+"""
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("YOLO_OFFLINE", "1")  # nothing may be downloaded at run time
+
+NAMES = {0: "plastic", 1: "bio", 2: "rov"}
+
+
+def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
+    """An ultralytics data file over the released layout (labels sit beside the images)."""
+    split_dir = data / "dataset"
+    train = str(train_list) if train_list else str(split_dir / "train")
+    val = split_dir / "val" if (split_dir / "val").is_dir() else split_dir / "test"
+    text = f"path: {data}\ntrain: {train}\nval: {val}\nnames:\n" + "".join(
+        f"  {k}: {v}\n" for k, v in NAMES.items()
+    )
+    path = out / "data.yaml"
+    path.write_text(text)
+    return path
+
+
+def model_config(arch: str) -> str:
+    if arch == "yolov8n":
+        return "yolov8n.yaml"
+    if arch == "uw-yolov8n":
+        sys.path.insert(0, str(Path(__file__).parent))
+        import uw_modules  # noqa: F401  (registers the paper's modules with ultralytics)
+
+        return str(Path(__file__).parent / "uw-yolov8n.yaml")
+    raise SystemExit(f"unknown --arch {arch} (yolov8n or uw-yolov8n)")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--arch", default="yolov8n")
+    p.add_argument("--data", type=Path, required=True, help="Trash-ICRA19 root")
+    p.add_argument("--train-list", type=Path, help="image list (for the sequence holdout)")
+    p.add_argument("--split-name", default="train")
+    p.add_argument("--imgsz", type=int, default=320)
+    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--name", default=None)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args()
+
+    from ultralytics import YOLO
+    import torch
+
+    a.out.mkdir(parents=True, exist_ok=True)
+    name = a.name or f"{a.arch}-{a.imgsz}-e{a.epochs}"
+    data = dataset_yaml(a.data.resolve(), a.train_list, a.out)
+    model = YOLO(model_config(a.arch))
+    start = time.time()
+    model.train(
+        data=str(data),
+        imgsz=a.imgsz,
+        epochs=a.epochs,
+        batch=a.batch,
+        seed=a.seed,
+        deterministic=True,
+        device=a.device,
+        workers=2,
+        pretrained=False,
+        plots=False,
+        val=False,
+        amp=a.device != "cpu",
+        project=str(a.out.resolve()),
+        name=name,
+        exist_ok=True,
+    )
+    seconds = time.time() - start
+    run = a.out / name
+    best = run / "weights" / "last.pt"
+    trained = YOLO(str(best))
+    onnx = Path(trained.export(format="onnx", imgsz=a.imgsz, simplify=True, dynamic=False))
+    shutil.copy(onnx, a.out / f"{name}.onnx")
+    shutil.copy(best, a.out / f"{name}.pt")
+    params = sum(t.numel() for t in trained.model.parameters())
+    meta = {
+        "architecture": a.arch,
+        "imgsz": a.imgsz,
+        "epochs": a.epochs,
+        "batch": a.batch,
+        "split": a.split_name,
+        "seed": a.seed,
+        "params_torch": params,
+        "training_seconds": round(seconds, 1),
+        "hardware": f"{a.device}: {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, torch {torch.__version__}",
+        "trainer": "ultralytics (AGPL-3.0), from scratch, no pretrained weights",
+    }
+    (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
+    print(json.dumps(meta, indent=2))
+
+
+if __name__ == "__main__":
+    main()
