@@ -25,7 +25,8 @@ pub fn shared_dir() -> PathBuf {
 pub fn shared_dataset(name: &str) -> Result<Option<PathBuf>, String> {
     let path = shared_dir().join("datasets").join(name);
     if path.is_dir() {
-        return Ok(Some(path));
+        // Reports show this path: without the `crates/uw-core/../../..` detour.
+        return Ok(Some(path.canonicalize().unwrap_or(path)));
     }
     if std::env::var(REQUIRE_SHARED_VAR).is_ok_and(|v| v == "1") {
         return Err(format!(

@@ -82,11 +82,7 @@ impl Enhancement {
             blue = self.lift(&blue, &green, mean_g)?;
         }
         // Grey world: scale each channel so its mean equals the mean of the three means.
-        let means = [
-            core::mean_def(&blue)?[0],
-            mean_g,
-            core::mean_def(&red)?[0],
-        ];
+        let means = [core::mean_def(&blue)?[0], mean_g, core::mean_def(&red)?[0]];
         let grey = means.iter().sum::<f64>() / 3.0;
         let mut balanced = Vector::<Mat>::new();
         for (channel, mean) in [blue, green, red].iter().zip(means) {

@@ -120,10 +120,10 @@ pub fn coco(images: &[ImageRecord], predictions: &[Prediction], classes: usize) 
                 .map(|b| &b.bbox)
                 .collect();
             n_gt += gts.len();
-            let mut dts: Vec<&Prediction> = predictions
-                .iter()
-                .filter(|p| p.image_id == image.id && p.class_id == class)
-                .collect();
+            let mut dts: Vec<&Prediction> = by_image_class
+                .get(&(image.id, class))
+                .cloned()
+                .unwrap_or_default();
             // Stable sort by descending score, then at most 100.
             dts.sort_by(|a, b| b.score.total_cmp(&a.score));
             dts.truncate(100);
@@ -213,6 +213,71 @@ pub fn coco(images: &[ImageRecord], predictions: &[Prediction], classes: usize) 
     }
 }
 
+/// Precision and recall of one class at a score threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PrecisionRecall {
+    pub class_id: ClassId,
+    pub true_positives: usize,
+    pub false_positives: usize,
+    pub ground_truth: usize,
+    pub precision: f64,
+    pub recall: f64,
+}
+
+/// Per class: predictions scoring at least `conf`, matched greedily in score order to the
+/// unmatched ground truth of their image and class with the highest IoU of at least `iou`.
+pub fn precision_recall(
+    images: &[ImageRecord],
+    predictions: &[Prediction],
+    classes: usize,
+    conf: f32,
+    iou_threshold: f64,
+) -> Vec<PrecisionRecall> {
+    let nc = class_count(images, predictions, classes);
+    let mut by_image: HashMap<u64, Vec<&Prediction>> = HashMap::new();
+    for p in predictions.iter().filter(|p| p.score >= conf) {
+        by_image.entry(p.image_id).or_default().push(p);
+    }
+    let (mut tp, mut fp, mut n_gt) = (vec![0usize; nc], vec![0usize; nc], vec![0usize; nc]);
+    for image in images {
+        for b in &image.boxes {
+            n_gt[usize::from(b.class_id.0)] += 1;
+        }
+        let mut preds = by_image.remove(&image.id).unwrap_or_default();
+        preds.sort_by(|a, b| b.score.total_cmp(&a.score));
+        let mut taken = vec![false; image.boxes.len()];
+        for p in preds {
+            let best = image
+                .boxes
+                .iter()
+                .enumerate()
+                .filter(|(g, b)| !taken[*g] && b.class_id == p.class_id)
+                .map(|(g, b)| (g, iou(&p.bbox, &b.bbox)))
+                .filter(|(_, v)| *v >= iou_threshold)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let c = usize::from(p.class_id.0);
+            match best {
+                Some((g, _)) => {
+                    taken[g] = true;
+                    tp[c] += 1;
+                }
+                None => fp[c] += 1,
+            }
+        }
+    }
+    let ratio = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+    (0..nc)
+        .map(|c| PrecisionRecall {
+            class_id: ClassId(c as u16),
+            true_positives: tp[c],
+            false_positives: fp[c],
+            ground_truth: n_gt[c],
+            precision: ratio(tp[c], tp[c] + fp[c]),
+            recall: ratio(tp[c], n_gt[c]),
+        })
+        .collect()
+}
+
 /// NumPy's `interp` for a non-decreasing `xp` (with repeats: the last of equal `xp` wins).
 fn interp(x: f64, xp: &[f64], fp: &[f64]) -> f64 {
     let j = xp.partition_point(|&v| v <= x);
@@ -235,11 +300,12 @@ pub fn ultralytics(images: &[ImageRecord], predictions: &[Prediction], classes: 
     let thresholds = iou_thresholds();
     // (class, score, correct per threshold) of every prediction.
     let mut all: Vec<(ClassId, f32, [bool; 10])> = Vec::new();
+    let mut by_image: HashMap<u64, Vec<&Prediction>> = HashMap::new();
+    for p in predictions {
+        by_image.entry(p.image_id).or_default().push(p);
+    }
     for image in images {
-        let mut preds: Vec<&Prediction> = predictions
-            .iter()
-            .filter(|p| p.image_id == image.id)
-            .collect();
+        let mut preds: Vec<&Prediction> = by_image.remove(&image.id).unwrap_or_default();
         preds.sort_by(|a, b| b.score.total_cmp(&a.score));
         let mut correct = vec![[false; 10]; preds.len()];
         for (t, &thr) in thresholds.iter().enumerate() {

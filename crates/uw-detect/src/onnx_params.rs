@@ -50,9 +50,18 @@ mod tests {
         let model = ModelProto {
             graph: Some(GraphProto {
                 initializer: vec![
-                    TensorProto { dims: vec![16, 3, 3, 3], data_type: Some(1) },
-                    TensorProto { dims: vec![16], data_type: Some(1) },
-                    TensorProto { dims: vec![4], data_type: Some(7) }, // INT64 shape
+                    TensorProto {
+                        dims: vec![16, 3, 3, 3],
+                        data_type: Some(1),
+                    },
+                    TensorProto {
+                        dims: vec![16],
+                        data_type: Some(1),
+                    },
+                    TensorProto {
+                        dims: vec![4],
+                        data_type: Some(7),
+                    }, // INT64 shape
                 ],
             }),
         };

@@ -169,9 +169,11 @@ fn load_onnxruntime() -> Result<EnvironmentBuilder, String> {
 
 #[cfg(feature = "tract")]
 fn load_onnxruntime() -> Result<EnvironmentBuilder, String> {
-    Err("this build has the `tract` feature, which replaces ONNX Runtime; \
+    Err(
+        "this build has the `tract` feature, which replaces ONNX Runtime; \
          choose backend = \"tract\" or build without the feature"
-        .into())
+            .into(),
+    )
 }
 
 #[cfg(feature = "tract")]
@@ -220,7 +222,12 @@ impl YoloDetector {
             .unwrap_or_default();
         let metadata = session.metadata().map_err(|e| model_error(model, e))?;
         let (input_h, input_w) = input_size(&dims, metadata.custom("imgsz").as_deref())
-            .ok_or_else(|| model_error(model, format!("input {input_name} is {dims:?}, expected [1, 3, H, W]")))?;
+            .ok_or_else(|| {
+                model_error(
+                    model,
+                    format!("input {input_name} is {dims:?}, expected [1, 3, H, W]"),
+                )
+            })?;
         let class_names = match metadata.custom("names") {
             Some(names) => parse_names(&names).map_err(|e| model_error(model, e))?,
             None => read_names_file(model, config.names_file.as_deref())?,
@@ -289,8 +296,8 @@ impl YoloDetector {
     /// Runs the network on a prepared input and returns its raw `[4 + nc, N]` output.
     pub fn infer(&mut self, input: &[f32]) -> Result<(Vec<f32>, usize), DetectError> {
         let shape = [1usize, 3, self.input_h as usize, self.input_w as usize];
-        let tensor = TensorRef::from_array_view((shape, input))
-            .map_err(|e| model_error(&self.model, e))?;
+        let tensor =
+            TensorRef::from_array_view((shape, input)).map_err(|e| model_error(&self.model, e))?;
         let outputs = self
             .session
             .run(ort::inputs![self.input_name.as_str() => tensor])
@@ -387,7 +394,11 @@ pub fn frame_to_bgr(frame: &ImageFrame) -> Result<Mat, DetectError> {
 }
 
 /// Ultralytics' `LetterBox(auto=False)` then `[..., ::-1].transpose(2, 0, 1) / 255`.
-pub fn letterbox_tensor(bgr: &Mat, dst_w: u32, dst_h: u32) -> Result<(Vec<f32>, Letterbox), DetectError> {
+pub fn letterbox_tensor(
+    bgr: &Mat,
+    dst_w: u32,
+    dst_h: u32,
+) -> Result<(Vec<f32>, Letterbox), DetectError> {
     let (src_w, src_h) = (bgr.cols() as u32, bgr.rows() as u32);
     let lb = Letterbox::new(src_w, src_h, dst_w, dst_h);
     let mut resized = Mat::default();
@@ -459,19 +470,27 @@ fn parse_names(text: &str) -> Result<Vec<String>, String> {
             .trim()
             .parse()
             .map_err(|_| format!("names metadata key {key:?} is not a class id"))?;
-        let name = value.trim().trim_matches(|c| c == '\'' || c == '"').to_string();
+        let name = value
+            .trim()
+            .trim_matches(|c| c == '\'' || c == '"')
+            .to_string();
         names.push((id, name));
     }
     names.sort();
     if names.iter().enumerate().any(|(i, (id, _))| i != *id) || names.is_empty() {
-        return Err(format!("names metadata {text:?} does not number classes 0..n"));
+        return Err(format!(
+            "names metadata {text:?} does not number classes 0..n"
+        ));
     }
     Ok(names.into_iter().map(|(_, n)| n).collect())
 }
 
 fn read_names_file(model: &Path, file: Option<&Path>) -> Result<Vec<String>, DetectError> {
     let file = file.ok_or_else(|| {
-        model_error(model, "the model has no `names` metadata and no names file was given")
+        model_error(
+            model,
+            "the model has no `names` metadata and no names file was given",
+        )
     })?;
     let text = std::fs::read_to_string(file).map_err(|source| DetectError::Io {
         path: file.to_path_buf(),
@@ -506,7 +525,10 @@ mod tests {
     #[test]
     fn input_size_from_shape_or_metadata() {
         assert_eq!(input_size(&[1, 3, 256, 320], None), Some((256, 320)));
-        assert_eq!(input_size(&[1, 3, -1, -1], Some("[480, 640]")), Some((480, 640)));
+        assert_eq!(
+            input_size(&[1, 3, -1, -1], Some("[480, 640]")),
+            Some((480, 640))
+        );
         assert_eq!(input_size(&[1, 3, -1, -1], Some("640")), Some((640, 640)));
         assert_eq!(input_size(&[1, 3, -1, -1], None), None);
         assert_eq!(input_size(&[1, 640, 640], None), None);

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use proptest::prelude::*;
 use uw_core::{BoundingBox, ClassId};
 use uw_detect::dataset::{GtBox, ImageRecord};
-use uw_detect::metrics::{Prediction, coco, ultralytics};
+use uw_detect::metrics::{Prediction, coco, precision_recall, ultralytics};
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
@@ -132,6 +132,45 @@ fn perfect_predictions_score_one_and_none_score_zero() -> TestResult {
     );
     let none = coco(&images, &[], 3);
     assert_eq!((none.map50, none.map50_95), (0.0, 0.0));
+    Ok(())
+}
+
+#[test]
+fn precision_recall_counts_matches_above_the_threshold() -> TestResult {
+    let (images, _) = load()?;
+    let image = &images[0];
+    let gt = &image.boxes[0];
+    let shifted = |dx: f32, score: f32| Prediction {
+        image_id: image.id,
+        class_id: gt.class_id,
+        bbox: BoundingBox {
+            x_min: gt.bbox.x_min + dx,
+            x_max: gt.bbox.x_max + dx,
+            ..gt.bbox
+        },
+        score,
+    };
+    // A hit, a duplicate of it (a false positive), a miss far away, one below the threshold.
+    let far = 1e4;
+    let predictions = [
+        shifted(0.0, 0.9),
+        shifted(0.5, 0.8),
+        shifted(far, 0.7),
+        shifted(0.0, 0.1),
+    ];
+    let pr = precision_recall(&images, &predictions, 3, 0.25, 0.5);
+    let c = &pr[usize::from(gt.class_id.0)];
+    let n_gt = images
+        .iter()
+        .flat_map(|i| &i.boxes)
+        .filter(|b| b.class_id == gt.class_id)
+        .count();
+    assert_eq!(
+        (c.true_positives, c.false_positives, c.ground_truth),
+        (1, 2, n_gt)
+    );
+    assert!((c.precision - 1.0 / 3.0).abs() < 1e-12);
+    assert!((c.recall - 1.0 / n_gt as f64).abs() < 1e-12);
     Ok(())
 }
 

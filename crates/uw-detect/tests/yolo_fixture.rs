@@ -41,7 +41,9 @@ fn load(config: DetectorConfig) -> Result<YoloDetector, DetectError> {
 }
 
 fn sample(name: &str) -> PathBuf {
-    fixtures().join("trash_icra19_sample/dataset/test").join(name)
+    fixtures()
+        .join("trash_icra19_sample/dataset/test")
+        .join(name)
 }
 
 #[test]
@@ -114,10 +116,17 @@ fn final_detections_match_ultralytics_predict() -> TestResult {
         // exactly in class and closely in box and score.
         for (i, d) in got.iter().take(100).enumerate() {
             assert_eq!(d.class_id.0, want_cls[i], "{name} #{i}");
-            assert!((f64::from(d.score) - want_conf[i]).abs() < 1e-4, "{name} #{i}");
+            assert!(
+                (f64::from(d.score) - want_conf[i]).abs() < 1e-4,
+                "{name} #{i}"
+            );
             let b = [d.bbox.x_min, d.bbox.y_min, d.bbox.x_max, d.bbox.y_max];
             for (g, w) in b.iter().zip(want_xyxy[i]) {
-                assert!((f64::from(*g) - w).abs() < 0.05, "{name} #{i}: {b:?} vs {:?}", want_xyxy[i]);
+                assert!(
+                    (f64::from(*g) - w).abs() < 0.05,
+                    "{name} #{i}: {b:?} vs {:?}",
+                    want_xyxy[i]
+                );
             }
             let priority = if d.class_id.0 == 0 { 1.0 } else { 0.0 };
             assert_eq!(d.cleaning_priority, priority);
@@ -160,13 +169,20 @@ fn bad_model_files_are_named() -> TestResult {
     let err = YoloDetector::load(&missing, DetectorConfig::default())
         .err()
         .ok_or("a missing model loaded")?;
-    assert!(matches!(err, DetectError::Io { ref path, .. } if path == &missing), "{err}");
+    assert!(
+        matches!(err, DetectError::Io { ref path, .. } if path == &missing),
+        "{err}"
+    );
 
     let not_onnx = fixtures().join("models/reference.json");
     let err = YoloDetector::load(&not_onnx, DetectorConfig::default())
         .err()
         .ok_or("a JSON file loaded as a model")?;
-    assert!(err.to_string().starts_with(&format!("model {}:", not_onnx.display())), "{err}");
+    assert!(
+        err.to_string()
+            .starts_with(&format!("model {}:", not_onnx.display())),
+        "{err}"
+    );
     Ok(())
 }
 
@@ -177,7 +193,10 @@ fn corrupt_image_is_an_error_naming_the_file() -> TestResult {
     let path = dir.join("broken.jpg");
     std::fs::write(&path, b"\xff\xd8\xff\xe0 truncated")?;
     let err = yolo::read_bgr(&path).err().ok_or("garbage decoded")?;
-    assert_eq!(err.to_string(), format!("{}: not a decodable image", path.display()));
+    assert_eq!(
+        err.to_string(),
+        format!("{}: not a decodable image", path.display())
+    );
     std::fs::remove_dir_all(&dir)?;
     Ok(())
 }

@@ -137,6 +137,18 @@ pub fn error_over_time(
     y_label: &str,
     series: &[(&str, Vec<(f64, f64)>)],
 ) -> Result<(), TrajError> {
+    curves(path, title, "time [s]", y_label, series)
+}
+
+/// Any labelled curves of `(x, y)` points, y from 0: the plot other crates reuse (the
+/// detector's precision-recall curves).
+pub fn curves(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+) -> Result<(), TrajError> {
     let err = plot_error(path);
     ensure_font().map_err(&err)?;
     let all = || series.iter().flat_map(|(_, v)| v.iter().copied());
@@ -153,7 +165,7 @@ pub fn error_over_time(
         .map_err(|e| err(e.to_string()))?;
     chart
         .configure_mesh()
-        .x_desc("time [s]")
+        .x_desc(x_label)
         .y_desc(y_label)
         .draw()
         .map_err(|e| err(e.to_string()))?;

@@ -3,9 +3,10 @@
 //! It lives here, not in xtask, because it composes the stages: xtask must build on a machine
 //! that has none of the stages' system libraries yet, so that it can install them first.
 //! Dependencies: `clap` (command line), `anyhow` (a binary's errors), `serde_json` (reports),
-//! `rand`/`rand_distr` (the seeded noise of the EuRoC pose input), `nalgebra`, and the stage
-//! crates it measures.
+//! `rand`/`rand_distr` (the seeded noise of the EuRoC pose input), `indicatif` (progress bars on
+//! long loops), `nalgebra`, and the stage crates it measures.
 
+mod detect;
 mod localize;
 mod plan;
 mod report;

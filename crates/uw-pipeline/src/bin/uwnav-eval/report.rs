@@ -27,6 +27,8 @@ pub struct EvalArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum EvalTask {
+    /// A YOLOv8 ONNX model on a Trash-ICRA19 split: mAP (COCO- and ultralytics-style), speed.
+    Detect(crate::detect::DetectArgs),
     /// Compare an estimated trajectory with a reference (APE, RPE, drift), as evo does.
     Traj(TrajArgs),
     /// SLAM alone against PaperEkf and UwEkf on a simulated mission.
@@ -141,6 +143,25 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     match args.what {
         Some(EvalTask::Traj(t)) => traj(&t, &out),
+        Some(EvalTask::Detect(d)) => {
+            let r = crate::detect::evaluate(root, &d, &out)?;
+            write_json(&out.join("detect.json"), &r.json)?;
+            println!("{}\n", r.data);
+            print_table(&crate::detect::HEADER, &[crate::detect::row(&r.json)]);
+            println!();
+            print_table(
+                &crate::detect::CLASS_HEADER,
+                &crate::detect::per_class_rows(&r.json),
+            );
+            println!(
+                "\nlatency median {} ms (preprocess, inference, postprocess: {}); wrote {}, \
+                 ground_truth.coco.json, predictions.coco.json and pr_curve.png",
+                r.json["latency_ms_median"],
+                r.json["latency_ms_median_steps"],
+                out.join("detect.json").display()
+            );
+            Ok(())
+        }
         Some(EvalTask::Localize {
             sim,
             euroc,
