@@ -7,6 +7,8 @@
 //! Needs `ORT_DYLIB_PATH` (set by `cargo xtask test`); without it the tests say so and pass,
 //! except in CI (`UWNAV_REQUIRE_SHARED=1`), where its absence fails.
 
+#![cfg(not(feature = "tract"))]
+
 use std::path::{Path, PathBuf};
 
 use opencv::prelude::*;

@@ -173,6 +173,18 @@ fn grids(c: &mut Criterion) {
     group.bench_function("uw_plan_semantic", |b| {
         b.iter(|| black_box(semantic.search(&m, start, goal).ok()))
     });
+    for mode in [Mode::Plain, Mode::Semantic] {
+        let mut octile = AStarPlanner::new(PlannerConfig {
+            mode,
+            heuristic: Heuristic::Octile,
+            smoothing: false,
+            ..PlannerConfig::default()
+        });
+        let name = format!("uw_plan_{}_octile", format!("{mode:?}").to_lowercase());
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(octile.search(&m, start, goal).ok()))
+        });
+    }
     group.bench_function("pathfinding_astar", |b| {
         b.iter(|| black_box(pathfinding_astar(&m, start, goal)))
     });

@@ -1,5 +1,6 @@
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
+use std::cmp::Reverse;
+
+use radix_heap::RadixHeapMap;
 
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
@@ -98,36 +99,16 @@ pub struct GridPath {
     pub expanded: usize,
 }
 
+/// The radix-heap key of `f >= 0`: its bits, which order like the value for non-negative
+/// floats, raised to the key last popped. With a consistent heuristic that changes nothing but
+/// the last-ulp rounding of `g + h`; with Manhattan (inconsistent) it keeps the queue monotone,
+/// and the search stays complete but, as documented, not optimal.
+fn f_key(f: f64, top: u64) -> u64 {
+    f.to_bits().max(top)
+}
+
 const NO_HEADING: usize = 8;
 const NONE: u32 = u32::MAX;
-
-#[derive(Debug, Clone, Copy)]
-struct Node {
-    f: f64,
-    g: f64,
-    state: u32,
-}
-
-impl PartialEq for Node {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == Ordering::Equal
-    }
-}
-impl Eq for Node {}
-impl PartialOrd for Node {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl Ord for Node {
-    /// Max-heap order reversed on f (smallest first); on ties the larger g (deeper) first.
-    fn cmp(&self, other: &Self) -> Ordering {
-        other
-            .f
-            .total_cmp(&self.f)
-            .then_with(|| self.g.total_cmp(&other.g))
-    }
-}
 
 /// Per-state search record, kept together so one cache line serves a lookup.
 #[derive(Debug, Clone, Copy)]
@@ -145,10 +126,10 @@ struct Slot {
 pub struct AStarPlanner {
     pub config: PlannerConfig,
     slots: Vec<Slot>,
-    /// Semantic mode: per cell, the cost of its first expanded heading state.
-    cell_first: Vec<Slot>,
     generation: u32,
-    heap: BinaryHeap<Node>,
+    /// Open states keyed by f. A* with a consistent heuristic pops f in non-decreasing order,
+    /// which is what a radix heap needs; equal keys pop last-in first, i.e. deeper first.
+    open: RadixHeapMap<Reverse<u64>, u32>,
 }
 
 impl AStarPlanner {
@@ -224,16 +205,6 @@ impl AStarPlanner {
             .ok_or_else(|| {
                 PlanError::Map(format!("{} cells are too many for one search", geo.len()))
             })?;
-        if semantic && self.cell_first.len() < geo.len() {
-            self.cell_first.resize(
-                geo.len(),
-                Slot {
-                    g: f64::INFINITY,
-                    parent: NONE,
-                    tag: 0,
-                },
-            );
-        }
         if self.slots.len() < states {
             self.slots.resize(
                 states,
@@ -247,10 +218,7 @@ impl AStarPlanner {
         self.generation += 1;
         if self.generation >= u32::MAX / 2 {
             // Tags would wrap: clear once every 2 billion searches.
-            self.slots
-                .iter_mut()
-                .chain(self.cell_first.iter_mut())
-                .for_each(|s| s.tag = 0);
+            self.slots.iter_mut().for_each(|s| s.tag = 0);
             self.generation = 1;
         }
         let (open_tag, closed_tag) = (2 * self.generation, 2 * self.generation + 1);
@@ -270,57 +238,68 @@ impl AStarPlanner {
             self.config.w_smooth,
         );
         // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
-        let max_turn = w_smooth * 2.0;
+        // Dominance: heading states of one cell differ only in the turn cost of their next
+        // move. A state at heading b is matched, continuation by continuation, by a state at
+        // heading a of the same cell whose g is lower by at least
+        // max over next moves d of w_smooth (turn(a, d) - turn(b, d)); that bound depends only
+        // on the angle between a and b (index: multiples of 45 degrees).
         let turn_cost: [f64; 5] =
             std::array::from_fn(|k| 1.0 - (k as f64 * std::f64::consts::FRAC_PI_4).cos());
+        let turn = |a: usize, b: usize| {
+            let diff = (a + 8 - b) % 8;
+            turn_cost[diff.min(8 - diff)]
+        };
+        let dominance: [f64; 5] = std::array::from_fn(|k| {
+            (0..8)
+                .map(|d| w_smooth * (turn(0, d) - turn(k, d)))
+                .fold(0.0, f64::max)
+        });
         let start_state =
             geo.index(start.0, start.1) * stride + if semantic { NO_HEADING } else { 0 };
-        self.heap.clear();
+        self.open.clear();
         self.slots[start_state] = Slot {
             g: 0.0,
             parent: NONE,
             tag: open_tag,
         };
         // Cast: states < u32::MAX, checked above.
-        self.heap.push(Node {
-            f: h_of(start.0, start.1),
-            g: 0.0,
-            state: start_state as u32,
-        });
+        self.open
+            .push(Reverse(f_key(h_of(start.0, start.1), 0)), start_state as u32);
         let mut expanded = 0usize;
         let goal_index = geo.index(goal.0, goal.1);
         let blocked = &map.blocked;
-        while let Some(Node { g, state, .. }) = self.heap.pop() {
+        while let Some((Reverse(top), state)) = self.open.pop() {
             let s = state as usize;
             let slot = &mut self.slots[s];
-            if slot.tag == closed_tag || g > slot.g {
+            // A state pushed again with a lower g pops before its older entry (same h): the
+            // older one finds it closed.
+            if slot.tag == closed_tag {
                 continue;
             }
-            slot.tag = closed_tag;
+            let g = slot.g;
             let cell = s / stride;
-            if semantic {
-                // Dominance: heading states of one cell share h, so they leave the heap in
-                // order of g. A later one can only save on its next turn, at most the largest
-                // turn cost, so if it is behind by that much every continuation from it is
-                // matched by the same continuation from the first: skip it (exact).
-                let first = &mut self.cell_first[cell];
-                if first.tag == open_tag {
-                    if g >= first.g + max_turn {
-                        continue;
-                    }
-                } else {
-                    *first = Slot {
-                        g,
-                        parent: NONE,
-                        tag: open_tag,
-                    };
+            let heading_in = s % stride;
+            // Dominated by an expanded heading state of its cell (see below): its every
+            // continuation is already matched.
+            if semantic && heading_in != NO_HEADING {
+                let base = cell * stride;
+                let dominated = (0..NO_HEADING).any(|other| {
+                    let o = &self.slots[base + other];
+                    let diff = (other + 8 - heading_in) % 8;
+                    other != heading_in
+                        && o.tag == closed_tag
+                        && g - o.g >= dominance[diff.min(8 - diff)]
+                });
+                if dominated {
+                    self.slots[s].tag = closed_tag;
+                    continue;
                 }
             }
+            self.slots[s].tag = closed_tag;
             expanded += 1;
             if cell == goal_index {
                 return Ok(self.reconstruct(s, stride, w, g, expanded));
             }
-            let heading_in = s % stride;
             let (col, row) = ((cell % w) as i64, (cell / w) as i64);
             for (dir, &(dx, dy)) in uw_core::NEIGHBOURS_8.iter().enumerate() {
                 let (nc, nr) = (col + dx, row + dy);
@@ -348,16 +327,24 @@ impl AStarPlanner {
                     step += w_err * f64::from(map.err_loc_m[next])
                         + w_bio * f64::from(map.bio_weight[next]);
                     if heading_in != NO_HEADING {
-                        let diff = (dir + 8 - heading_in) % 8;
-                        step += w_smooth * turn_cost[diff.min(8 - diff)];
+                        step += w_smooth * turn(dir, heading_in);
                     }
                 }
                 let next_state = next * stride + if semantic { dir } else { 0 };
                 let ng = g + step;
-                // The same dominance, applied before the heap sees the state.
+                // Skip a state that a reached heading state of the same cell dominates. Only
+                // pushed states dominate, and pushed states are never dropped, so the chain of
+                // dominating states always ends at one that is expanded: exact.
                 if semantic {
-                    let first = &self.cell_first[next];
-                    if first.tag == open_tag && ng >= first.g + max_turn {
+                    let base = next * stride;
+                    let dominated = (0..NO_HEADING).any(|other| {
+                        let o = &self.slots[base + other];
+                        let diff = (other + 8 - dir) % 8;
+                        other != dir
+                            && (o.tag == open_tag || o.tag == closed_tag)
+                            && ng - o.g >= dominance[diff.min(8 - diff)]
+                    });
+                    if dominated {
                         continue;
                     }
                 }
@@ -369,11 +356,8 @@ impl AStarPlanner {
                         parent: state,
                         tag: open_tag,
                     };
-                    self.heap.push(Node {
-                        f: ng + h_of(nc as usize, nr as usize),
-                        g: ng,
-                        state: next_state as u32,
-                    });
+                    let f = ng + h_of(nc as usize, nr as usize);
+                    self.open.push(Reverse(f_key(f, top)), next_state as u32);
                 }
             }
         }

@@ -17,10 +17,18 @@
 //!   does, makes the cost depend on expansion order). Every added term is ≥ 0, so each step
 //!   costs at least its geometric length and the Euclidean and octile heuristics stay
 //!   admissible and consistent: the semantic mode returns a path of minimum *semantic* cost.
-//!   Heading states are pruned by dominance, exactly: the states of one cell leave the heap in
-//!   order of `g` (they share `h`), and one that trails the cell's first by at least the largest
-//!   turn cost (`2 w_smooth`) can be replaced, in any continuation, by that first one at no extra
-//!   cost. A proptest checks the result against a brute-force Dijkstra over all states.
+//!   Heading states are pruned by dominance, exactly: two heading states `a`, `b` of one cell
+//!   differ only in the turn cost of their next move, so `b` is matched in every continuation by
+//!   `a` when `g(b) − g(a) ≥ max_d w_smooth (turn(a, d) − turn(b, d))`, a bound that depends only
+//!   on the angle between `a` and `b` (0.29 w_smooth for 45°, up to 2 w_smooth for 180°). Such a
+//!   `b` is not pushed when an open or expanded `a` dominates it, and not expanded when an
+//!   expanded one does. A proptest checks the result against a brute-force Dijkstra over all
+//!   states.
+//!
+//! The open list is a radix heap (`radix-heap`): with a consistent heuristic A* pops `f` in
+//! non-decreasing order, which is all a radix heap asks, and it moves far less memory than a
+//! binary heap. Keys are raised to the last key popped, which only absorbs the last-ulp
+//! rounding of `g + h` (and keeps the queue valid under the inconsistent Manhattan heuristic).
 //! - [`Heuristic::Manhattan`] overestimates diagonal moves (2 against √2) and is **not
 //!   admissible**: it is offered because the paper names it, and trades optimality for fewer
 //!   expansions.
@@ -39,8 +47,8 @@
 //! 2-opt on the priority-weighted arrival distance) using true path distances, and chains
 //! semantic routes; unreachable targets are reported, not fatal.
 //!
-//! Dependencies: `nalgebra` (points), `serde` (configuration and results), `thiserror` (the
-//! crate's error). Dev: `movingai` (benchmark maps and scenarios), `pathfinding` (the A* we
+//! Dependencies: `nalgebra` (points), `radix-heap` (the open list), `serde` (configuration and
+//! results), `thiserror` (the crate's error). Dev: `movingai` (benchmark maps and scenarios), `pathfinding` (the A* we
 //! compare against), `criterion`, `proptest`.
 
 mod astar;

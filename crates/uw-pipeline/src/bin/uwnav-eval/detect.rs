@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use uw_detect::dataset::{self, ReadOptions, Severity, Split};
 use uw_detect::metrics::{self, Prediction};
-use uw_detect::{DetectorConfig, Enhancement, StepTimes, YoloDetector, coco, yolo};
+use uw_detect::{Backend, DetectorConfig, Enhancement, StepTimes, YoloDetector, coco, yolo};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct DetectArgs {
@@ -37,9 +37,18 @@ pub struct DetectArgs {
     /// a model trained on enhanced images.
     #[arg(long)]
     pub enhance: bool,
+    /// Inference engine: onnxruntime, or tract (needs a build with `--features tract`).
+    #[arg(long, value_enum, default_value = "onnxruntime")]
+    pub backend: BackendArg,
     /// Evaluate the first N images only.
     #[arg(long)]
     pub limit: Option<usize>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendArg {
+    Onnxruntime,
+    Tract,
 }
 
 /// The committed trained model when there is one, else the plumbing fixture.
@@ -119,6 +128,10 @@ pub fn evaluate(root: &Path, args: &DetectArgs, out: &Path) -> Result<DetectResu
         );
     }
     let config = DetectorConfig {
+        backend: match args.backend {
+            BackendArg::Onnxruntime => Backend::OnnxRuntime,
+            BackendArg::Tract => Backend::Tract,
+        },
         conf: args.conf,
         iou: args.iou,
         threads: args.threads,

@@ -1,0 +1,45 @@
+//! The pure-Rust tract backend against ONNX Runtime: the raw output of the fixture model on the
+//! sample images must equal the one ONNX Runtime gave (`fixtures/models/*.raw.f32`, which
+//! `yolo_fixture.rs` checks bit for bit against ONNX Runtime in the default build) within 1e-3.
+//! Run with `cargo test -p uw-detect --features tract --test tract_backend` (tract takes about
+//! 20 minutes to compile on 2 cores, so the default build leaves it out).
+#![cfg(feature = "tract")]
+
+use std::path::{Path, PathBuf};
+
+use uw_detect::{Backend, DetectorConfig, YoloDetector, yolo};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures")
+}
+
+#[test]
+fn tract_agrees_with_onnxruntime_on_the_fixture_model() -> TestResult {
+    let config = DetectorConfig {
+        backend: Backend::Tract,
+        ..DetectorConfig::evaluation()
+    };
+    let mut detector = YoloDetector::load(&fixtures().join("models/tiny-yolov8-3c.onnx"), config)?;
+    assert_eq!(detector.input_size(), (320, 256));
+    for stem in ["obj0000_frame0000004", "bio0015_frame0000087"] {
+        let bytes = std::fs::read(fixtures().join(format!("models/{stem}.raw.f32")))?;
+        let want: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let image = fixtures().join(format!("trash_icra19_sample/dataset/test/{stem}.jpg"));
+        let (input, _) = detector.preprocess(&yolo::read_bgr(&image)?)?;
+        let (got, _) = detector.infer(&input)?;
+        assert_eq!(got.len(), want.len());
+        let max_diff = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        eprintln!("{stem}: tract vs onnxruntime max |raw diff| {max_diff:e}");
+        assert!(max_diff <= 1e-3, "{stem}: {max_diff}");
+    }
+    Ok(())
+}
