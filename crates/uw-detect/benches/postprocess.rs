@@ -1,15 +1,18 @@
 //! Targets: decode + NMS of 8,400 candidates under 1 ms; AP over 1,000 images under 50 ms, one
-//! core.
+//! core. Also the letterbox (OpenCV resize + pad + NCHW float conversion) of a Trash-ICRA19
+//! sized frame (480x360) to the two network sizes we use.
 
 use std::hint::black_box;
 use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use opencv::prelude::*;
 use rand::{Rng, SeedableRng};
 use uw_core::{BoundingBox, ClassId};
 use uw_detect::dataset::{GtBox, ImageRecord};
 use uw_detect::metrics::{Prediction, coco, ultralytics};
 use uw_detect::postprocess::{decode, nms};
+use uw_detect::yolo::letterbox_tensor;
 
 fn bench(c: &mut Criterion) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
@@ -23,6 +26,16 @@ fn bench(c: &mut Criterion) {
         output[3 * n + i] = rng.random_range(5.0..200.0);
         for k in 0..3 {
             output[(4 + k) * n + i] = rng.random::<f32>().powi(6);
+        }
+    }
+    let pixels: Vec<u8> = (0..480 * 360 * 3).map(|_| rng.random()).collect();
+    if let Ok(frame) = opencv::core::Mat::new_rows_cols_with_data(360, 480 * 3, &pixels)
+        .and_then(|m| m.reshape(3, 360)?.try_clone())
+    {
+        for size in [320u32, 640] {
+            c.bench_function(&format!("letterbox_480x360_to_{size}"), |b| {
+                b.iter(|| black_box(letterbox_tensor(&frame, size, size).map(|t| t.0.len()).ok()))
+            });
         }
     }
     c.bench_function("decode_nms_8400_conf_0.25", |b| {

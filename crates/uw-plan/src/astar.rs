@@ -263,8 +263,10 @@ impl AStarPlanner {
             tag: open_tag,
         };
         // Cast: states < u32::MAX, checked above.
-        self.open
-            .push(Reverse(f_key(h_of(start.0, start.1), 0)), start_state as u32);
+        self.open.push(
+            Reverse(f_key(h_of(start.0, start.1), 0)),
+            start_state as u32,
+        );
         let mut expanded = 0usize;
         let goal_index = geo.index(goal.0, goal.1);
         let blocked = &map.blocked;

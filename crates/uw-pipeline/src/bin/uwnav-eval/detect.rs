@@ -45,6 +45,18 @@ pub struct DetectArgs {
     pub limit: Option<usize>,
 }
 
+impl DetectArgs {
+    /// What `eval detect` does with no flags (the clap defaults, so they are stated once).
+    pub fn defaults() -> Self {
+        #[derive(clap::Parser)]
+        struct Only {
+            #[command(flatten)]
+            args: DetectArgs,
+        }
+        <Only as clap::Parser>::parse_from(["detect"]).args
+    }
+}
+
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BackendArg {
     Onnxruntime,

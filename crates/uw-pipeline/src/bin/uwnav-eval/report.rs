@@ -345,7 +345,37 @@ fn default_report(root: &Path, out: &Path) -> Result<()> {
     let localize_out = out.join("localize");
     std::fs::create_dir_all(&localize_out)?;
     let localize = crate::localize::evaluate_sim(1, uw_sim::Preset::Current, 120.0, &localize_out)?;
+    let detect_out = out.join("detect");
+    std::fs::create_dir_all(&detect_out)?;
+    let detect_args = crate::detect::DetectArgs::defaults();
+    let detect = crate::detect::evaluate(root, &detect_args, &detect_out)?;
+    write_json(&detect_out.join("detect.json"), &detect.json)?;
+    let mut detect_rows = vec![crate::detect::row(&detect.json)];
+    detect_rows.extend(
+        crate::detect::per_class_rows(&detect.json)
+            .into_iter()
+            .map(|r| {
+                let mut row = vec![format!("  class {} ({} boxes)", r[0], r[1])];
+                row.extend(r[2..5].iter().cloned());
+                row.extend(["-".to_string(), "-".into(), "-".into(), "-".into()]);
+                row
+            }),
+    );
     let sections = vec![
+        Section {
+            title: "Table 1: detection".into(),
+            data: detect.data,
+            settings: format!(
+                "model {}; conf 0.001, NMS IoU 0.7, max 300 per image; COCO-style = pycocotools' \
+                 101-point AP (the exported detect/*.coco.json re-score identically); ultralytics-style \
+                 = 101-point interp + trapezoid; FPS = 1000 / median per-image latency (letterbox, \
+                 inference, NMS) after 3 warm-up runs, decode excluded; PR curves in detect/pr_curve.png",
+                detect.json["model"].as_str().unwrap_or("?")
+            ),
+            header: crate::detect::HEADER.to_vec(),
+            rows: detect_rows,
+            json: detect.json,
+        },
         traj_reference_section(root, out)?,
         Section {
             title: "Table 2: localisation, SLAM alone against fusion".into(),
