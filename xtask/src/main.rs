@@ -47,6 +47,12 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Write augmented copies of a dataset split for training (`uwnav-eval augment`).
+    #[command(disable_help_flag = true)]
+    Augment {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
     Provision,
     /// Only run the layering check.
@@ -60,6 +66,7 @@ fn main() -> Result<()> {
         Task::Test { no_provision } => test(&root, no_provision),
         Task::Eval { args } => run_tool(&root, "eval", &args),
         Task::Sim { args } => run_tool(&root, "sim", &args),
+        Task::Augment { args } => run_tool(&root, "augment", &args),
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
     }

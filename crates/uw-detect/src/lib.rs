@@ -3,6 +3,7 @@
 //! - [`yolo`]: [`YoloDetector`], an `ort`-backed [`uw_core::Detector`] for ultralytics YOLOv8
 //!   exports (ONNX Runtime loaded at run time by default; tract behind the `tract` feature).
 //! - [`enhance`]: underwater colour compensation and CLAHE on OpenCV, switchable per step.
+//! - [`augment`]: the paper's training augmentation, label-consistent and seedable.
 //! - [`dataset`]: the Trash-ICRA19 release layout (and a plain YOLO `images/` + `labels/`
 //!   layout), with every problem reported by file and line and the reading carried on, and a
 //!   deterministic sequence-disjoint holdout split.
@@ -19,9 +20,11 @@
 //! time), `opencv` (resize exactly as ultralytics' cv2 does, JPEG decoding as `cv2.imread`,
 //! CLAHE and colour conversions), `prost` (reads the ONNX initializers for the parameter count),
 //! `image` (the dataset reader's decode check, so a corrupt file is caught), `roxmltree` (the VOC
-//! XML annotations), `serde`/`serde_json` (configuration and COCO files), `thiserror`;
+//! XML annotations), `serde`/`serde_json` (configuration and COCO files), `rand`/`rand_distr` (seeded
+//! augmentation), `thiserror`;
 //! optionally `ort-tract` (the pure-Rust engine).
 
+pub mod augment;
 pub mod coco;
 pub mod dataset;
 pub mod enhance;

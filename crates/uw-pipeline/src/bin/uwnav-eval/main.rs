@@ -6,6 +6,7 @@
 //! `rand`/`rand_distr` (the seeded noise of the EuRoC pose input), `indicatif` (progress bars on
 //! long loops), `nalgebra`, and the stage crates it measures.
 
+mod augment;
 mod detect;
 mod localize;
 mod plan;
@@ -30,6 +31,8 @@ struct Cli {
 enum Command {
     /// Measure the stages; with no subcommand, everything on the embedded default data.
     Eval(report::EvalArgs),
+    /// Write augmented copies of a dataset split (Trash-ICRA19 layout) for training.
+    Augment(augment::AugmentArgs),
     /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
     Sim {
         #[arg(long, default_value_t = 1)]
@@ -52,6 +55,7 @@ fn main() -> Result<()> {
         .context("uw-pipeline must sit at <root>/crates/uw-pipeline")?;
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
+        Command::Augment(args) => augment::run(&args),
         Command::Sim {
             seed,
             preset,
