@@ -1,0 +1,80 @@
+"""The improved network's modules, both architectures' sizes, and their ONNX export running
+through uw-detect's Rust detector. Run by `cargo xtask test` with the training venv."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "training"))
+os.environ.setdefault("YOLO_OFFLINE", "1")
+
+from uw_modules import DSSPPF, ECA, GELANECA, UWAttention, eca_kernel  # noqa: E402
+
+
+def build(arch: str):
+    from ultralytics import YOLO
+
+    cfg = "yolov8n.yaml" if arch == "yolov8n" else str(ROOT / "training" / "uw-yolov8n.yaml")
+    model = YOLO(cfg).model
+    if arch == "yolov8n":
+        from ultralytics.nn.tasks import DetectionModel
+
+        model = DetectionModel("yolov8n.yaml", nc=3, verbose=False)
+    return model
+
+
+def test_eca_kernel_follows_channel_count():
+    assert [eca_kernel(c) for c in (16, 32, 64, 128, 256, 512)] == [3, 3, 3, 5, 5, 5]  # as the ECA reference code
+
+
+@pytest.mark.parametrize("module", [ECA(64), GELANECA(64, 2), UWAttention(64), DSSPPF(64)])
+def test_modules_keep_shape(module):
+    x = torch.randn(2, 64, 20, 24)
+    assert module(x).shape == x.shape
+
+
+def test_eca_weights_are_registered_for_the_optimizer():
+    block = GELANECA(64)
+    names = [n for n, _ in block.named_parameters()]
+    assert "eca.conv.weight" in names
+
+
+def test_parameter_counts():
+    baseline = sum(p.numel() for p in build("yolov8n").parameters())
+    improved = sum(p.numel() for p in build("uw-yolov8n").parameters())
+    # The paper: about 3 M for YOLOv8n, about 2 M for the improved network.
+    assert baseline == 3_011_433
+    assert improved == 2_179_055
+    assert improved < 0.75 * baseline
+
+
+def test_uw_yolov8n_exports_and_runs_through_uw_detect(tmp_path, monkeypatch):
+    from ultralytics import YOLO
+
+    monkeypatch.chdir(tmp_path)  # the export lands in the working directory
+
+    model = YOLO(str(ROOT / "training" / "uw-yolov8n.yaml"))
+    model.model.names = {0: "plastic", 1: "bio", 2: "rov"}
+    onnx = Path(model.export(format="onnx", imgsz=320, simplify=True))
+    if not os.environ.get("ORT_DYLIB_PATH"):
+        pytest.skip("ORT_DYLIB_PATH not set: run through `cargo xtask test`")
+    out = tmp_path / "eval"
+    subprocess.run(
+        ["cargo", "run", "--quiet", "-p", "uw-pipeline", "--bin", "uwnav-eval", "--",
+         "eval", "detect", "--model", str(onnx), "--data", str(ROOT / "fixtures" / "trash_icra19_sample"),
+         "--limit", "3", "--out", str(out)],
+        check=True, cwd=ROOT,
+    )
+    report = json.loads((out / "detect.json").read_text())
+    assert report["images"] == 3
+    assert report["imgsz"] == [320, 320]
+    assert report["class_names"] == ["plastic", "bio", "rov"]
+    # Fused export: fewer parameters than the PyTorch model (batch norms fold into convs),
+    # plus the head's anchor and stride constants.
+    assert 2_000_000 < report["params"] < 2_200_000
