@@ -1,10 +1,12 @@
 //! `cargo xtask`: the project's two entry points.
 //!
 //! - `cargo xtask test`: provisions what the build needs (Debian packages, the ONNX Runtime
-//!   library, cargo-deny), then runs fmt, clippy, every test, doc tests, cargo-deny and the
-//!   layering check.
+//!   library, cargo-deny, the training environment), then runs fmt, clippy, every test, doc
+//!   tests, the pytest suite, cargo-deny and the layering check.
 //! - `cargo xtask eval`: runs every evaluation that exists on its embedded default data and
 //!   writes `target/eval/report.{json,md}`.
+//! - `cargo xtask augment | sim | train`: dataset augmentation, simulated sequences, detector
+//!   training (the Python environment is in [`training`]).
 //!
 //! Dependencies: `clap` for the command line, `anyhow` for errors (a binary), `serde_json` for
 //! `cargo metadata`. Nothing else: xtask must build before the system libraries the stages
@@ -12,6 +14,7 @@
 
 mod layering;
 mod provision;
+mod training;
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -53,6 +56,13 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Train a detector (`training/train.py` in the cached training environment):
+    /// `--arch yolov8n|uw-yolov8n --data <root> [--split train|seq-train] --imgsz --epochs --out`.
+    #[command(disable_help_flag = true)]
+    Train {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
     Provision,
     /// Only run the layering check.
@@ -67,6 +77,10 @@ fn main() -> Result<()> {
         Task::Eval { args } => run_tool(&root, "eval", &args),
         Task::Sim { args } => run_tool(&root, "sim", &args),
         Task::Augment { args } => run_tool(&root, "augment", &args),
+        Task::Train { args } => {
+            let tools = provision::all(&root)?;
+            training::train(&root, &args, &tools.env())
+        }
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
     }
@@ -148,6 +162,7 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
         run("tests", &["test", "--workspace", "--no-fail-fast"])?;
     }
     run("doc tests", &["test", "--workspace", "--doc"])?;
+    training::pytest(root, &tools.env())?;
     eprintln!("\n==> layering");
     layering::check_workspace(root)?;
     eprintln!("\n==> cargo deny check bans licenses sources");

@@ -33,6 +33,17 @@ enum Command {
     Eval(report::EvalArgs),
     /// Write augmented copies of a dataset split (Trash-ICRA19 layout) for training.
     Augment(augment::AugmentArgs),
+    /// Write the image paths of a dataset split, one per line (training lists; the
+    /// sequence-disjoint splits are defined here only).
+    List {
+        #[arg(long)]
+        data: PathBuf,
+        /// train, val, test, seq-holdout or seq-train.
+        #[arg(long)]
+        split: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
     Sim {
         #[arg(long, default_value_t = 1)]
@@ -56,6 +67,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
+        Command::List { data, split, out } => list(&data, &split, &out),
         Command::Sim {
             seed,
             preset,
@@ -63,6 +75,35 @@ fn main() -> Result<()> {
             out,
         } => sim(seed, preset, duration, &out),
     }
+}
+
+fn list(data: &std::path::Path, split: &str, out: &std::path::Path) -> Result<()> {
+    let split = uw_detect::dataset::Split::parse(split)
+        .with_context(|| format!("unknown split {split:?}"))?;
+    let options = uw_detect::dataset::ReadOptions {
+        decode_images: false,
+        ..uw_detect::dataset::ReadOptions::trash_icra19()
+    };
+    let set = uw_detect::dataset::read(data, split, &options)?;
+    let mut text = String::new();
+    for image in &set.images {
+        let path = image
+            .path
+            .canonicalize()
+            .unwrap_or_else(|_| image.path.clone());
+        text.push_str(&path.to_string_lossy());
+        text.push('\n');
+    }
+    std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
+    let sequences: std::collections::BTreeSet<&str> =
+        set.images.iter().map(|i| i.sequence.as_str()).collect();
+    println!(
+        "wrote {} images of {} sequences to {}",
+        set.images.len(),
+        sequences.len(),
+        out.display()
+    );
+    Ok(())
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]

@@ -1,0 +1,178 @@
+//! The Python side: a virtual environment for training (ultralytics, torch; AGPL-3.0 and
+//! about 6 GB, so it lives outside the clone and no Rust crate links it), `cargo xtask train`,
+//! and the pytest suite `cargo xtask test` runs.
+//!
+//! The environment sits in `$UWNAV_TRAIN_VENV`, else `~/.cache/uwnav/train-venv-<key>` with
+//! `<key>` a hash of `training/requirements.txt`: a changed pin makes a new one, an unchanged
+//! one is reused by CI and later sessions. It counts as ready once `.uwnav-complete` exists, so
+//! an interrupted install is redone.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+const MARKER: &str = ".uwnav-complete";
+
+/// FNV-1a, enough to key a cache folder by file content.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+pub fn venv_dir(root: &Path) -> Result<PathBuf> {
+    if let Some(dir) = std::env::var_os("UWNAV_TRAIN_VENV").filter(|d| !d.is_empty()) {
+        return Ok(PathBuf::from(dir));
+    }
+    let requirements = root.join("training/requirements.txt");
+    let text = std::fs::read(&requirements)
+        .with_context(|| format!("reading {}", requirements.display()))?;
+    let cache = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .context("neither XDG_CACHE_HOME nor HOME is set")?;
+    Ok(cache
+        .join("uwnav")
+        .join(format!("train-venv-{:016x}", fnv1a(&text))))
+}
+
+/// The environment's Python, installing the environment first when needed.
+pub fn ensure_venv(root: &Path) -> Result<PathBuf> {
+    let dir = venv_dir(root)?;
+    let python = dir.join("bin/python");
+    if dir.join(MARKER).is_file() && python.is_file() {
+        eprintln!("provision: training environment {} present", dir.display());
+        return Ok(python);
+    }
+    eprintln!(
+        "provision: creating the training environment {} (torch + ultralytics, about 6 GB)",
+        dir.display()
+    );
+    let base = ["python3", "python"]
+        .into_iter()
+        .find(|p| {
+            Command::new(p)
+                .args(["-c", "import venv, ensurepip"])
+                .output()
+                .is_ok_and(|o| o.status.success())
+        })
+        .context(
+            "python3 with venv is needed for training; run: apt-get install -y python3-venv",
+        )?;
+    let run = |cmd: &mut Command, what: &str| -> Result<()> {
+        let status = cmd
+            .status()
+            .with_context(|| format!("could not start {what}"))?;
+        if !status.success() {
+            bail!("{what} failed ({status})");
+        }
+        Ok(())
+    };
+    run(
+        Command::new(base).args(["-m", "venv"]).arg(&dir),
+        "python3 -m venv",
+    )?;
+    run(
+        Command::new(&python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--progress-bar",
+                "off",
+                "-r",
+            ])
+            .arg(root.join("training/requirements.txt")),
+        "pip install -r training/requirements.txt",
+    )?;
+    std::fs::write(dir.join(MARKER), "")?;
+    Ok(python)
+}
+
+/// pytest over `training/tests`, with the environment the Rust tests get. `UWNAV_SKIP_PYTHON=1`
+/// skips it (with a message) on a machine that cannot hold the environment.
+pub fn pytest(root: &Path, env: &[(String, String)]) -> Result<()> {
+    if std::env::var("UWNAV_SKIP_PYTHON").as_deref() == Ok("1") {
+        eprintln!("\n==> pytest skipped: UWNAV_SKIP_PYTHON=1");
+        return Ok(());
+    }
+    let python = ensure_venv(root)?;
+    eprintln!("\n==> pytest training/tests");
+    let status = Command::new(&python)
+        .args([
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "training/tests",
+        ])
+        .current_dir(root)
+        .envs(env.iter().cloned())
+        .env("YOLO_OFFLINE", "1")
+        .status()
+        .with_context(|| format!("could not start {}", python.display()))?;
+    if !status.success() {
+        bail!("pytest failed ({status})");
+    }
+    Ok(())
+}
+
+/// `cargo xtask train ARGS`: `training/train.py ARGS` in the environment. `--split seq-train`
+/// first has `uwnav-eval` list the images of that split, so Rust and Python use one definition.
+pub fn train(root: &Path, args: &[String], env: &[(String, String)]) -> Result<()> {
+    let python = ensure_venv(root)?;
+    let mut args = args.to_vec();
+    if let Some(i) = args.iter().position(|a| a == "--split") {
+        let split = args.get(i + 1).cloned().context("--split needs a value")?;
+        let data = args
+            .iter()
+            .position(|a| a == "--data")
+            .and_then(|j| args.get(j + 1))
+            .cloned()
+            .context("--split needs --data")?;
+        let list = root.join("target").join(format!("train-list-{split}.txt"));
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args([
+                "run",
+                "--quiet",
+                "-p",
+                "uw-pipeline",
+                "--bin",
+                "uwnav-eval",
+                "--",
+            ])
+            .args(["list", "--data", &data, "--split", &split, "--out"])
+            .arg(&list)
+            .current_dir(root)
+            .envs(env.iter().cloned())
+            .status()
+            .context("could not start uwnav-eval list")?;
+        if !status.success() {
+            bail!("uwnav-eval list failed ({status})");
+        }
+        args.splice(
+            i..i + 2,
+            [
+                "--train-list".to_string(),
+                list.display().to_string(),
+                "--split-name".into(),
+                split,
+            ],
+        );
+    }
+    let status = Command::new(&python)
+        .arg(root.join("training/train.py"))
+        .args(&args)
+        .current_dir(root)
+        .envs(env.iter().cloned())
+        .status()
+        .with_context(|| format!("could not start {}", python.display()))?;
+    if !status.success() {
+        bail!("training failed ({status})");
+    }
+    Ok(())
+}
