@@ -22,6 +22,10 @@ pub struct DetectArgs {
     /// ONNX model; default: the committed model (models/), else the fixture model.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Evaluate several models on the same split and print them as one table (the paper's
+    /// Table 1); each model's files go to <out>/<model name>/.
+    #[arg(long, num_args = 2.., value_name = "MODEL")]
+    pub compare: Vec<PathBuf>,
     /// Any reader problem (corrupt image, bad label) fails the run.
     #[arg(long)]
     pub strict: bool,

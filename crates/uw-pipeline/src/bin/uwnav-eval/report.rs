@@ -143,6 +143,33 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     match args.what {
         Some(EvalTask::Traj(t)) => traj(&t, &out),
+        Some(EvalTask::Detect(d)) if !d.compare.is_empty() => {
+            let mut rows = Vec::new();
+            let mut results = Vec::new();
+            let mut data = String::new();
+            for model in &d.compare {
+                let name = model
+                    .file_stem()
+                    .map_or_else(|| "model".into(), |n| n.to_string_lossy().into_owned());
+                let model_out = out.join(&name);
+                std::fs::create_dir_all(&model_out)?;
+                let args = crate::detect::DetectArgs {
+                    model: Some(model.clone()),
+                    compare: Vec::new(),
+                    ..d.clone()
+                };
+                let r = crate::detect::evaluate(root, &args, &model_out)?;
+                write_json(&model_out.join("detect.json"), &r.json)?;
+                rows.push(crate::detect::row(&r.json));
+                results.push(r.json);
+                data = r.data;
+            }
+            write_json(&out.join("compare.json"), &results)?;
+            println!("{data}\n");
+            print_table(&crate::detect::HEADER, &rows);
+            println!("\nwrote {}", out.join("compare.json").display());
+            Ok(())
+        }
         Some(EvalTask::Detect(d)) => {
             let r = crate::detect::evaluate(root, &d, &out)?;
             write_json(&out.join("detect.json"), &r.json)?;
