@@ -165,6 +165,9 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     training::pytest(root, &tools.env())?;
     eprintln!("\n==> layering");
     layering::check_workspace(root)?;
+    // cargo-deny reads the whole graph (all features, all targets) offline: fetch the crates a
+    // default build never downloads (the optional tract backend's, other targets').
+    run("fetch", &["fetch"])?;
     eprintln!("\n==> cargo deny check bans licenses sources");
     let status = Command::new(&tools.cargo_deny)
         .args(["--offline", "check", "bans", "licenses", "sources"])
