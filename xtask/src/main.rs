@@ -98,6 +98,13 @@ fn workspace_root() -> Result<PathBuf> {
 /// Provisions, then runs the measurement binary with the provisioned environment.
 fn run_tool(root: &std::path::Path, command: &str, args: &[String]) -> Result<()> {
     let tools = provision::all(root)?;
+    let mut all = vec![command.to_string()];
+    all.extend_from_slice(args);
+    uwnav_eval(root, &tools.env(), &all)
+}
+
+/// `uwnav-eval ARGS` (built on demand) with the given environment.
+fn uwnav_eval(root: &std::path::Path, env: &[(String, String)], args: &[String]) -> Result<()> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(cargo)
         .args([
@@ -108,15 +115,17 @@ fn run_tool(root: &std::path::Path, command: &str, args: &[String]) -> Result<()
             "--bin",
             "uwnav-eval",
             "--",
-            command,
         ])
         .args(args)
         .current_dir(root)
-        .envs(tools.env())
+        .envs(env.iter().cloned())
         .status()
         .context("could not start cargo run for uwnav-eval")?;
     if !status.success() {
-        bail!("uwnav-eval {command} failed ({status})");
+        bail!(
+            "uwnav-eval {} failed ({status})",
+            args.first().map_or("", String::as_str)
+        );
     }
     Ok(())
 }

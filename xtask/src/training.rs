@@ -134,26 +134,15 @@ pub fn train(root: &Path, args: &[String], env: &[(String, String)]) -> Result<(
             .cloned()
             .context("--split needs --data")?;
         let list = root.join("target").join(format!("train-list-{split}.txt"));
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let status = Command::new(cargo)
-            .args([
-                "run",
-                "--quiet",
-                "-p",
-                "uw-pipeline",
-                "--bin",
-                "uwnav-eval",
-                "--",
-            ])
-            .args(["list", "--data", &data, "--split", &split, "--out"])
-            .arg(&list)
-            .current_dir(root)
-            .envs(env.iter().cloned())
-            .status()
-            .context("could not start uwnav-eval list")?;
-        if !status.success() {
-            bail!("uwnav-eval list failed ({status})");
-        }
+        let list_arg = list.display().to_string();
+        crate::uwnav_eval(
+            root,
+            env,
+            &[
+                "list", "--data", &data, "--split", &split, "--out", &list_arg,
+            ]
+            .map(String::from),
+        )?;
         args.splice(
             i..i + 2,
             [
