@@ -1,5 +1,53 @@
-//! Mapping: keyframe-based visual SLAM whose features are steered by detections.
+//! Mapping: keyframe-based monocular visual SLAM whose features are steered by detections.
 //!
-//! Status: not implemented yet. This crate will implement [`uw_core::Tracker`] (ORB front end,
-//! PnP tracking, local bundle adjustment, loop closure, semantic map points). It exports nothing
-//! until that works.
+//! Status, honestly: [`MonoTracker`] (a [`uw_core::Tracker`]) initialises from two views,
+//! tracks every frame by projection search and PnP against a local map of triangulated ORB
+//! points, adds keyframes and new points, relocalises after a loss, keeps features off boxes of
+//! dynamic classes, labels map points with the classes of the boxes they were seen in, and runs
+//! a local bundle adjustment at every keyframe. Not yet here: loop closure and stereo
+//! initialisation.
+//!
+//! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
+//! - [`tracker`]: the tracker.
+//! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
+//! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
+//!
+//! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding),
+//! `nalgebra` (poses), `serde` (configuration), `thiserror`.
+
+pub mod bundle;
+pub mod features;
+pub mod kitti;
+pub mod tracker;
+
+pub use tracker::{MonoTracker, SlamConfig};
+
+/// Errors of the SLAM crate.
+#[derive(Debug, thiserror::Error)]
+pub enum SlamError {
+    #[error("frame at {stamp_s} s is not after the previous one at {last_s} s")]
+    OutOfOrder { stamp_s: f64, last_s: f64 },
+    #[error("frame is {got:?} pixels, the camera {expected:?}")]
+    FrameSize {
+        got: (u32, u32),
+        expected: (u32, u32),
+    },
+    #[error("{path}:{line}: {reason}")]
+    Parse {
+        path: std::path::PathBuf,
+        line: usize,
+        reason: String,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: not a decodable image")]
+    Image { path: std::path::PathBuf },
+    #[error("opencv: {0}")]
+    OpenCv(#[from] opencv::Error),
+    #[error("{0}")]
+    Core(#[from] uw_core::CoreError),
+}

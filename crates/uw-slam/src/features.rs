@@ -1,0 +1,212 @@
+//! ORB features spread over the image, and Hamming matching.
+//!
+//! OpenCV's ORB finds corners over an 8-level pyramid; like ORB-SLAM we then keep the strongest
+//! ones per cell of a grid, so texture-rich corners of the image do not take every feature and
+//! the pose stays well conditioned. Matching is our own brute-force Hamming search over 256-bit
+//! descriptors (four `u64` popcounts per pair), because tracking needs it restricted to a
+//! window around a projected map point, which OpenCV's matchers do not offer without building a
+//! mask matrix per query.
+
+use opencv::core::{KeyPoint, Mat, Ptr, Vector};
+use opencv::features2d::{ORB, ORB_ScoreType};
+use opencv::prelude::*;
+
+/// A 256-bit ORB descriptor.
+pub type Descriptor = [u64; 4];
+
+pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
+    a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FeatureConfig {
+    /// Features kept per image.
+    pub features: usize,
+    pub pyramid_levels: i32,
+    pub scale_factor: f32,
+    /// FAST threshold.
+    pub fast_threshold: i32,
+    /// Grid cells across and down; each keeps at most its share of `features`.
+    pub grid: (usize, usize),
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        Self {
+            features: 2000,
+            pyramid_levels: 8,
+            scale_factor: 1.2,
+            fast_threshold: 12,
+            grid: (16, 6),
+        }
+    }
+}
+
+/// Keypoints of one image with their descriptors.
+#[derive(Debug, Clone, Default)]
+pub struct Features {
+    pub points: Vec<(f32, f32)>,
+    pub octaves: Vec<i32>,
+    pub descriptors: Vec<Descriptor>,
+}
+
+impl Features {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+}
+
+#[derive(Debug)]
+pub struct Extractor {
+    config: FeatureConfig,
+    orb: Ptr<ORB>,
+}
+
+impl Extractor {
+    pub fn new(config: FeatureConfig) -> opencv::Result<Self> {
+        // Detect several times the target, then thin per cell.
+        let orb = ORB::create(
+            i32::try_from(config.features * 3).unwrap_or(i32::MAX),
+            config.scale_factor,
+            config.pyramid_levels,
+            31,
+            0,
+            2,
+            ORB_ScoreType::HARRIS_SCORE,
+            31,
+            config.fast_threshold,
+        )?;
+        Ok(Self { config, orb })
+    }
+
+    /// Features of an 8-bit grey image; `mask` (same size, 0 = excluded) keeps features off
+    /// dynamic objects.
+    pub fn extract(&mut self, grey: &Mat, mask: &Mat) -> opencv::Result<Features> {
+        let mut all = Vector::<KeyPoint>::new();
+        self.orb.detect(grey, &mut all, mask)?;
+        let (w, h) = (grey.cols().max(1) as f32, grey.rows().max(1) as f32);
+        let (gx, gy) = self.config.grid;
+        let cells = (gx * gy).max(1);
+        let mut buckets: Vec<Vec<KeyPoint>> = vec![Vec::new(); cells];
+        for kp in all {
+            let p = kp.pt();
+            let cx = ((p.x / w * gx as f32) as usize).min(gx - 1);
+            let cy = ((p.y / h * gy as f32) as usize).min(gy - 1);
+            buckets[cy * gx + cx].push(kp);
+        }
+        // Each cell its share; cells with fewer leave their share to the strongest rest.
+        let share = self.config.features.div_ceil(cells);
+        let mut kept = Vector::<KeyPoint>::new();
+        let mut rest = Vec::new();
+        for bucket in &mut buckets {
+            bucket.sort_by(|a, b| b.response().total_cmp(&a.response()));
+            for (i, kp) in bucket.drain(..).enumerate() {
+                if i < share {
+                    kept.push(kp);
+                } else {
+                    rest.push(kp);
+                }
+            }
+        }
+        rest.sort_by(|a, b| b.response().total_cmp(&a.response()));
+        for kp in rest {
+            if kept.len() >= self.config.features {
+                break;
+            }
+            kept.push(kp);
+        }
+        let mut descriptors = Mat::default();
+        self.orb.compute(grey, &mut kept, &mut descriptors)?;
+        let mut features = Features::default();
+        for (i, kp) in kept.iter().enumerate() {
+            let row = descriptors.at_row::<u8>(i as i32)?;
+            let mut d = [0u64; 4];
+            for (k, chunk) in row.chunks_exact(8).take(4).enumerate() {
+                d[k] = u64::from_le_bytes([
+                    chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7],
+                ]);
+            }
+            let p = kp.pt();
+            features.points.push((p.x, p.y));
+            features.octaves.push(kp.octave());
+            features.descriptors.push(d);
+        }
+        Ok(features)
+    }
+}
+
+/// The best match of `query` among `candidates` (indices into `train`) when it is below
+/// `max_distance` and clearly better than the second best (`ratio`).
+pub fn best_match(
+    query: &Descriptor,
+    train: &[Descriptor],
+    candidates: impl Iterator<Item = usize>,
+    max_distance: u32,
+    ratio: f32,
+) -> Option<(usize, u32)> {
+    let (mut best, mut second, mut index) = (u32::MAX, u32::MAX, None);
+    for j in candidates {
+        let d = hamming(query, &train[j]);
+        if d < best {
+            second = best;
+            best = d;
+            index = Some(j);
+        } else if d < second {
+            second = d;
+        }
+    }
+    let index = index?;
+    (best <= max_distance && (second == u32::MAX || (best as f32) < ratio * second as f32))
+        .then_some((index, best))
+}
+
+/// Mutual best matches between two feature sets, with the ratio test: `(i in a, j in b)`.
+pub fn match_mutual(
+    a: &[Descriptor],
+    b: &[Descriptor],
+    max_distance: u32,
+    ratio: f32,
+) -> Vec<(usize, usize)> {
+    let forward: Vec<Option<(usize, u32)>> = a
+        .iter()
+        .map(|d| best_match(d, b, 0..b.len(), max_distance, ratio))
+        .collect();
+    let backward: Vec<Option<usize>> = b
+        .iter()
+        .map(|d| best_match(d, a, 0..a.len(), max_distance, 1.0).map(|m| m.0))
+        .collect();
+    forward
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| {
+            let (j, _) = (*m)?;
+            (backward[j] == Some(i)).then_some((i, j))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hamming_counts_bits() {
+        assert_eq!(hamming(&[0; 4], &[u64::MAX; 4]), 256);
+        assert_eq!(hamming(&[0b1011, 0, 0, 1], &[0, 0, 0, 0]), 4);
+    }
+
+    #[test]
+    fn mutual_matching_pairs_identical_descriptors_and_rejects_ambiguity() {
+        let a = [[1, 2, 3, 4], [0xff00, 0, 0, 0], [u64::MAX, 0, 0, 0]];
+        let b = [[u64::MAX, 0, 0, 0], [1, 2, 3, 4]];
+        assert_eq!(match_mutual(&a, &b, 64, 0.8), vec![(0, 1), (2, 0)]);
+        // Two equally good candidates fail the ratio test.
+        let twins = [[7, 0, 0, 0], [7, 0, 0, 0]];
+        assert_eq!(best_match(&[7, 0, 0, 0], &twins, 0..2, 64, 0.8), None);
+    }
+}

@@ -1,0 +1,1031 @@
+//! [`MonoTracker`]: monocular keyframe tracking against a local map.
+//!
+//! - Initialisation from two views: mutual ORB matches, essential matrix with RANSAC, the
+//!   cheirality-checked pose (`recoverPose`), triangulation; points kept when they lie in front
+//!   of both cameras, reproject within `max_reprojection_px` and see enough parallax. The first
+//!   camera is the map frame; the baseline sets the (arbitrary) monocular scale.
+//! - Tracking: constant-velocity prediction, projection search of the local map (recently seen
+//!   points) in a window around each projection, PnP with RANSAC seeded by the prediction, then
+//!   Levenberg-Marquardt refinement on the inliers and a second, tighter projection search.
+//! - Keyframes when the frame has moved on (every `keyframe_interval` frames or when tracking
+//!   thins out); new points are triangulated from matches between the new keyframe's and the
+//!   previous keyframe's unassociated features, with the same checks.
+//! - Lost tracking: relocalisation by global matching against the map's descriptors and PnP
+//!   without a prior.
+//!
+//! The pose covariance is the inverse of the Gauss-Newton information of the inliers'
+//! reprojection errors (1 px noise), in the `[δt_world, δθ_world]` convention of uw-core.
+
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
+use opencv::calib3d;
+use opencv::core::{self, Mat, Point2f, Point3f, TermCriteria, Vector};
+use opencv::imgproc;
+use opencv::prelude::*;
+use uw_core::{
+    CameraIntrinsics, ClassId, Detection, ImageFrame, PixelFormat, SemanticMapPoint, StageError,
+    StageErrorKind, Timestamp, TrackedFrame, Tracker, TrackingState,
+};
+
+use std::collections::HashMap;
+
+use crate::SlamError;
+use crate::bundle::{BundleConfig, Observation};
+use crate::features::{Descriptor, Extractor, FeatureConfig, Features, best_match, match_mutual};
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlamConfig {
+    pub features: FeatureConfig,
+    /// Matches needed to try an initialisation.
+    pub init_min_matches: usize,
+    /// Median pixel displacement needed before initialising (parallax).
+    pub init_min_parallax_px: f64,
+    pub init_min_points: usize,
+    pub max_reprojection_px: f64,
+    /// Minimum angle between the two rays of a triangulated point, degrees.
+    pub min_parallax_deg: f64,
+    /// Projection search window, pixels (first pass; the second pass uses a third of it).
+    pub search_radius_px: f32,
+    pub max_descriptor_distance: u32,
+    pub min_inliers: usize,
+    pub keyframe_interval: usize,
+    /// Points not seen for this many frames leave the local map.
+    pub local_map_frames: usize,
+    /// Keyframes in the local bundle adjustment (the oldest two fixed).
+    pub ba_window: usize,
+    /// Classes whose boxes get no features (moving things: bio by default).
+    pub dynamic_classes: Vec<ClassId>,
+}
+
+impl Default for SlamConfig {
+    fn default() -> Self {
+        Self {
+            features: FeatureConfig::default(),
+            init_min_matches: 100,
+            init_min_parallax_px: 8.0,
+            init_min_points: 80,
+            max_reprojection_px: 2.0,
+            min_parallax_deg: 0.5,
+            search_radius_px: 15.0,
+            max_descriptor_distance: 64,
+            min_inliers: 20,
+            keyframe_interval: 3,
+            local_map_frames: 15,
+            ba_window: 8,
+            dynamic_classes: vec![ClassId::BIO],
+        }
+    }
+}
+
+/// A solved pose and its inlier `(map point, feature)` pairs.
+type PoseFix = (Isometry3<f64>, Vec<(usize, usize)>);
+
+#[derive(Debug, Clone)]
+struct MapPoint {
+    position: Point3<f64>,
+    descriptor: Descriptor,
+    observations: u32,
+    last_seen: usize,
+    /// Votes per class id (index), from the boxes it was seen in.
+    class_votes: Vec<u32>,
+    priority: f32,
+}
+
+#[derive(Debug, Clone)]
+struct Keyframe {
+    camera_from_world: Isometry3<f64>,
+    features: Features,
+    /// Map point of each feature.
+    point_of: Vec<Option<usize>>,
+}
+
+#[derive(Debug)]
+enum State {
+    Initializing {
+        reference: Option<(Features, Timestamp)>,
+    },
+    Tracking,
+    Lost,
+}
+
+#[derive(Debug)]
+pub struct MonoTracker {
+    config: SlamConfig,
+    intrinsics: CameraIntrinsics,
+    extractor: Extractor,
+    state: State,
+    map: Vec<MapPoint>,
+    keyframes: Vec<Keyframe>,
+    camera_from_world: Isometry3<f64>,
+    velocity: Isometry3<f64>,
+    frame_index: usize,
+    frames_since_keyframe: usize,
+    last_stamp: Option<Timestamp>,
+}
+
+fn camera_matrix(k: &CameraIntrinsics) -> opencv::Result<Mat> {
+    Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
+}
+
+fn project(
+    k: &CameraIntrinsics,
+    camera_from_world: &Isometry3<f64>,
+    p: &Point3<f64>,
+) -> Option<(f64, f64, f64)> {
+    let point_in_camera = camera_from_world * p;
+    if point_in_camera.z <= 1e-6 {
+        return None;
+    }
+    Some((
+        k.fx * point_in_camera.x / point_in_camera.z + k.cx,
+        k.fy * point_in_camera.y / point_in_camera.z + k.cy,
+        point_in_camera.z,
+    ))
+}
+
+fn isometry_from_cv(rvec: &Mat, tvec: &Mat) -> opencv::Result<Isometry3<f64>> {
+    let mut r = Mat::default();
+    calib3d::rodrigues(rvec, &mut r, &mut core::no_array())?;
+    let m = Matrix3::from_fn(|i, j| *r.at_2d::<f64>(i as i32, j as i32).unwrap_or(&0.0));
+    let t = Vector3::new(
+        *tvec.at::<f64>(0)?,
+        *tvec.at::<f64>(1)?,
+        *tvec.at::<f64>(2)?,
+    );
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+    Ok(Isometry3::from_parts(Translation3::from(t), rotation))
+}
+
+fn cv_from_isometry(pose: &Isometry3<f64>) -> opencv::Result<(Mat, Mat)> {
+    let r = pose.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    let rm = Mat::from_slice_2d(&[
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+    ])?;
+    let mut rvec = Mat::default();
+    calib3d::rodrigues(&rm, &mut rvec, &mut core::no_array())?;
+    let t = pose.translation.vector;
+    let tvec = Mat::from_slice(&[t.x, t.y, t.z])?
+        .reshape(1, 3)?
+        .try_clone()?;
+    Ok((rvec, tvec))
+}
+
+fn projection_matrix(
+    k: &CameraIntrinsics,
+    camera_from_world: &Isometry3<f64>,
+) -> opencv::Result<Mat> {
+    let m = camera_from_world.to_homogeneous();
+    let mut rows = [[0.0f64; 4]; 3];
+    for (i, row) in rows.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            let (kr0, kr1, kr2) = match i {
+                0 => (k.fx, 0.0, k.cx),
+                1 => (0.0, k.fy, k.cy),
+                _ => (0.0, 0.0, 1.0),
+            };
+            *v = kr0 * m[(0, j)] + kr1 * m[(1, j)] + kr2 * m[(2, j)];
+        }
+    }
+    Mat::from_slice_2d(&rows)
+}
+
+impl MonoTracker {
+    pub fn new(intrinsics: CameraIntrinsics, config: SlamConfig) -> Result<Self, SlamError> {
+        Ok(Self {
+            extractor: Extractor::new(config.features.clone())?,
+            config,
+            intrinsics,
+            state: State::Initializing { reference: None },
+            map: Vec::new(),
+            keyframes: Vec::new(),
+            camera_from_world: Isometry3::identity(),
+            velocity: Isometry3::identity(),
+            frame_index: 0,
+            frames_since_keyframe: 0,
+            last_stamp: None,
+        })
+    }
+
+    pub fn keyframe_count(&self) -> usize {
+        self.keyframes.len()
+    }
+
+    pub fn map_point_count(&self) -> usize {
+        self.map.len()
+    }
+
+    /// Keyframe poses, `world_from_camera`.
+    pub fn keyframe_poses(&self) -> Vec<Isometry3<f64>> {
+        self.keyframes
+            .iter()
+            .map(|k| k.camera_from_world.inverse())
+            .collect()
+    }
+
+    fn grey_and_mask(
+        &self,
+        frame: &ImageFrame,
+        detections: &[Detection],
+    ) -> Result<(Mat, Mat), SlamError> {
+        let (w, h) = (frame.width_px as i32, frame.height_px as i32);
+        let grey = match frame.format {
+            PixelFormat::Gray8 => Mat::new_rows_cols_with_data(h, w, &frame.data)?.try_clone()?,
+            PixelFormat::Rgb8 => {
+                let rgb = Mat::new_rows_cols_with_data(h, w * 3, &frame.data)?;
+                let rgb = rgb.reshape(3, h)?;
+                let mut grey = Mat::default();
+                imgproc::cvt_color(&rgb, &mut grey, imgproc::COLOR_RGB2GRAY, 0)?;
+                grey
+            }
+        };
+        let mut mask =
+            Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(255.0))?;
+        for d in detections
+            .iter()
+            .filter(|d| self.config.dynamic_classes.contains(&d.class_id))
+        {
+            let b = d.bbox.clipped(w as f32, h as f32);
+            let rect = core::Rect::new(
+                b.x_min as i32,
+                b.y_min as i32,
+                (b.width().ceil() as i32).max(1),
+                (b.height().ceil() as i32).max(1),
+            );
+            imgproc::rectangle(
+                &mut mask,
+                rect,
+                core::Scalar::all(0.0),
+                imgproc::FILLED,
+                imgproc::LINE_8,
+                0,
+            )?;
+        }
+        Ok((grey, mask))
+    }
+
+    /// The class box (if any) a pixel falls in, for labelling map points.
+    fn class_at(detections: &[Detection], (x, y): (f32, f32)) -> Option<&Detection> {
+        detections
+            .iter()
+            .filter(|d| {
+                d.bbox.x_min <= x && x <= d.bbox.x_max && d.bbox.y_min <= y && y <= d.bbox.y_max
+            })
+            .max_by(|a, b| a.score.total_cmp(&b.score))
+    }
+
+    fn try_initialise(
+        &mut self,
+        features: &Features,
+        stamp: Timestamp,
+        detections: &[Detection],
+    ) -> Result<bool, SlamError> {
+        let reference_features = match &mut self.state {
+            State::Initializing {
+                reference: Some((f, _)),
+            } => f.clone(),
+            State::Initializing { reference } => {
+                *reference = Some((features.clone(), stamp));
+                return Ok(false);
+            }
+            _ => return Ok(false),
+        };
+        let reference_features = &reference_features;
+        let matches = match_mutual(
+            &reference_features.descriptors,
+            &features.descriptors,
+            self.config.max_descriptor_distance,
+            0.8,
+        );
+        if matches.len() < self.config.init_min_matches {
+            // Too far from the reference to ever initialise with it: start again from here.
+            if matches.len() < self.config.init_min_matches / 2 {
+                self.state = State::Initializing {
+                    reference: Some((features.clone(), stamp)),
+                };
+            }
+            return Ok(false);
+        }
+        let mut shifts: Vec<f64> = matches
+            .iter()
+            .map(|&(i, j)| {
+                let (a, b) = (reference_features.points[i], features.points[j]);
+                f64::from((a.0 - b.0).hypot(a.1 - b.1))
+            })
+            .collect();
+        shifts.sort_by(f64::total_cmp);
+        if shifts[shifts.len() / 2] < self.config.init_min_parallax_px {
+            return Ok(false);
+        }
+        let p1: Vector<Point2f> = matches
+            .iter()
+            .map(|&(i, _)| {
+                Point2f::new(
+                    reference_features.points[i].0,
+                    reference_features.points[i].1,
+                )
+            })
+            .collect();
+        let p2: Vector<Point2f> = matches
+            .iter()
+            .map(|&(_, j)| Point2f::new(features.points[j].0, features.points[j].1))
+            .collect();
+        let k = camera_matrix(&self.intrinsics)?;
+        let mut inlier_mask = Mat::default();
+        let e = calib3d::find_essential_mat(
+            &p1,
+            &p2,
+            &k,
+            calib3d::RANSAC,
+            0.999,
+            1.0,
+            1000,
+            &mut inlier_mask,
+        )?;
+        if e.rows() != 3 || e.cols() != 3 {
+            return Ok(false);
+        }
+        let (mut r, mut t) = (Mat::default(), Mat::default());
+        calib3d::recover_pose_estimated(&e, &p1, &p2, &k, &mut r, &mut t, &mut inlier_mask)?;
+        let rvec = {
+            let mut v = Mat::default();
+            calib3d::rodrigues(&r, &mut v, &mut core::no_array())?;
+            v
+        };
+        let second = isometry_from_cv(&rvec, &t)?;
+        let reference_pose = Isometry3::identity();
+        let kept = self.triangulate(
+            &reference_pose,
+            reference_features,
+            &second,
+            features,
+            &matches,
+            Some(&inlier_mask),
+        )?;
+        if kept.len() < self.config.init_min_points {
+            return Ok(false);
+        }
+        // Scale: median depth 1 in the first camera, as ORB-SLAM does.
+        let mut depths: Vec<f64> = kept.iter().map(|(_, _, p)| p.z).collect();
+        depths.sort_by(f64::total_cmp);
+        let s = 1.0 / depths[depths.len() / 2].max(1e-9);
+        let second = Isometry3::from_parts(
+            Translation3::from(second.translation.vector * s),
+            second.rotation,
+        );
+        let reference_features = reference_features.clone();
+        let mut first_kf = Keyframe {
+            camera_from_world: reference_pose,
+            point_of: vec![None; reference_features.len()],
+            features: reference_features,
+        };
+        let mut second_kf = Keyframe {
+            camera_from_world: second,
+            point_of: vec![None; features.len()],
+            features: features.clone(),
+        };
+        for (i, j, p) in kept {
+            let index = self.add_point(
+                p * s,
+                features.descriptors[j],
+                features.points[j],
+                detections,
+            );
+            first_kf.point_of[i] = Some(index);
+            second_kf.point_of[j] = Some(index);
+        }
+        self.keyframes.push(first_kf);
+        self.keyframes.push(second_kf);
+        self.camera_from_world = second;
+        self.velocity = Isometry3::identity();
+        self.frames_since_keyframe = 0;
+        self.state = State::Tracking;
+        Ok(true)
+    }
+
+    fn add_point(
+        &mut self,
+        position: Point3<f64>,
+        descriptor: Descriptor,
+        pixel: (f32, f32),
+        detections: &[Detection],
+    ) -> usize {
+        let mut point = MapPoint {
+            position,
+            descriptor,
+            observations: 2,
+            last_seen: self.frame_index,
+            class_votes: Vec::new(),
+            priority: 0.0,
+        };
+        if let Some(d) = Self::class_at(detections, pixel) {
+            let c = usize::from(d.class_id.0);
+            point.class_votes.resize(c + 1, 0);
+            point.class_votes[c] += 1;
+            point.priority = d.cleaning_priority;
+        }
+        self.map.push(point);
+        self.map.len() - 1
+    }
+
+    /// Triangulates matches `(i in a, j in b)` between two posed views; returns those passing
+    /// cheirality, reprojection and parallax checks, with the point in the world.
+    fn triangulate(
+        &self,
+        a_pose: &Isometry3<f64>,
+        a: &Features,
+        b_pose: &Isometry3<f64>,
+        b: &Features,
+        matches: &[(usize, usize)],
+        mask: Option<&Mat>,
+    ) -> Result<Vec<(usize, usize, Point3<f64>)>, SlamError> {
+        let chosen: Vec<(usize, usize)> = matches
+            .iter()
+            .enumerate()
+            .filter(|(n, _)| mask.is_none_or(|m| m.at::<u8>(*n as i32).is_ok_and(|v| *v != 0)))
+            .map(|(_, m)| *m)
+            .collect();
+        if chosen.is_empty() {
+            return Ok(Vec::new());
+        }
+        let pa: Vector<Point2f> = chosen
+            .iter()
+            .map(|&(i, _)| Point2f::new(a.points[i].0, a.points[i].1))
+            .collect();
+        let pb: Vector<Point2f> = chosen
+            .iter()
+            .map(|&(_, j)| Point2f::new(b.points[j].0, b.points[j].1))
+            .collect();
+        let mut points4 = Mat::default();
+        calib3d::triangulate_points(
+            &projection_matrix(&self.intrinsics, a_pose)?,
+            &projection_matrix(&self.intrinsics, b_pose)?,
+            &pa,
+            &pb,
+            &mut points4,
+        )?;
+        let mut points4_f64 = Mat::default();
+        points4.convert_to(&mut points4_f64, core::CV_64F, 1.0, 0.0)?;
+        let (centre_a, centre_b) = (
+            a_pose.inverse().translation.vector,
+            b_pose.inverse().translation.vector,
+        );
+        let min_cos = self.config.min_parallax_deg.to_radians().cos();
+        let mut out = Vec::new();
+        for (n, &(i, j)) in chosen.iter().enumerate() {
+            let col = n as i32;
+            let w = *points4_f64.at_2d::<f64>(3, col)?;
+            if w.abs() < 1e-12 {
+                continue;
+            }
+            let p = Point3::new(
+                *points4_f64.at_2d::<f64>(0, col)? / w,
+                *points4_f64.at_2d::<f64>(1, col)? / w,
+                *points4_f64.at_2d::<f64>(2, col)? / w,
+            );
+            let ok = |pose: &Isometry3<f64>, px: (f32, f32)| {
+                project(&self.intrinsics, pose, &p).is_some_and(|(u, v, _)| {
+                    (u - f64::from(px.0)).hypot(v - f64::from(px.1))
+                        <= self.config.max_reprojection_px
+                })
+            };
+            if !ok(a_pose, a.points[i]) || !ok(b_pose, b.points[j]) {
+                continue;
+            }
+            let (ra, rb) = (
+                (p.coords - centre_a).normalize(),
+                (p.coords - centre_b).normalize(),
+            );
+            if ra.dot(&rb) > min_cos {
+                continue;
+            }
+            out.push((i, j, p));
+        }
+        Ok(out)
+    }
+
+    /// Map points seen recently and their projections under `pose`, matched to features within
+    /// `radius`; one feature per point and point per feature (the closest descriptor wins).
+    fn search_local_map(
+        &self,
+        features: &Features,
+        pose: &Isometry3<f64>,
+        radius: f32,
+    ) -> Vec<(usize, usize)> {
+        let (w, h) = (
+            self.intrinsics.width_px as f64,
+            self.intrinsics.height_px as f64,
+        );
+        // A coarse grid over the features for the window search.
+        const CELL: f32 = 32.0;
+        let gw = (w as f32 / CELL).ceil() as usize + 1;
+        let gh = (h as f32 / CELL).ceil() as usize + 1;
+        let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
+        for (k, &(x, y)) in features.points.iter().enumerate() {
+            let (cx, cy) = (
+                ((x / CELL) as usize).min(gw - 1),
+                ((y / CELL) as usize).min(gh - 1),
+            );
+            grid[cy * gw + cx].push(k);
+        }
+        let mut best_for_feature: Vec<Option<(usize, u32)>> = vec![None; features.len()];
+        for (index, point) in self.map.iter().enumerate() {
+            if self.frame_index.saturating_sub(point.last_seen) > self.config.local_map_frames {
+                continue;
+            }
+            let Some((u, v, _)) = project(&self.intrinsics, pose, &point.position) else {
+                continue;
+            };
+            if u < 0.0 || v < 0.0 || u >= w || v >= h {
+                continue;
+            }
+            let (u, v) = (u as f32, v as f32);
+            let (x0, x1) = (
+                ((u - radius).max(0.0) / CELL) as usize,
+                (((u + radius) / CELL) as usize).min(gw - 1),
+            );
+            let (y0, y1) = (
+                ((v - radius).max(0.0) / CELL) as usize,
+                (((v + radius) / CELL) as usize).min(gh - 1),
+            );
+            let candidates = (y0..=y1)
+                .flat_map(|cy| (x0..=x1).map(move |cx| cy * gw + cx))
+                .flat_map(|c| grid[c].iter().copied())
+                .filter(|&k| {
+                    let (x, y) = features.points[k];
+                    (x - u).hypot(y - v) <= radius
+                });
+            if let Some((k, d)) = best_match(
+                &point.descriptor,
+                &features.descriptors,
+                candidates,
+                self.config.max_descriptor_distance,
+                0.9,
+            ) && best_for_feature[k].is_none_or(|(_, old)| d < old)
+            {
+                best_for_feature[k] = Some((index, d));
+            }
+        }
+        best_for_feature
+            .iter()
+            .enumerate()
+            .filter_map(|(k, m)| m.map(|(p, _)| (p, k)))
+            .collect()
+    }
+
+    /// PnP on `(map point, feature)` pairs; RANSAC seeded by `guess` when given, then LM on the
+    /// inliers. Returns the pose and the inlier pairs.
+    fn solve_pose(
+        &self,
+        features: &Features,
+        pairs: &[(usize, usize)],
+        guess: Option<&Isometry3<f64>>,
+    ) -> Result<Option<PoseFix>, SlamError> {
+        if pairs.len() < 6 {
+            return Ok(None);
+        }
+        let object: Vector<Point3f> = pairs
+            .iter()
+            .map(|&(p, _)| {
+                let q = self.map[p].position;
+                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
+            })
+            .collect();
+        let image: Vector<Point2f> = pairs
+            .iter()
+            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
+            .collect();
+        let k = camera_matrix(&self.intrinsics)?;
+        let (mut rvec, mut tvec) = match guess {
+            Some(g) => cv_from_isometry(g)?,
+            None => (Mat::default(), Mat::default()),
+        };
+        let mut inliers = Mat::default();
+        let found = calib3d::solve_pnp_ransac(
+            &object,
+            &image,
+            &k,
+            &core::no_array(),
+            &mut rvec,
+            &mut tvec,
+            guess.is_some(),
+            200,
+            3.0,
+            0.999,
+            &mut inliers,
+            calib3d::SOLVEPNP_ITERATIVE,
+        )?;
+        if !found || inliers.rows() < 6 {
+            return Ok(None);
+        }
+        let inlier_pairs: Vec<(usize, usize)> = (0..inliers.rows())
+            .filter_map(|r| {
+                inliers
+                    .at::<i32>(r)
+                    .ok()
+                    .and_then(|&i| pairs.get(i as usize).copied())
+            })
+            .collect();
+        let object_in: Vector<Point3f> = inlier_pairs
+            .iter()
+            .map(|&(p, _)| {
+                let q = self.map[p].position;
+                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
+            })
+            .collect();
+        let image_in: Vector<Point2f> = inlier_pairs
+            .iter()
+            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
+            .collect();
+        let criteria =
+            TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 20, 1e-9)?;
+        calib3d::solve_pnp_refine_lm(
+            &object_in,
+            &image_in,
+            &k,
+            &core::no_array(),
+            &mut rvec,
+            &mut tvec,
+            criteria,
+        )?;
+        Ok(Some((isometry_from_cv(&rvec, &tvec)?, inlier_pairs)))
+    }
+
+    /// Pairs whose reprojection under `pose` is within 3 px.
+    fn inliers_of(
+        &self,
+        features: &Features,
+        pose: &Isometry3<f64>,
+        pairs: &[(usize, usize)],
+    ) -> Vec<(usize, usize)> {
+        pairs
+            .iter()
+            .copied()
+            .filter(|&(p, k)| {
+                project(&self.intrinsics, pose, &self.map[p].position).is_some_and(|(u, v, _)| {
+                    let (x, y) = features.points[k];
+                    (u - f64::from(x)).hypot(v - f64::from(y)) <= 3.0
+                })
+            })
+            .collect()
+    }
+
+    fn track_frame(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
+        let predicted = self.velocity * self.camera_from_world;
+        let mut pairs = self.search_local_map(features, &predicted, self.config.search_radius_px);
+        if pairs.len() < 3 * self.config.min_inliers {
+            pairs = self.search_local_map(features, &predicted, self.config.search_radius_px * 3.0);
+        }
+        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&predicted))? else {
+            return Ok(None);
+        };
+        // Second pass: a tight search with the refined pose finds the points the prediction
+        // missed.
+        let pairs = self.search_local_map(features, &pose, self.config.search_radius_px / 3.0);
+        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&pose))? else {
+            return Ok(None);
+        };
+        let inliers = self.inliers_of(features, &pose, &pairs);
+        Ok((inliers.len() >= self.config.min_inliers).then_some((pose, inliers)))
+    }
+
+    fn relocalise(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
+        let descriptors: Vec<Descriptor> = self.map.iter().map(|p| p.descriptor).collect();
+        let matches = match_mutual(
+            &features.descriptors,
+            &descriptors,
+            self.config.max_descriptor_distance,
+            0.8,
+        );
+        let pairs: Vec<(usize, usize)> = matches.iter().map(|&(k, p)| (p, k)).collect();
+        let Some((pose, _)) = self.solve_pose(features, &pairs, None)? else {
+            return Ok(None);
+        };
+        let inliers = self.inliers_of(features, &pose, &pairs);
+        Ok((inliers.len() >= 2 * self.config.min_inliers).then_some((pose, inliers)))
+    }
+
+    fn make_keyframe(
+        &mut self,
+        features: &Features,
+        pose: Isometry3<f64>,
+        inliers: &[(usize, usize)],
+        detections: &[Detection],
+    ) -> Result<(), SlamError> {
+        let mut point_of = vec![None; features.len()];
+        for &(p, k) in inliers {
+            point_of[k] = Some(p);
+        }
+        if let Some(last) = self.keyframes.last() {
+            let free_new: Vec<usize> = (0..features.len())
+                .filter(|&k| point_of[k].is_none())
+                .collect();
+            let free_old: Vec<usize> = (0..last.features.len())
+                .filter(|&k| last.point_of[k].is_none())
+                .collect();
+            let a: Vec<Descriptor> = free_old
+                .iter()
+                .map(|&k| last.features.descriptors[k])
+                .collect();
+            let b: Vec<Descriptor> = free_new.iter().map(|&k| features.descriptors[k]).collect();
+            let matches: Vec<(usize, usize)> =
+                match_mutual(&a, &b, self.config.max_descriptor_distance, 0.8)
+                    .into_iter()
+                    .map(|(i, j)| (free_old[i], free_new[j]))
+                    .collect();
+            let last_pose = last.camera_from_world;
+            let last_features = last.features.clone();
+            let new_points =
+                self.triangulate(&last_pose, &last_features, &pose, features, &matches, None)?;
+            let last_index = self.keyframes.len() - 1;
+            for (i, j, p) in new_points {
+                let index =
+                    self.add_point(p, features.descriptors[j], features.points[j], detections);
+                point_of[j] = Some(index);
+                self.keyframes[last_index].point_of[i] = Some(index);
+            }
+        }
+        self.keyframes.push(Keyframe {
+            camera_from_world: pose,
+            features: features.clone(),
+            point_of,
+        });
+        self.frames_since_keyframe = 0;
+        self.local_bundle_adjustment();
+        Ok(())
+    }
+
+    /// Bundle adjustment of the last `ba_window` keyframes and their points; the oldest two of
+    /// the window stay fixed (gauge and scale). Observations that end far off are dropped.
+    fn local_bundle_adjustment(&mut self) {
+        let n = self.keyframes.len();
+        let window = self.config.ba_window.min(n);
+        if window < 3 {
+            return;
+        }
+        let first = n - window;
+        let mut point_slot: HashMap<usize, usize> = HashMap::new();
+        let mut points = Vec::new();
+        let mut obs = Vec::new();
+        for (w, kf) in self.keyframes[first..].iter().enumerate() {
+            for (f, p) in kf.point_of.iter().enumerate() {
+                let Some(p) = *p else { continue };
+                let slot = *point_slot.entry(p).or_insert_with(|| {
+                    points.push(self.map[p].position);
+                    points.len() - 1
+                });
+                let (x, y) = kf.features.points[f];
+                obs.push(Observation {
+                    pose: w,
+                    point: slot,
+                    pixel: (f64::from(x), f64::from(y)),
+                });
+            }
+        }
+        let mut poses: Vec<Isometry3<f64>> = self.keyframes[first..]
+            .iter()
+            .map(|k| k.camera_from_world)
+            .collect();
+        let fixed: Vec<bool> = (0..window).map(|w| w < 2).collect();
+        crate::bundle::adjust(
+            &self.intrinsics,
+            &mut poses,
+            &fixed,
+            &mut points,
+            &obs,
+            &BundleConfig::default(),
+        );
+        for (kf, pose) in self.keyframes[first..].iter_mut().zip(&poses) {
+            kf.camera_from_world = *pose;
+        }
+        for (&p, &slot) in &point_slot {
+            self.map[p].position = points[slot];
+        }
+        let limit = 2.0 * BundleConfig::default().huber_px;
+        for kf in &mut self.keyframes[first..] {
+            for (f, p) in kf.point_of.iter_mut().enumerate() {
+                let Some(index) = *p else { continue };
+                let (x, y) = kf.features.points[f];
+                let good = project(
+                    &self.intrinsics,
+                    &kf.camera_from_world,
+                    &self.map[index].position,
+                )
+                .is_some_and(|(u, v, _)| (u - f64::from(x)).hypot(v - f64::from(y)) <= limit);
+                if !good {
+                    *p = None;
+                }
+            }
+        }
+        if let Some(last) = self.keyframes.last() {
+            self.camera_from_world = last.camera_from_world;
+        }
+    }
+
+    /// Gauss-Newton information of the reprojection errors of `inliers` (1 px), inverted, in
+    /// uw-core's `[δt_world, δθ_world]` convention for `world_from_camera`.
+    fn covariance(&self, pose: &Isometry3<f64>, inliers: &[(usize, usize)]) -> Matrix6<f64> {
+        let world_from_camera = pose.inverse();
+        let mut information = Matrix6::zeros();
+        const H: f64 = 1e-6;
+        for &(p, _) in inliers {
+            let point = self.map[p].position;
+            let base = project(&self.intrinsics, pose, &point);
+            let Some((u0, v0, _)) = base else { continue };
+            let mut jac = nalgebra::Matrix2x6::zeros();
+            for axis in 0..6 {
+                let mut delta = Vector3::zeros();
+                delta[axis % 3] = H;
+                let perturbed = if axis < 3 {
+                    Isometry3::from_parts(
+                        Translation3::from(world_from_camera.translation.vector + delta),
+                        world_from_camera.rotation,
+                    )
+                } else {
+                    Isometry3::from_parts(
+                        world_from_camera.translation,
+                        UnitQuaternion::from_scaled_axis(delta) * world_from_camera.rotation,
+                    )
+                };
+                if let Some((u, v, _)) = project(&self.intrinsics, &perturbed.inverse(), &point) {
+                    jac[(0, axis)] = (u - u0) / H;
+                    jac[(1, axis)] = (v - v0) / H;
+                }
+            }
+            information += jac.transpose() * jac;
+        }
+        information
+            .try_inverse()
+            .map_or_else(|| Matrix6::identity() * 1e6, |c| (c + c.transpose()) / 2.0)
+    }
+
+    fn observe(
+        &mut self,
+        inliers: &[(usize, usize)],
+        features: &Features,
+        detections: &[Detection],
+    ) {
+        for &(p, k) in inliers {
+            let point = &mut self.map[p];
+            point.last_seen = self.frame_index;
+            point.observations += 1;
+            if let Some(d) = Self::class_at(detections, features.points[k]) {
+                let c = usize::from(d.class_id.0);
+                if point.class_votes.len() <= c {
+                    point.class_votes.resize(c + 1, 0);
+                }
+                point.class_votes[c] += 1;
+                point.priority = point.priority.max(d.cleaning_priority);
+            }
+        }
+    }
+
+    fn frame_result(
+        &self,
+        stamp: Timestamp,
+        state: TrackingState,
+        inliers: &[(usize, usize)],
+        is_keyframe: bool,
+    ) -> TrackedFrame {
+        TrackedFrame {
+            stamp,
+            world_from_camera: self.camera_from_world.inverse(),
+            covariance: if state == TrackingState::Ok {
+                self.covariance(&self.camera_from_world, inliers)
+            } else {
+                Matrix6::identity() * 1e6
+            },
+            state,
+            inliers: inliers.len(),
+            is_keyframe,
+        }
+    }
+
+    fn step(
+        &mut self,
+        frame: &ImageFrame,
+        detections: &[Detection],
+    ) -> Result<TrackedFrame, SlamError> {
+        if let Some(last) = self.last_stamp
+            && frame.stamp <= last
+        {
+            return Err(SlamError::OutOfOrder {
+                stamp_s: frame.stamp.as_secs(),
+                last_s: last.as_secs(),
+            });
+        }
+        if (frame.width_px, frame.height_px)
+            != (self.intrinsics.width_px, self.intrinsics.height_px)
+        {
+            return Err(SlamError::FrameSize {
+                got: (frame.width_px, frame.height_px),
+                expected: (self.intrinsics.width_px, self.intrinsics.height_px),
+            });
+        }
+        let (grey, mask) = self.grey_and_mask(frame, detections)?;
+        let features = self.extractor.extract(&grey, &mask)?;
+        self.last_stamp = Some(frame.stamp);
+        self.frame_index += 1;
+        if matches!(self.state, State::Initializing { .. }) {
+            let initialised = self.try_initialise(&features, frame.stamp, detections)?;
+            let state = if initialised {
+                TrackingState::Ok
+            } else {
+                TrackingState::Initializing
+            };
+            let inliers: Vec<(usize, usize)> = self
+                .keyframes
+                .last()
+                .map(|k| {
+                    k.point_of
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(i, p)| p.map(|p| (p, i)))
+                        .collect()
+                })
+                .unwrap_or_default();
+            return Ok(self.frame_result(frame.stamp, state, &inliers, initialised));
+        }
+        let tracked = match self.state {
+            State::Lost => self.relocalise(&features)?,
+            // A failed projection search (a jerk the motion model missed) gets a global match
+            // on the same frame before it counts as lost.
+            _ => match self.track_frame(&features)? {
+                Some(t) => Some(t),
+                None => self.relocalise(&features)?,
+            },
+        };
+        let Some((pose, inliers)) = tracked else {
+            self.state = State::Lost;
+            self.velocity = Isometry3::identity();
+            return Ok(self.frame_result(frame.stamp, TrackingState::Lost, &[], false));
+        };
+        let was_lost = matches!(self.state, State::Lost);
+        self.velocity = if was_lost {
+            Isometry3::identity()
+        } else {
+            pose * self.camera_from_world.inverse()
+        };
+        self.camera_from_world = pose;
+        self.state = State::Tracking;
+        self.observe(&inliers, &features, detections);
+        self.frames_since_keyframe += 1;
+        let reference = self
+            .keyframes
+            .last()
+            .map_or(0, |k| k.point_of.iter().filter(|p| p.is_some()).count());
+        let is_keyframe = self.frames_since_keyframe >= self.config.keyframe_interval
+            || (inliers.len() as f64) < 0.6 * reference as f64;
+        if is_keyframe {
+            self.make_keyframe(&features, pose, &inliers, detections)?;
+        }
+        Ok(self.frame_result(frame.stamp, TrackingState::Ok, &inliers, is_keyframe))
+    }
+}
+
+impl Tracker for MonoTracker {
+    fn track(
+        &mut self,
+        frame: &ImageFrame,
+        detections: &[Detection],
+    ) -> Result<TrackedFrame, StageError> {
+        self.step(frame, detections).map_err(|e| {
+            let kind = match e {
+                SlamError::OutOfOrder { .. } | SlamError::FrameSize { .. } => {
+                    StageErrorKind::InvalidInput
+                }
+                _ => StageErrorKind::Fatal,
+            };
+            StageError::new("slam", kind, e)
+        })
+    }
+
+    fn intrinsics(&self) -> &CameraIntrinsics {
+        &self.intrinsics
+    }
+
+    fn map_points(&self) -> Vec<SemanticMapPoint> {
+        self.map
+            .iter()
+            .map(|p| {
+                let class = p
+                    .class_votes
+                    .iter()
+                    .enumerate()
+                    .max_by_key(|(_, v)| **v)
+                    .filter(|(_, v)| **v > 0)
+                    .map(|(c, _)| ClassId(c as u16));
+                SemanticMapPoint {
+                    point_in_world: p.position,
+                    class_id: class,
+                    cleaning_priority: p.priority,
+                    observations: p.observations,
+                }
+            })
+            .collect()
+    }
+}

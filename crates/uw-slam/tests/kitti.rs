@@ -1,0 +1,67 @@
+//! Monocular tracking on the 160 real KITTI 07 frames in `../shared`: every frame after
+//! initialisation tracked, and the Sim(3)-aligned APE against the ground truth (uw-traj, as
+//! evo computes it).
+
+use uw_core::{StampedPose, Tracker, TrackingState};
+use uw_slam::kitti::KittiSequence;
+use uw_slam::{MonoTracker, SlamConfig};
+use uw_traj::{Alignment, EvalConfig, Trajectory};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+#[test]
+fn kitti_07_monocular() -> TestResult {
+    let Some(dir) = uw_core::data::shared_dataset("kitti_odometry_07")? else {
+        return Ok(());
+    };
+    let sequence = KittiSequence::open(&dir)?;
+    let mut tracker = MonoTracker::new(sequence.intrinsics, SlamConfig::default())?;
+    let mut estimate = Trajectory::default();
+    let mut states = Vec::new();
+    let started = std::time::Instant::now();
+    for i in 0..sequence.images.len() {
+        let frame = sequence.frame(i)?;
+        let out = tracker.track(&frame, &[])?;
+        states.push(out.state);
+        if std::env::var_os("UWNAV_SLAM_DEBUG").is_some() {
+            let t = out.world_from_camera.translation.vector;
+            eprintln!(
+                "{i} {:?} inliers {} kf {} t {:.3} {:.3} {:.3}",
+                out.state, out.inliers, out.is_keyframe, t.x, t.y, t.z
+            );
+        }
+        if out.state == TrackingState::Ok {
+            estimate.poses.push(StampedPose {
+                stamp: out.stamp,
+                world_from_body: out.world_from_camera,
+            });
+        }
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let reference = uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
+    let config = EvalConfig {
+        alignment: Alignment::Sim3,
+        ..EvalConfig::default()
+    };
+    let (report, _) = uw_traj::evaluate(&reference, &estimate, &config)?;
+    let initialising = states
+        .iter()
+        .take_while(|s| **s == TrackingState::Initializing)
+        .count();
+    let lost = states.iter().filter(|s| **s == TrackingState::Lost).count();
+    eprintln!(
+        "KITTI 07: {} frames, {initialising} initialising, {lost} lost, {} tracked; {} keyframes, {} map points; \
+         Sim(3) APE rmse {:.3} m over {:.1} m; {:.1} frames/s",
+        states.len(),
+        estimate.len(),
+        tracker.keyframe_count(),
+        tracker.map_point_count(),
+        report.ape.rmse,
+        report.length_m,
+        states.len() as f64 / seconds
+    );
+    assert_eq!(lost, 0, "frames lost");
+    assert!(initialising <= 5, "{initialising} frames to initialise");
+    assert!(report.ape.rmse <= 0.5, "APE rmse {} m", report.ape.rmse);
+    Ok(())
+}
