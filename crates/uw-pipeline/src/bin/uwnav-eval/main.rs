@@ -11,6 +11,7 @@ mod detect;
 mod localize;
 mod plan;
 mod report;
+mod slam;
 
 use std::path::PathBuf;
 

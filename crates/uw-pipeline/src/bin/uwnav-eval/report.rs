@@ -31,6 +31,8 @@ enum EvalTask {
     Detect(crate::detect::DetectArgs),
     /// Compare an estimated trajectory with a reference (APE, RPE, drift), as evo does.
     Traj(TrajArgs),
+    /// uw-slam (monocular) on KITTI odometry or a simulated mission: tracked frames, APE, drift.
+    Slam(crate::slam::SlamArgs),
     /// SLAM alone against PaperEkf and UwEkf on a simulated mission.
     Localize {
         /// Simulation seed.
@@ -143,6 +145,16 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     match args.what {
         Some(EvalTask::Traj(t)) => traj(&t, &out),
+        Some(EvalTask::Slam(a)) => {
+            let r = crate::slam::evaluate(&a, &out)?;
+            write_json(&out.join("slam.json"), &r.json)?;
+            println!("{}\n{}", r.data, serde_json::to_string_pretty(&r.json)?);
+            println!(
+                "wrote {}, slam_frames.tum and slam_top.png",
+                out.join("slam.json").display()
+            );
+            Ok(())
+        }
         Some(EvalTask::Detect(d)) if !d.compare.is_empty() => {
             let mut rows = Vec::new();
             let mut results = Vec::new();

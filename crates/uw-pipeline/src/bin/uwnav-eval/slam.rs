@@ -1,0 +1,220 @@
+//! `cargo xtask eval slam` (`uwnav-eval eval slam`): uw-slam's monocular tracker on KITTI
+//! odometry or a simulated mission, measured by uw-traj (Sim(3) alignment: monocular scale is
+//! arbitrary).
+//!
+//! On the simulator the detector is the renderer's object-id buffer (every visible object's
+//! pixel box with its true class), so feature gating can be measured without a trained network.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::{Value, json};
+use uw_core::{BoundingBox, Detection, ImageFrame, StampedPose, Tracker, TrackingState};
+use uw_slam::kitti::KittiSequence;
+use uw_slam::{MonoTracker, SlamConfig};
+use uw_traj::plot::{self, Series};
+use uw_traj::{Alignment, EvalConfig, Trajectory};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct SlamArgs {
+    /// A KITTI odometry sequence folder (image_0/, calib.txt, times.txt, poses.txt).
+    #[arg(long)]
+    pub kitti: Option<PathBuf>,
+    /// A simulated mission with this seed.
+    #[arg(long)]
+    pub sim: Option<u64>,
+    #[arg(long, value_enum, default_value = "calm")]
+    pub preset: crate::PresetArg,
+    /// Simulated mission length, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    pub duration: f64,
+    /// Keep features on moving objects too (the comparison for semantic gating).
+    #[arg(long)]
+    pub no_gating: bool,
+    /// Process the first N frames only.
+    #[arg(long)]
+    pub limit: Option<usize>,
+}
+
+pub struct SlamResult {
+    pub json: Value,
+    pub data: String,
+}
+
+/// Boxes of the objects visible in a rendered frame, from its object-id buffer.
+fn sim_detections(sim: &uw_sim::Simulation, ids: &[u16], width: u32) -> Vec<Detection> {
+    let mut boxes: HashMap<u16, (u32, u32, u32, u32)> = HashMap::new();
+    for (i, &id) in ids.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (x, y) = (i as u32 % width, i as u32 / width);
+        let b = boxes.entry(id).or_insert((x, y, x, y));
+        *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
+    }
+    boxes
+        .into_iter()
+        .filter_map(|(id, (x0, y0, x1, y1))| {
+            let object = sim.world.objects.iter().find(|o| o.id == id)?;
+            Some(Detection {
+                bbox: BoundingBox {
+                    x_min: x0 as f32,
+                    y_min: y0 as f32,
+                    x_max: (x1 + 1) as f32,
+                    y_max: (y1 + 1) as f32,
+                },
+                class_id: object.class_id,
+                score: 1.0,
+                cleaning_priority: object.cleaning_priority,
+            })
+        })
+        .collect()
+}
+
+pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
+    let config = SlamConfig {
+        dynamic_classes: if args.no_gating {
+            Vec::new()
+        } else {
+            SlamConfig::default().dynamic_classes
+        },
+        ..SlamConfig::default()
+    };
+    // Frames, detections and the reference camera trajectory, per source.
+    let (frames, reference, intrinsics, data): (
+        Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>,
+        Trajectory,
+        _,
+        String,
+    ) = match (&args.kitti, args.sim) {
+        (Some(dir), None) => {
+            let seq = KittiSequence::open(dir)?;
+            let reference =
+                uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
+            let n = seq.images.len();
+            let intrinsics = seq.intrinsics;
+            let data = format!("KITTI odometry {} ({n} frames)", dir.display());
+            (
+                Box::new(move |i| Ok((seq.frame(i)?, Vec::new()))),
+                reference,
+                intrinsics,
+                data,
+            )
+        }
+        (None, Some(seed)) => {
+            let mut sim_config = uw_sim::SimConfig::preset(args.preset.into(), seed);
+            sim_config.duration_s = args.duration;
+            let sim = uw_sim::Simulation::new(sim_config)?;
+            let body_from_camera = sim.body_from_camera();
+            let reference = Trajectory {
+                poses: (0..sim.frame_count())
+                    .filter_map(|i| {
+                        let gt = sim.frame_ground_truth(i)?;
+                        Some(StampedPose {
+                            stamp: gt.stamp,
+                            world_from_body: gt.world_from_body * body_from_camera,
+                        })
+                    })
+                    .collect(),
+            };
+            let intrinsics = *sim.intrinsics();
+            let data = format!(
+                "uw-sim seed {seed}, preset {:?}, {} s ({} frames)",
+                args.preset,
+                args.duration,
+                sim.frame_count()
+            );
+            let width = intrinsics.width_px;
+            (
+                Box::new(move |i| {
+                    let r = sim.render(i)?;
+                    let detections = sim_detections(&sim, &r.object_ids, width);
+                    Ok((r.image, detections))
+                }),
+                reference,
+                intrinsics,
+                data,
+            )
+        }
+        _ => bail!("give exactly one of --kitti <dir> or --sim <seed>"),
+    };
+    let n = args.limit.unwrap_or(usize::MAX).min(reference.len());
+    let mut tracker = MonoTracker::new(intrinsics, config)?;
+    let mut estimate = Trajectory::default();
+    let mut keyframe_stamps = Vec::new();
+    let (mut tracked, mut lost, mut initialising) = (0usize, 0usize, 0usize);
+    let bar = ProgressBar::new(n as u64).with_style(
+        ProgressStyle::with_template("slam {bar:40} {pos}/{len} {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut tracking_s = 0.0;
+    for i in 0..n {
+        bar.inc(1);
+        let (frame, detections) = frames(i)?;
+        let started = Instant::now();
+        let result = tracker.track(&frame, &detections)?;
+        tracking_s += started.elapsed().as_secs_f64();
+        match result.state {
+            TrackingState::Ok => {
+                tracked += 1;
+                estimate.poses.push(StampedPose {
+                    stamp: result.stamp,
+                    world_from_body: result.world_from_camera,
+                });
+                if result.is_keyframe {
+                    keyframe_stamps.push(result.stamp);
+                }
+            }
+            TrackingState::Lost => lost += 1,
+            TrackingState::Initializing => initialising += 1,
+        }
+    }
+    bar.finish_and_clear();
+    let eval = EvalConfig {
+        alignment: Alignment::Sim3,
+        association: Some(uw_traj::Association {
+            max_diff_s: 0.01,
+            offset_s: 0.0,
+        }),
+        ..EvalConfig::default()
+    };
+    let (report, matches) = uw_traj::evaluate(&reference, &estimate, &eval)?;
+    uw_traj::write_tum(&out.join("slam_frames.tum"), &estimate)?;
+    plot::trajectories_top_view(
+        &out.join("slam_top.png"),
+        "uw-slam (Sim(3) aligned)",
+        &[
+            Series {
+                label: "ground truth",
+                trajectory: &matches.reference,
+            },
+            Series {
+                label: "uw-slam",
+                trajectory: &matches.estimate,
+            },
+        ],
+    )?;
+    let map = tracker.map_points();
+    let json = json!({
+        "data": data,
+        "frames": n,
+        "tracked_frames": tracked,
+        "initialising_frames": initialising,
+        "lost_frames": lost,
+        "keyframes": tracker.keyframe_count(),
+        "map_points": map.len(),
+        "labelled_map_points": map.iter().filter(|p| p.class_id.is_some()).count(),
+        "ape_rmse_m": report.ape.rmse,
+        "alignment": "sim3",
+        "scale": report.sim3.scale,
+        "length_m": report.length_m,
+        "drift_pct": report.drift_pct,
+        "endpoint_drift_pct": report.endpoint_drift_pct,
+        "fps": n as f64 / tracking_s.max(1e-9),
+        "semantic_gating": !args.no_gating,
+    });
+    Ok(SlamResult { json, data })
+}
