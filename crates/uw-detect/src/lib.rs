@@ -18,7 +18,7 @@
 //!
 //! Dependencies: `ort` (ONNX Runtime's API; `load-dynamic`, so no library is linked at build
 //! time), `opencv` (resize exactly as ultralytics' cv2 does, JPEG decoding as `cv2.imread`,
-//! CLAHE and colour conversions), `prost` (reads the ONNX initializers for the parameter count),
+//! CLAHE and colour conversions), `prost` (reads the ONNX initializers for the parameter count, and the metadata),
 //! `image` (the dataset reader's decode check, so a corrupt file is caught), `roxmltree` (the VOC
 //! XML annotations), `serde`/`serde_json` (configuration and COCO files), `rand`/`rand_distr` (seeded
 //! augmentation), `thiserror`;
@@ -29,7 +29,7 @@ pub mod coco;
 pub mod dataset;
 pub mod enhance;
 pub mod metrics;
-mod onnx_params;
+mod onnx_info;
 pub mod postprocess;
 pub mod yolo;
 

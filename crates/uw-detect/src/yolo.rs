@@ -201,14 +201,20 @@ impl YoloDetector {
             path: model.to_path_buf(),
             source,
         })?;
-        let params = crate::onnx_params::count(&bytes).map_err(|e| model_error(model, e))?;
+        let info = crate::onnx_info::read(&bytes).map_err(|e| model_error(model, e))?;
         let threads = match config.threads {
             0 => std::thread::available_parallelism().map_or(1, usize::from),
             n => n,
         };
-        let session = Session::builder(env)
-            .and_then(|b| Ok(b.with_intra_threads(threads)?))
-            .and_then(|mut b| b.commit_from_memory(&bytes))
+        let mut builder = Session::builder(env).map_err(|e| model_error(model, e))?;
+        // tract runs on one thread and does not implement the option.
+        if config.backend == Backend::OnnxRuntime {
+            builder = builder
+                .with_intra_threads(threads)
+                .map_err(|e| model_error(model, e))?;
+        }
+        let session = builder
+            .commit_from_memory(&bytes)
             .map_err(|e| model_error(model, e))?;
         let input = session
             .inputs()
@@ -220,19 +226,16 @@ impl YoloDetector {
             .tensor_shape()
             .map(|s| s.iter().copied().collect())
             .unwrap_or_default();
-        let metadata = session.metadata().map_err(|e| model_error(model, e))?;
-        let (input_h, input_w) = input_size(&dims, metadata.custom("imgsz").as_deref())
-            .ok_or_else(|| {
-                model_error(
-                    model,
-                    format!("input {input_name} is {dims:?}, expected [1, 3, H, W]"),
-                )
-            })?;
-        let class_names = match metadata.custom("names") {
-            Some(names) => parse_names(&names).map_err(|e| model_error(model, e))?,
+        let (input_h, input_w) = input_size(&dims, info.metadata("imgsz")).ok_or_else(|| {
+            model_error(
+                model,
+                format!("input {input_name} is {dims:?}, expected [1, 3, H, W]"),
+            )
+        })?;
+        let class_names = match info.metadata("names") {
+            Some(names) => parse_names(names).map_err(|e| model_error(model, e))?,
             None => read_names_file(model, config.names_file.as_deref())?,
         };
-        drop(metadata);
         let priorities = class_names
             .iter()
             .map(|name| {
@@ -251,7 +254,7 @@ impl YoloDetector {
             class_names,
             priorities,
             config,
-            params,
+            params: info.params,
             model: model.to_path_buf(),
             last_times: StepTimes::default(),
         })

@@ -1,6 +1,8 @@
 //! The pure-Rust tract backend against ONNX Runtime: the raw output of the fixture model on the
 //! sample images must equal the one ONNX Runtime gave (`fixtures/models/*.raw.f32`, which
-//! `yolo_fixture.rs` checks bit for bit against ONNX Runtime in the default build) within 1e-3.
+//! `yolo_fixture.rs` checks bit for bit against ONNX Runtime in the default build): class
+//! scores within 1e-3, box coordinates (pixels of the 320-wide input) within 0.05 px, since
+//! the two engines sum convolutions in different orders.
 //! Run with `cargo test -p uw-detect --features tract --test tract_backend` (tract takes about
 //! 20 minutes to compile on 2 cores, so the default build leaves it out).
 #![cfg(feature = "tract")]
@@ -33,13 +35,19 @@ fn tract_agrees_with_onnxruntime_on_the_fixture_model() -> TestResult {
         let (input, _) = detector.preprocess(&yolo::read_bgr(&image)?)?;
         let (got, _) = detector.infer(&input)?;
         assert_eq!(got.len(), want.len());
-        let max_diff = got
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
-        eprintln!("{stem}: tract vs onnxruntime max |raw diff| {max_diff:e}");
-        assert!(max_diff <= 1e-3, "{stem}: {max_diff}");
+        // Rows 0-3 are box centre and size in input pixels (up to 320), rows 4.. class scores.
+        let n = got.len() / 7;
+        let diff = |range: std::ops::Range<usize>| {
+            got[range.clone()]
+                .iter()
+                .zip(&want[range])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max)
+        };
+        let (boxes, scores) = (diff(0..4 * n), diff(4 * n..7 * n));
+        eprintln!("{stem}: tract vs onnxruntime max |diff| boxes {boxes:e} px, scores {scores:e}");
+        assert!(scores <= 1e-3, "{stem}: scores differ by {scores}");
+        assert!(boxes <= 0.05, "{stem}: boxes differ by {boxes} px");
     }
     Ok(())
 }

@@ -64,7 +64,7 @@ impl Default for SlamConfig {
         Self {
             features: FeatureConfig::default(),
             init_min_matches: 100,
-            init_min_parallax_px: 8.0,
+            init_min_parallax_px: 5.0,
             init_min_points: 80,
             max_reprojection_px: 2.0,
             min_parallax_deg: 0.5,
@@ -143,6 +143,16 @@ fn project(
         k.fy * point_in_camera.y / point_in_camera.z + k.cy,
         point_in_camera.z,
     ))
+}
+
+/// Two unit-baseline motions that agree (rotation within 1 degree, direction within 5).
+fn same_motion(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
+    a.rotation.angle_to(&b.rotation) < 1f64.to_radians()
+        && a.translation
+            .vector
+            .normalize()
+            .dot(&b.translation.vector.normalize())
+            > 5f64.to_radians().cos()
 }
 
 fn isometry_from_cv(rvec: &Mat, tvec: &Mat) -> opencv::Result<Isometry3<f64>> {
@@ -335,7 +345,11 @@ impl MonoTracker {
             .map(|&(_, j)| Point2f::new(features.points[j].0, features.points[j].1))
             .collect();
         let k = camera_matrix(&self.intrinsics)?;
-        let mut inlier_mask = Mat::default();
+        let reference_pose = Isometry3::identity();
+        // Two models, as ORB-SLAM: the essential matrix (general scenes) and a homography
+        // (planar ones: a camera looking down at the seabed). Each candidate motion is judged by
+        // the points it triangulates; the best wins if clearly ahead of the runner-up.
+        let mut e_mask = Mat::default();
         let e = calib3d::find_essential_mat(
             &p1,
             &p2,
@@ -344,28 +358,78 @@ impl MonoTracker {
             0.999,
             1.0,
             1000,
-            &mut inlier_mask,
+            &mut e_mask,
         )?;
-        if e.rows() != 3 || e.cols() != 3 {
-            return Ok(false);
+        let mut h_mask = Mat::default();
+        let h = calib3d::find_homography(&p1, &p2, &mut h_mask, calib3d::RANSAC, 1.5)?;
+        let count = |m: &Mat| core::count_non_zero(m).unwrap_or(0) as f64;
+        let (n_e, n_h) = (
+            if e.rows() == 3 { count(&e_mask) } else { 0.0 },
+            if h.rows() == 3 { count(&h_mask) } else { 0.0 },
+        );
+        // ORB-SLAM's rule: the homography when it explains a large share of the inliers.
+        let use_homography = n_h + n_e > 0.0 && n_h / (n_h + n_e) > 0.45;
+        let mut candidates: Vec<(Isometry3<f64>, Mat)> = Vec::new();
+        if use_homography {
+            let (mut rs, mut ts, mut ns) = (
+                Vector::<Mat>::new(),
+                Vector::<Mat>::new(),
+                Vector::<Mat>::new(),
+            );
+            calib3d::decompose_homography_mat(&h, &k, &mut rs, &mut ts, &mut ns)?;
+            for (r, t) in rs.iter().zip(ts.iter()) {
+                let mut rvec = Mat::default();
+                calib3d::rodrigues(&r, &mut rvec, &mut core::no_array())?;
+                let mut pose = isometry_from_cv(&rvec, &t)?;
+                // A homography's translation is scaled by the plane distance: normalise.
+                let norm = pose.translation.vector.norm();
+                if norm > 1e-9 {
+                    pose.translation.vector /= norm;
+                }
+                candidates.push((pose, h_mask.clone()));
+            }
+        } else if e.rows() == 3 && e.cols() == 3 {
+            let (mut r, mut t) = (Mat::default(), Mat::default());
+            calib3d::recover_pose_estimated(&e, &p1, &p2, &k, &mut r, &mut t, &mut e_mask)?;
+            let mut rvec = Mat::default();
+            calib3d::rodrigues(&r, &mut rvec, &mut core::no_array())?;
+            candidates.push((isometry_from_cv(&rvec, &t)?, e_mask));
         }
-        let (mut r, mut t) = (Mat::default(), Mat::default());
-        calib3d::recover_pose_estimated(&e, &p1, &p2, &k, &mut r, &mut t, &mut inlier_mask)?;
-        let rvec = {
-            let mut v = Mat::default();
-            calib3d::rodrigues(&r, &mut v, &mut core::no_array())?;
-            v
+        if std::env::var_os("UWNAV_SLAM_DEBUG").is_some() {
+            eprintln!(
+                "init: {} matches, E inliers {n_e}, H inliers {n_h}, homography {use_homography}",
+                matches.len()
+            );
+        }
+        let mut scored = Vec::new();
+        for (pose, mask) in &candidates {
+            let kept = self.triangulate(
+                &reference_pose,
+                reference_features,
+                pose,
+                features,
+                &matches,
+                Some(mask),
+            )?;
+            scored.push((kept.len(), *pose, kept));
+        }
+        scored.sort_by(|a, b| b.0.cmp(&a.0));
+        let Some((best, second, kept)) = scored.first().map(|(n, p, k)| (*n, *p, k.clone())) else {
+            return Ok(false);
         };
-        let second = isometry_from_cv(&rvec, &t)?;
-        let reference_pose = Isometry3::identity();
-        let kept = self.triangulate(
-            &reference_pose,
-            reference_features,
-            &second,
-            features,
-            &matches,
-            Some(&inlier_mask),
-        )?;
+        let runner_up = scored.get(1).map_or(0, |s| s.0);
+        if std::env::var_os("UWNAV_SLAM_DEBUG").is_some() {
+            eprintln!(
+                "init: triangulated {:?}",
+                scored.iter().map(|s| s.0).collect::<Vec<_>>()
+            );
+        }
+        if (best as f64) < 1.3 * runner_up as f64
+            && (candidates.len() > 1)
+            && !same_motion(&second, &scored[1].1)
+        {
+            return Ok(false); // ambiguous: wait for more parallax
+        }
         if kept.len() < self.config.init_min_points {
             return Ok(false);
         }

@@ -1,0 +1,115 @@
+//! uw-slam on rendered uw-sim missions: tracking rate and accuracy on the calm preset, and
+//! recovery by relocalisation after the camera goes blank for a second.
+
+use uw_core::{ImageFrame, StampedPose, Tracker, TrackingState};
+use uw_sim::{Preset, SimConfig, Simulation};
+use uw_slam::{MonoTracker, SlamConfig};
+use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+struct Run {
+    states: Vec<TrackingState>,
+    ape_rmse_m: f64,
+    length_m: f64,
+}
+
+fn run(
+    seconds: f64,
+    blank: Option<std::ops::Range<usize>>,
+) -> Result<Run, Box<dyn std::error::Error>> {
+    let mut config = SimConfig::preset(Preset::Calm, 3);
+    config.duration_s = seconds;
+    let sim = Simulation::new(config)?;
+    let mut tracker = MonoTracker::new(*sim.intrinsics(), SlamConfig::default())?;
+    let (mut estimate, mut reference) = (Trajectory::default(), Trajectory::default());
+    let mut states = Vec::new();
+    for i in 0..sim.frame_count() {
+        let mut frame: ImageFrame = sim.render(i)?.image;
+        if blank.as_ref().is_some_and(|b| b.contains(&i)) {
+            frame.data.iter_mut().for_each(|v| *v = 0);
+        }
+        let out = tracker.track(&frame, &[])?;
+        states.push(out.state);
+        if let Some(gt) = sim.frame_ground_truth(i) {
+            reference.poses.push(StampedPose {
+                stamp: gt.stamp,
+                world_from_body: gt.world_from_body * sim.body_from_camera(),
+            });
+        }
+        if out.state == TrackingState::Ok {
+            estimate.poses.push(StampedPose {
+                stamp: out.stamp,
+                world_from_body: out.world_from_camera,
+            });
+        }
+    }
+    let config = EvalConfig {
+        alignment: Alignment::Sim3,
+        association: Some(Association {
+            max_diff_s: 0.01,
+            offset_s: 0.0,
+        }),
+        ..EvalConfig::default()
+    };
+    let (report, _) = uw_traj::evaluate(&reference, &estimate, &config)?;
+    Ok(Run {
+        states,
+        ape_rmse_m: report.ape.rmse,
+        length_m: report.length_m,
+    })
+}
+
+#[test]
+fn calm_mission_is_tracked_accurately() -> TestResult {
+    let r = run(60.0, None)?;
+    let ok = r.states.iter().filter(|s| **s == TrackingState::Ok).count();
+    let rate = ok as f64 / r.states.len() as f64;
+    eprintln!(
+        "calm 60 s: {ok}/{} frames tracked, APE {:.3} m over {:.1} m",
+        r.states.len(),
+        r.ape_rmse_m,
+        r.length_m
+    );
+    assert!(rate >= 0.98, "tracked {rate}");
+    assert!(
+        r.ape_rmse_m <= 0.01 * r.length_m,
+        "APE {} m over {} m",
+        r.ape_rmse_m,
+        r.length_m
+    );
+    Ok(())
+}
+
+#[test]
+fn blank_second_is_recovered_by_relocalisation() -> TestResult {
+    let blank = 150..160; // 1 s at 10 Hz
+    let r = run(25.0, Some(blank.clone()))?;
+    assert!(
+        r.states[blank.clone()]
+            .iter()
+            .all(|s| *s == TrackingState::Lost),
+        "{:?}",
+        &r.states[blank.clone()]
+    );
+    let after = &r.states[blank.end..];
+    let recovered = after
+        .iter()
+        .position(|s| *s == TrackingState::Ok)
+        .ok_or("never relocalised")?;
+    let ok_after = after.iter().filter(|s| **s == TrackingState::Ok).count();
+    eprintln!(
+        "blank frames 150-159: relocalised {recovered} frames after, {ok_after}/{} ok since; APE {:.3} m",
+        after.len(),
+        r.ape_rmse_m
+    );
+    assert!(recovered <= 2, "relocalised only after {recovered} frames");
+    assert!(ok_after as f64 >= 0.95 * after.len() as f64);
+    assert!(
+        r.ape_rmse_m <= 0.01 * r.length_m,
+        "APE {} m over {} m",
+        r.ape_rmse_m,
+        r.length_m
+    );
+    Ok(())
+}
