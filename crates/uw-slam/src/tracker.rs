@@ -367,9 +367,28 @@ impl MonoTracker {
             if e.rows() == 3 { count(&e_mask) } else { 0.0 },
             if h.rows() == 3 { count(&h_mask) } else { 0.0 },
         );
-        // ORB-SLAM's rule: the homography when it explains a large share of the inliers.
-        let use_homography = n_h + n_e > 0.0 && n_h / (n_h + n_e) > 0.45;
-        let mut candidates: Vec<(Isometry3<f64>, Mat)> = Vec::new();
+        // ORB-SLAM's rule: the homography when it explains a large share of the inliers (its
+        // threshold is 0.45 with its own error scales; 0.40 with our RANSAC thresholds). A
+        // seabed scene is near-planar, where the essential matrix is ambiguous; KITTI's road
+        // scenes stay below (0.38).
+        let share = if n_h + n_e > 0.0 {
+            n_h / (n_h + n_e)
+        } else {
+            0.0
+        };
+        let use_homography = share > 0.40;
+        // The essential matrix's motion (cheirality-checked by recoverPose): the model of a
+        // general scene, and the tie-breaker between a homography's two physical solutions.
+        let essential_motion = if e.rows() == 3 && e.cols() == 3 {
+            let (mut r, mut t) = (Mat::default(), Mat::default());
+            calib3d::recover_pose_estimated(&e, &p1, &p2, &k, &mut r, &mut t, &mut e_mask)?;
+            let mut rvec = Mat::default();
+            calib3d::rodrigues(&r, &mut rvec, &mut core::no_array())?;
+            Some(isometry_from_cv(&rvec, &t)?)
+        } else {
+            None
+        };
+        let mut candidates: Vec<(Isometry3<f64>, &Mat)> = Vec::new();
         if use_homography {
             let (mut rs, mut ts, mut ns) = (
                 Vector::<Mat>::new(),
@@ -386,20 +405,10 @@ impl MonoTracker {
                 if norm > 1e-9 {
                     pose.translation.vector /= norm;
                 }
-                candidates.push((pose, h_mask.clone()));
+                candidates.push((pose, &h_mask));
             }
-        } else if e.rows() == 3 && e.cols() == 3 {
-            let (mut r, mut t) = (Mat::default(), Mat::default());
-            calib3d::recover_pose_estimated(&e, &p1, &p2, &k, &mut r, &mut t, &mut e_mask)?;
-            let mut rvec = Mat::default();
-            calib3d::rodrigues(&r, &mut rvec, &mut core::no_array())?;
-            candidates.push((isometry_from_cv(&rvec, &t)?, e_mask));
-        }
-        if std::env::var_os("UWNAV_SLAM_DEBUG").is_some() {
-            eprintln!(
-                "init: {} matches, E inliers {n_e}, H inliers {n_h}, homography {use_homography}",
-                matches.len()
-            );
+        } else if let Some(motion) = essential_motion {
+            candidates.push((motion, &e_mask));
         }
         let mut scored = Vec::new();
         for (pose, mask) in &candidates {
@@ -411,25 +420,23 @@ impl MonoTracker {
                 &matches,
                 Some(mask),
             )?;
-            scored.push((kept.len(), *pose, kept));
+            scored.push((*pose, kept));
         }
-        scored.sort_by(|a, b| b.0.cmp(&a.0));
-        let Some((best, second, kept)) = scored.first().map(|(n, p, k)| (*n, *p, k.clone())) else {
+        scored.sort_by(|a, b| b.1.len().cmp(&a.1.len()));
+        let Some(best) = scored.first() else {
             return Ok(false);
         };
-        let runner_up = scored.get(1).map_or(0, |s| s.0);
-        if std::env::var_os("UWNAV_SLAM_DEBUG").is_some() {
-            eprintln!(
-                "init: triangulated {:?}",
-                scored.iter().map(|s| s.0).collect::<Vec<_>>()
-            );
-        }
-        if (best as f64) < 1.3 * runner_up as f64
-            && (candidates.len() > 1)
-            && !same_motion(&second, &scored[1].1)
-        {
-            return Ok(false); // ambiguous: wait for more parallax
-        }
+        let runner_up = scored.get(1).map_or(0, |s| s.1.len());
+        let chosen = if best.1.len() as f64 >= 1.3 * runner_up as f64 {
+            Some(best)
+        } else {
+            // A planar scene explains both homography solutions equally well; keep the one
+            // the essential matrix agrees with, or wait for more parallax.
+            essential_motion.and_then(|m| scored.iter().take(2).find(|s| same_motion(&s.0, &m)))
+        };
+        let Some((second, kept)) = chosen.cloned() else {
+            return Ok(false);
+        };
         if kept.len() < self.config.init_min_points {
             return Ok(false);
         }
