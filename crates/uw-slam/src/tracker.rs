@@ -422,7 +422,7 @@ impl MonoTracker {
             )?;
             scored.push((*pose, kept));
         }
-        scored.sort_by(|a, b| b.1.len().cmp(&a.1.len()));
+        scored.sort_by_key(|s| std::cmp::Reverse(s.1.len()));
         let Some(best) = scored.first() else {
             return Ok(false);
         };
