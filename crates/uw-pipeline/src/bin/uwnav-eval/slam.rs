@@ -39,6 +39,9 @@ pub struct SlamArgs {
     pub limit: Option<usize>,
 }
 
+/// Frame `i` of a sequence with the detections that gate its features.
+type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
+
 pub struct SlamResult {
     pub json: Value,
     pub data: String,
@@ -84,63 +87,59 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         ..SlamConfig::default()
     };
     // Frames, detections and the reference camera trajectory, per source.
-    let (frames, reference, intrinsics, data): (
-        Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>,
-        Trajectory,
-        _,
-        String,
-    ) = match (&args.kitti, args.sim) {
-        (Some(dir), None) => {
-            let seq = KittiSequence::open(dir)?;
-            let reference =
-                uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
-            let n = seq.images.len();
-            let intrinsics = seq.intrinsics;
-            let data = format!("KITTI odometry {} ({n} frames)", dir.display());
-            (
-                Box::new(move |i| Ok((seq.frame(i)?, Vec::new()))),
-                reference,
-                intrinsics,
-                data,
-            )
-        }
-        (None, Some(seed)) => {
-            let mut sim_config = uw_sim::SimConfig::preset(args.preset.into(), seed);
-            sim_config.duration_s = args.duration;
-            let sim = uw_sim::Simulation::new(sim_config)?;
-            let body_from_camera = sim.body_from_camera();
-            let reference = Trajectory {
-                poses: (0..sim.frame_count())
-                    .filter_map(|i| {
-                        let gt = sim.frame_ground_truth(i)?;
-                        Some(StampedPose {
-                            stamp: gt.stamp,
-                            world_from_body: gt.world_from_body * body_from_camera,
+    let (frames, reference, intrinsics, data): (FrameSource, Trajectory, _, String) =
+        match (&args.kitti, args.sim) {
+            (Some(dir), None) => {
+                let seq = KittiSequence::open(dir)?;
+                let reference =
+                    uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
+                let n = seq.images.len();
+                let intrinsics = seq.intrinsics;
+                let data = format!("KITTI odometry {} ({n} frames)", dir.display());
+                (
+                    Box::new(move |i| Ok((seq.frame(i)?, Vec::new()))),
+                    reference,
+                    intrinsics,
+                    data,
+                )
+            }
+            (None, Some(seed)) => {
+                let mut sim_config = uw_sim::SimConfig::preset(args.preset.into(), seed);
+                sim_config.duration_s = args.duration;
+                let sim = uw_sim::Simulation::new(sim_config)?;
+                let body_from_camera = sim.body_from_camera();
+                let reference = Trajectory {
+                    poses: (0..sim.frame_count())
+                        .filter_map(|i| {
+                            let gt = sim.frame_ground_truth(i)?;
+                            Some(StampedPose {
+                                stamp: gt.stamp,
+                                world_from_body: gt.world_from_body * body_from_camera,
+                            })
                         })
-                    })
-                    .collect(),
-            };
-            let intrinsics = *sim.intrinsics();
-            let data = format!(
-                "uw-sim seed {seed}, preset {:?}, {} s ({} frames)",
-                args.preset,
-                args.duration,
-                sim.frame_count()
-            );
-            let width = intrinsics.width_px;
-            (
-                Box::new(move |i| {
-                    let r = sim.render(i)?;
-                    let detections = sim_detections(&sim, &r.object_ids, width);
-                    Ok((r.image, detections))
-                }),
-                reference,
-                intrinsics,
-                data,
-            )
-        }
-        _ => bail!("give exactly one of --kitti <dir> or --sim <seed>"),
-    };
+                        .collect(),
+                };
+                let intrinsics = *sim.intrinsics();
+                let data = format!(
+                    "uw-sim seed {seed}, preset {:?}, {} s ({} frames)",
+                    args.preset,
+                    args.duration,
+                    sim.frame_count()
+                );
+                let width = intrinsics.width_px;
+                (
+                    Box::new(move |i| {
+                        let r = sim.render(i)?;
+                        let detections = sim_detections(&sim, &r.object_ids, width);
+                        Ok((r.image, detections))
+                    }),
+                    reference,
+                    intrinsics,
+                    data,
+                )
+            }
+            _ => bail!("give exactly one of --kitti <dir> or --sim <seed>"),
+        };
     let n = args.limit.unwrap_or(usize::MAX).min(reference.len());
     let mut tracker = MonoTracker::new(intrinsics, config)?;
     let mut estimate = Trajectory::default();
