@@ -10,6 +10,7 @@
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`tracker`]: the tracker.
 //! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
+//! - [`ply`]: the semantic map as a PLY point cloud with class colours.
 //! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
 //!
 //! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding),
@@ -18,6 +19,7 @@
 pub mod bundle;
 pub mod features;
 pub mod kitti;
+pub mod ply;
 pub mod tracker;
 
 pub use tracker::{MonoTracker, SlamConfig};

@@ -95,6 +95,7 @@ struct MapPoint {
 
 #[derive(Debug, Clone)]
 struct Keyframe {
+    stamp: Timestamp,
     camera_from_world: Isometry3<f64>,
     features: Features,
     /// Map point of each feature.
@@ -229,11 +230,11 @@ impl MonoTracker {
         self.map.len()
     }
 
-    /// Keyframe poses, `world_from_camera`.
-    pub fn keyframe_poses(&self) -> Vec<Isometry3<f64>> {
+    /// Keyframes' stamps and poses `world_from_camera` (after bundle adjustment).
+    pub fn keyframe_poses(&self) -> Vec<(Timestamp, Isometry3<f64>)> {
         self.keyframes
             .iter()
-            .map(|k| k.camera_from_world.inverse())
+            .map(|k| (k.stamp, k.camera_from_world.inverse()))
             .collect()
     }
 
@@ -294,10 +295,10 @@ impl MonoTracker {
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<bool, SlamError> {
-        let reference_features = match &mut self.state {
+        let (reference_features, reference_stamp) = match &mut self.state {
             State::Initializing {
-                reference: Some((f, _)),
-            } => f.clone(),
+                reference: Some((f, t)),
+            } => (f.clone(), *t),
             State::Initializing { reference } => {
                 *reference = Some((features.clone(), stamp));
                 return Ok(false);
@@ -450,11 +451,13 @@ impl MonoTracker {
         );
         let reference_features = reference_features.clone();
         let mut first_kf = Keyframe {
+            stamp: reference_stamp,
             camera_from_world: reference_pose,
             point_of: vec![None; reference_features.len()],
             features: reference_features,
         };
         let mut second_kf = Keyframe {
+            stamp,
             camera_from_world: second,
             point_of: vec![None; features.len()],
             features: features.clone(),
@@ -782,6 +785,7 @@ impl MonoTracker {
 
     fn make_keyframe(
         &mut self,
+        stamp: Timestamp,
         features: &Features,
         pose: Isometry3<f64>,
         inliers: &[(usize, usize)],
@@ -821,6 +825,7 @@ impl MonoTracker {
             }
         }
         self.keyframes.push(Keyframe {
+            stamp,
             camera_from_world: pose,
             features: features.clone(),
             point_of,
@@ -1052,7 +1057,7 @@ impl MonoTracker {
         let is_keyframe = self.frames_since_keyframe >= self.config.keyframe_interval
             || (inliers.len() as f64) < 0.6 * reference as f64;
         if is_keyframe {
-            self.make_keyframe(&features, pose, &inliers, detections)?;
+            self.make_keyframe(frame.stamp, &features, pose, &inliers, detections)?;
         }
         Ok(self.frame_result(frame.stamp, TrackingState::Ok, &inliers, is_keyframe))
     }

@@ -143,7 +143,6 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let n = args.limit.unwrap_or(usize::MAX).min(reference.len());
     let mut tracker = MonoTracker::new(intrinsics, config)?;
     let mut estimate = Trajectory::default();
-    let mut keyframe_stamps = Vec::new();
     let (mut tracked, mut lost, mut initialising) = (0usize, 0usize, 0usize);
     let bar = ProgressBar::new(n as u64).with_style(
         ProgressStyle::with_template("slam {bar:40} {pos}/{len} {per_sec} eta {eta}")
@@ -163,9 +162,6 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     stamp: result.stamp,
                     world_from_body: result.world_from_camera,
                 });
-                if result.is_keyframe {
-                    keyframe_stamps.push(result.stamp);
-                }
             }
             TrackingState::Lost => lost += 1,
             TrackingState::Initializing => initialising += 1,
@@ -197,6 +193,18 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         ],
     )?;
     let map = tracker.map_points();
+    uw_slam::ply::write_ply(&out.join("map.ply"), &map)?;
+    let keyframes = Trajectory {
+        poses: tracker
+            .keyframe_poses()
+            .into_iter()
+            .map(|(stamp, world_from_body)| StampedPose {
+                stamp,
+                world_from_body,
+            })
+            .collect(),
+    };
+    uw_traj::write_tum(&out.join("slam_keyframes.tum"), &keyframes)?;
     let json = json!({
         "data": data,
         "frames": n,
