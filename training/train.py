@@ -55,6 +55,11 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--name", default=None)
+    p.add_argument(
+        "--class-weights",
+        default=None,
+        help="box-loss weight per class, e.g. 1,1.5,1.5 (default: 1,1.5,1.5 for uw-yolov8n, none for yolov8n)",
+    )
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
 
@@ -65,8 +70,17 @@ def main() -> None:
     name = a.name or f"{a.arch}-{a.imgsz}-e{a.epochs}"
     data = dataset_yaml(a.data.resolve(), a.train_list, a.out)
     model = YOLO(model_config(a.arch))
+    weights = a.class_weights or ("1,1.5,1.5" if a.arch == "uw-yolov8n" else None)
+    extra = {}
+    if weights:
+        sys.path.insert(0, str(Path(__file__).parent))
+        from ultralytics.models.yolo.detect import DetectionTrainer
+        from uw_loss import use_class_weighted_loss
+
+        extra["trainer"] = use_class_weighted_loss(DetectionTrainer, [float(w) for w in weights.split(",")])
     start = time.time()
     model.train(
+        **extra,
         data=str(data),
         imgsz=a.imgsz,
         epochs=a.epochs,
@@ -103,6 +117,7 @@ def main() -> None:
         "hardware": f"{a.device}: {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} cores, torch {torch.__version__}",
         "trainer": "ultralytics (AGPL-3.0), from scratch, no pretrained weights",
+        "box_loss_class_weights": weights,
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

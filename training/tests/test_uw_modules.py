@@ -78,3 +78,24 @@ def test_uw_yolov8n_exports_and_runs_through_uw_detect(tmp_path, monkeypatch):
     # Fused export: fewer parameters than the PyTorch model (batch norms fold into convs),
     # plus the head's anchor and stride constants.
     assert 2_000_000 < report["params"] < 2_200_000
+
+
+def test_class_weighted_box_loss_scales_by_assigned_class():
+    from uw_loss import WeightedBboxLoss
+    from ultralytics.utils.loss import BboxLoss
+
+    torch.manual_seed(0)
+    b, a, nc = 1, 6, 3
+    pred_bboxes = torch.rand(b, a, 4) * 10
+    pred_bboxes[..., 2:] += pred_bboxes[..., :2] + 1
+    target = pred_bboxes + torch.rand(b, a, 4)
+    scores = torch.zeros(b, a, nc)
+    scores[0, :3, 0] = 0.5  # three anchors of class 0
+    scores[0, 3:, 2] = 0.5  # three of class 2
+    fg = torch.ones(b, a, dtype=torch.bool)
+    args = (torch.zeros(b, a, 64), pred_bboxes, torch.rand(a, 2), target, scores, scores.sum(), fg, torch.tensor([32.0, 32.0]), torch.ones(a, 1))
+    plain = BboxLoss(16)(*args)[0]
+    same = WeightedBboxLoss(16, torch.tensor([1.0, 1.0, 1.0]))(*args)[0]
+    heavier = WeightedBboxLoss(16, torch.tensor([1.0, 1.0, 3.0]))(*args)[0]
+    assert torch.allclose(plain, same)
+    assert heavier > plain
