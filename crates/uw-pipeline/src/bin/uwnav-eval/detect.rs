@@ -67,9 +67,12 @@ pub enum BackendArg {
     Tract,
 }
 
-/// The committed trained model when there is one, else the plumbing fixture.
+/// The better of the committed trained models (see `models/README.md` and `docs/results.md`).
+pub const DEFAULT_MODEL: &str = "models/yolov8n-trash-320.onnx";
+
+/// The committed trained model when it is there, else the plumbing fixture.
 pub fn default_model(root: &Path) -> PathBuf {
-    let trained = root.join("models").join("default.onnx");
+    let trained = root.join(DEFAULT_MODEL);
     if trained.is_file() {
         trained
     } else {
