@@ -51,3 +51,48 @@ fn tract_agrees_with_onnxruntime_on_the_fixture_model() -> TestResult {
     }
     Ok(())
 }
+
+/// A real export on tract: `UWNAV_TRACT_MODEL=<onnx>` runs it over the Trash-ICRA19 sample and
+/// prints the COCO-style mAP, to compare with `cargo xtask eval detect --data
+/// fixtures/trash_icra19_sample --model <onnx>` on ONNX Runtime. Skipped without the variable.
+#[test]
+fn tract_runs_a_real_export_on_the_sample() -> TestResult {
+    let Some(model) = std::env::var_os("UWNAV_TRACT_MODEL") else {
+        eprintln!("skipped: set UWNAV_TRACT_MODEL to an ultralytics export");
+        return Ok(());
+    };
+    let config = DetectorConfig {
+        backend: Backend::Tract,
+        ..DetectorConfig::evaluation()
+    };
+    let mut detector = YoloDetector::load(Path::new(&model), config)?;
+    let set = uw_detect::dataset::read(
+        &fixtures().join("trash_icra19_sample"),
+        uw_detect::dataset::Split::Test,
+        &uw_detect::dataset::ReadOptions::trash_icra19(),
+    )?;
+    let mut predictions = Vec::new();
+    let started = std::time::Instant::now();
+    for image in &set.images {
+        for d in detector.detect_bgr(&yolo::read_bgr(&image.path)?)? {
+            predictions.push(uw_detect::metrics::Prediction {
+                image_id: image.id,
+                class_id: d.class_id,
+                bbox: d.bbox,
+                score: d.score,
+            });
+        }
+    }
+    let per_image_ms = started.elapsed().as_secs_f64() * 1e3 / set.images.len() as f64;
+    let ap = uw_detect::metrics::coco(&set.images, &predictions, 3);
+    eprintln!(
+        "tract, {:?} input {:?}: {} images, mAP@0.5 {:.4}, mAP@0.5:0.95 {:.4}, {per_image_ms:.0} ms/image",
+        model,
+        detector.input_size(),
+        set.images.len(),
+        ap.map50,
+        ap.map50_95
+    );
+    assert!(!predictions.is_empty());
+    Ok(())
+}
