@@ -651,6 +651,26 @@ impl MonoTracker {
             .collect()
     }
 
+    /// OpenCV's point lists for `(map point, feature)` pairs.
+    fn correspondences(
+        &self,
+        features: &Features,
+        pairs: &[(usize, usize)],
+    ) -> (Vector<Point3f>, Vector<Point2f>) {
+        let object = pairs
+            .iter()
+            .map(|&(p, _)| {
+                let q = self.map[p].position;
+                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
+            })
+            .collect();
+        let image = pairs
+            .iter()
+            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
+            .collect();
+        (object, image)
+    }
+
     /// PnP on `(map point, feature)` pairs; RANSAC seeded by `guess` when given, then LM on the
     /// inliers. Returns the pose and the inlier pairs.
     fn solve_pose(
@@ -662,17 +682,7 @@ impl MonoTracker {
         if pairs.len() < 6 {
             return Ok(None);
         }
-        let object: Vector<Point3f> = pairs
-            .iter()
-            .map(|&(p, _)| {
-                let q = self.map[p].position;
-                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
-            })
-            .collect();
-        let image: Vector<Point2f> = pairs
-            .iter()
-            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
-            .collect();
+        let (object, image) = self.correspondences(features, pairs);
         let k = camera_matrix(&self.intrinsics)?;
         let (mut rvec, mut tvec) = match guess {
             Some(g) => cv_from_isometry(g)?,
@@ -704,17 +714,7 @@ impl MonoTracker {
                     .and_then(|&i| pairs.get(i as usize).copied())
             })
             .collect();
-        let object_in: Vector<Point3f> = inlier_pairs
-            .iter()
-            .map(|&(p, _)| {
-                let q = self.map[p].position;
-                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
-            })
-            .collect();
-        let image_in: Vector<Point2f> = inlier_pairs
-            .iter()
-            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
-            .collect();
+        let (object_in, image_in) = self.correspondences(features, &inlier_pairs);
         let criteria =
             TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 20, 1e-9)?;
         calib3d::solve_pnp_refine_lm(
