@@ -61,7 +61,7 @@ def test_uw_yolov8n_exports_and_runs_through_uw_detect(tmp_path, monkeypatch):
 
     model = YOLO(str(ROOT / "training" / "uw-yolov8n.yaml"))
     model.model.names = {0: "plastic", 1: "bio", 2: "rov"}
-    onnx = Path(model.export(format="onnx", imgsz=320, simplify=True))
+    onnx = Path(model.export(format="onnx", imgsz=320, simplify=True)).resolve()
     if not os.environ.get("ORT_DYLIB_PATH"):
         pytest.skip("ORT_DYLIB_PATH not set: run through `cargo xtask test`")
     out = tmp_path / "eval"
