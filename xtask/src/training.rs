@@ -2,7 +2,8 @@
 //! about 6 GB, so it lives outside the clone and no Rust crate links it), `cargo xtask train`,
 //! and the pytest suite `cargo xtask test` runs.
 //!
-//! The environment sits in `$UWNAV_TRAIN_VENV`, else `~/.cache/uwnav/train-venv-<key>` with
+//! The environment sits in `$UWNAV_TRAIN_VENV`, else `~/.cache/uwnav/train-venv-<key>` (or
+//! `target/uwnav/...` when there is no home) with
 //! `<key>` a hash of `training/requirements.txt`: a changed pin makes a new one, an unchanged
 //! one is reused by CI and later sessions. It counts as ready once `.uwnav-complete` exists, so
 //! an interrupted install is redone.
@@ -28,10 +29,11 @@ pub fn venv_dir(root: &Path) -> Result<PathBuf> {
     let requirements = root.join("training/requirements.txt");
     let text = std::fs::read(&requirements)
         .with_context(|| format!("reading {}", requirements.display()))?;
+    // Without a home (some CI environments), inside the clone's ignored target/.
     let cache = std::env::var_os("XDG_CACHE_HOME")
         .map(PathBuf::from)
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
-        .context("neither XDG_CACHE_HOME nor HOME is set")?;
+        .unwrap_or_else(|| root.join("target"));
     Ok(cache
         .join("uwnav")
         .join(format!("train-venv-{:016x}", fnv1a(&text))))
