@@ -1,7 +1,7 @@
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
-use crate::CoreError;
+use crate::{ClassId, CoreError};
 
 /// Where a 2-D raster lies in the world's horizontal plane.
 ///
@@ -130,6 +130,15 @@ impl CostMap {
         }
         Ok(())
     }
+}
+
+/// A connected patch of target-class cells: something to collect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Target {
+    pub position_m: Point2<f64>,
+    pub class_id: ClassId,
+    pub priority: f32,
+    pub cells: usize,
 }
 
 /// One point of a route, in the world plane, with the heading to hold there.

@@ -29,7 +29,7 @@ pub use camera::CameraIntrinsics;
 pub use detection::{BoundingBox, ClassId, Detection};
 pub use error::{CoreError, StageError, StageErrorKind};
 pub use geometry::{PoseWithCovariance, StampedPose, compose, relative};
-pub use grid::{CostMap, GridGeometry, NEIGHBOURS_8, Route, Waypoint};
+pub use grid::{CostMap, GridGeometry, NEIGHBOURS_8, Route, Target, Waypoint};
 pub use sensors::{
     DepthSample, DvlSample, ImageFrame, ImuSample, Measurement, PixelFormat, ThrustSample,
 };

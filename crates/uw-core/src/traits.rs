@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::{
     CameraIntrinsics, ClassId, CostMap, Detection, ImageFrame, Measurement, PoseWithCovariance,
-    Route, StageError, Timestamp,
+    Route, StageError, Target, Timestamp,
 };
 
 /// Finds objects in camera images.
@@ -69,6 +69,11 @@ pub trait Tracker: Send {
     fn intrinsics(&self) -> &CameraIntrinsics;
     /// The current map, labelled.
     fn map_points(&self) -> Vec<SemanticMapPoint>;
+    /// Stamp of the frame whose camera is the map frame's origin, once there is a map. A
+    /// pipeline anchors the map in the world with the vehicle's pose at that instant.
+    fn map_origin_stamp(&self) -> Option<Timestamp> {
+        None
+    }
 }
 
 /// What one estimator step did, for logs and consistency checks.
@@ -98,8 +103,11 @@ pub trait StateEstimator: Send {
 )]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum MapObservation {
-    /// Labelled points from SLAM, world frame.
+    /// Labelled points from SLAM, world frame, added to what is there.
     MapPoints(Vec<SemanticMapPoint>),
+    /// The whole current SLAM map, world frame: replaces the previous snapshot (bundle
+    /// adjustment moves points and culling removes them, so a live map is re-sent whole).
+    MapSnapshot(Vec<SemanticMapPoint>),
     /// A fused pose: the vehicle was here with this uncertainty (feeds `err_loc`).
     Pose(PoseWithCovariance),
     /// Detections in a frame taken from `world_from_camera`, placed with `range_m` (box centre
@@ -114,12 +122,17 @@ pub enum MapObservation {
 
 /// Builds the semantic grid the planner uses.
 ///
-/// Contract: integration is incremental and order-independent for map points; an observation
+/// Contract: integration is incremental and order-independent for map points (a
+/// [`MapObservation::MapSnapshot`] replaces only the previous snapshot); an observation
 /// outside the grid's extent is ignored and counted, not an error.
 pub trait GridMapper: Send {
     fn integrate(&mut self, observation: &MapObservation) -> Result<(), StageError>;
     /// The current planner view.
     fn cost_map(&self) -> CostMap;
+    /// Things to collect, highest priority first (none by default).
+    fn targets(&self) -> Vec<Target> {
+        Vec::new()
+    }
 }
 
 /// Plans a route on a cost map.

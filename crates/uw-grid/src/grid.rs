@@ -4,7 +4,7 @@ use nalgebra::{Point2, Point3};
 use serde::{Deserialize, Serialize};
 use uw_core::{
     ClassId, CostMap, Detection, GridGeometry, GridMapper, MapObservation, PoseWithCovariance,
-    SemanticMapPoint, StageError, StageErrorKind,
+    SemanticMapPoint, StageError, StageErrorKind, Target,
 };
 
 /// Errors of the grid crate.
@@ -95,15 +95,6 @@ impl Default for GridConfig {
     }
 }
 
-/// A connected patch of target-class cells: something to collect.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Target {
-    pub position_m: Point2<f64>,
-    pub class_id: ClassId,
-    pub priority: f32,
-    pub cells: usize,
-}
-
 /// The semantic grid; see the crate docs for what each layer means.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SemanticGrid {
@@ -117,6 +108,10 @@ pub struct SemanticGrid {
     err_loc_m: Vec<f32>,
     /// Positions of integrated map points, for placing detections.
     points: Vec<Point3<f64>>,
+    /// The latest [`MapObservation::MapSnapshot`]; its evidence is in the layers above and
+    /// is taken out again when the next snapshot replaces it.
+    #[serde(default)]
+    snapshot: Vec<SemanticMapPoint>,
     /// Observations that fell outside the grid.
     pub out_of_bounds: u64,
 }
@@ -160,6 +155,7 @@ impl SemanticGrid {
             observations: vec![0; n],
             err_loc_m: vec![config.err_loc_max_m as f32; n],
             points: Vec::new(),
+            snapshot: Vec::new(),
             out_of_bounds: 0,
             geometry,
             config,
@@ -214,6 +210,43 @@ impl SemanticGrid {
             }
             None => self.out_of_bounds += 1,
         }
+    }
+
+    /// Takes back what [`Self::add_point`] added (the priority, a maximum, stays: it only
+    /// matters where the class says target).
+    fn remove_point(&mut self, point_in_world: &Point3<f64>, class: Option<ClassId>, hit: bool) {
+        let Some((col, row)) = self.geometry.cell_of(&point_in_world.xy()) else {
+            return;
+        };
+        let i = self.geometry.index(col, row);
+        self.observations[i] = self.observations[i].saturating_sub(1);
+        if hit {
+            self.obstacle_hits[i] = self.obstacle_hits[i].saturating_sub(1);
+        }
+        if let Some(c) = class.filter(|c| c.0 < self.config.num_classes) {
+            let j = i * usize::from(self.config.num_classes) + usize::from(c.0);
+            self.class_counts[j] = self.class_counts[j].saturating_sub(1);
+        }
+    }
+
+    /// Replaces the previous map snapshot with `points` (see [`MapObservation::MapSnapshot`]).
+    pub fn replace_snapshot(&mut self, points: &[SemanticMapPoint]) -> Result<(), GridError> {
+        if points
+            .iter()
+            .any(|p| !p.point_in_world.coords.iter().all(|v| v.is_finite()))
+        {
+            return Err(GridError::NonFinite("map point"));
+        }
+        for p in std::mem::take(&mut self.snapshot) {
+            let hit = self.in_band(p.point_in_world.z);
+            self.remove_point(&p.point_in_world, p.class_id, hit);
+        }
+        for p in points {
+            let hit = self.in_band(p.point_in_world.z);
+            self.add_point(&p.point_in_world, p.class_id, p.cleaning_priority, hit);
+        }
+        self.snapshot = points.to_vec();
+        Ok(())
     }
 
     fn add_to_cell(&mut self, i: usize, class: Option<ClassId>, priority: f32, hit: bool) {
@@ -302,6 +335,7 @@ impl SemanticGrid {
         let points_in_camera: Vec<Point3<f64>> = self
             .points
             .iter()
+            .chain(self.snapshot.iter().map(|p| &p.point_in_world))
             .map(|p| camera_from_world * p)
             .filter(|p| p.z > 0.0)
             .collect();
@@ -513,6 +547,7 @@ impl GridMapper for SemanticGrid {
     fn integrate(&mut self, observation: &MapObservation) -> Result<(), StageError> {
         match observation {
             MapObservation::MapPoints(points) => self.integrate_points(points)?,
+            MapObservation::MapSnapshot(points) => self.replace_snapshot(points)?,
             MapObservation::Pose(pose) => self.integrate_pose(pose)?,
             MapObservation::Detections {
                 world_from_camera,
@@ -526,6 +561,10 @@ impl GridMapper for SemanticGrid {
 
     fn cost_map(&self) -> CostMap {
         SemanticGrid::cost_map(self)
+    }
+
+    fn targets(&self) -> Vec<Target> {
+        SemanticGrid::targets(self)
     }
 }
 
@@ -711,6 +750,29 @@ mod tests {
             b.integrate_points(&shuffled).map_err(|e| TestCaseError::fail(e.to_string()))?;
             prop_assert_eq!(a.cost_map(), b.cost_map());
             prop_assert_eq!(a.targets(), b.targets());
+        }
+
+        #[test]
+        fn a_snapshot_replaces_the_previous_one(
+            old in prop::collection::vec((0.0f64..10.0, 0.0f64..10.0, -6.0f64..0.0, 0u16..4), 0..60),
+            new in prop::collection::vec((0.0f64..10.0, 0.0f64..10.0, -6.0f64..0.0, 0u16..4), 0..60),
+            base in prop::collection::vec((0.0f64..10.0, 0.0f64..10.0, -6.0f64..0.0, 0u16..4), 0..20),
+        ) {
+            let pts = |v: &[(f64, f64, f64, u16)]| -> Vec<SemanticMapPoint> {
+                v.iter().map(|&(x, y, z, c)| point(x, y, z, (c < 2).then_some(ClassId(c)))).collect()
+            };
+            let fail = |e: GridError| TestCaseError::fail(e.to_string());
+            let (mut replaced, mut fresh) = (grid().map_err(fail)?, grid().map_err(fail)?);
+            replaced.integrate_points(&pts(&base)).map_err(fail)?;
+            replaced.replace_snapshot(&pts(&old)).map_err(fail)?;
+            replaced.replace_snapshot(&pts(&new)).map_err(fail)?;
+            fresh.integrate_points(&pts(&base)).map_err(fail)?;
+            fresh.replace_snapshot(&pts(&new)).map_err(fail)?;
+            // Priorities are maxima and may remember the old snapshot; the planner's view and
+            // the classes may not.
+            prop_assert_eq!(replaced.cost_map().blocked, fresh.cost_map().blocked);
+            prop_assert_eq!(&replaced.class_counts, &fresh.class_counts);
+            prop_assert_eq!(&replaced.observations, &fresh.observations);
         }
     }
 }

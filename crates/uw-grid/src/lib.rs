@@ -23,5 +23,6 @@
 mod grid;
 mod render;
 
-pub use grid::{GridConfig, GridError, SemanticGrid, Target};
+pub use grid::{GridConfig, GridError, SemanticGrid};
+pub use uw_core::Target;
 pub use render::Overlay;

@@ -1,6 +1,57 @@
 //! The mission pipeline: composes any [`uw_core::Detector`], [`uw_core::Tracker`],
-//! [`uw_core::StateEstimator`], [`uw_core::GridMapper`] and [`uw_core::Planner`].
+//! [`uw_core::StateEstimator`], [`uw_core::GridMapper`] and [`uw_core::Planner`] into one live
+//! run: frames and sensors in, detections, fused pose, semantic grid and a collection route
+//! out.
 //!
-//! Status: the live composition is not implemented yet; the library exports nothing. The
-//! `uwnav-eval` binary (behind `cargo xtask eval` and `cargo xtask sim`) composes the stages
-//! that exist for measurement.
+//! - [`Pipeline`] is the composition. Sensor measurements and camera frames are fed in
+//!   timestamp order. Detection runs on its own thread behind a bounded queue: a frame the
+//!   detector cannot take is skipped and counted, so tracking never waits on the network
+//!   (unless [`RunConfig::lockstep_detection`] asks for the reproducible offline mode).
+//! - [`MapAnchor`] puts the monocular SLAM map into the world: the fused pose at the map's
+//!   origin frame fixes position and orientation, and a least-squares fit of SLAM
+//!   displacements to the fused (IMU, DVL, depth) ones over the first metres fixes the scale.
+//!   Until then SLAM poses are not fused.
+//! - [`sim`] drives a `uw-sim` mission through the pipeline (the renderer on its own thread),
+//!   with the simulator's box sensor as an optional [`uw_core::Detector`].
+//! - [`output`] writes a run's folder: TUM trajectories, detections as JSON lines, the
+//!   semantic map (PLY), the grid (JSON + PNG), the route (JSON + PNG) and `run.json`.
+//!
+//! Dependencies: `uw-*` for the stages; `opencv` (drawing boxes for `uwnav detect`);
+//! `serde`/`serde_json`/`toml` (configuration and outputs); `clap` and `indicatif` (the
+//! binaries' command line and progress bars); `thiserror` (the library's error enum) and
+//! `anyhow` (the binaries).
+
+pub mod anchor;
+pub mod config;
+mod detection;
+pub mod output;
+mod pipeline;
+pub mod sim;
+
+pub use anchor::{MapAnchor, ScaleFit};
+pub use config::{DetectorChoice, PipelineConfig, RunConfig};
+pub use pipeline::{FrameRecord, MapperObject, Pipeline, PlanRecord, RunRecord, Stages};
+
+/// Errors of the pipeline library.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// A stage failed in a way the run cannot go on from.
+    #[error("{0}")]
+    Stage(#[from] uw_core::StageError),
+    #[error("configuration: {0}")]
+    Config(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {reason}")]
+    Output {
+        path: std::path::PathBuf,
+        reason: String,
+    },
+    #[error(transparent)]
+    Sim(#[from] uw_sim::SimError),
+    #[error(transparent)]
+    Traj(#[from] uw_traj::TrajError),
+}

@@ -25,6 +25,9 @@ pub enum PlanError {
     Map(String),
     #[error("invalid planner configuration: {0}")]
     Config(String),
+    /// A leg planner given to [`crate::plan_mission_with`] failed.
+    #[error("leg to target {target}: {message}")]
+    Leg { target: usize, message: String },
 }
 
 impl From<PlanError> for StageError {
@@ -33,7 +36,7 @@ impl From<PlanError> for StageError {
             PlanError::OutsideGrid { .. } | PlanError::Blocked { .. } | PlanError::Map(_) => {
                 StageErrorKind::InvalidInput
             }
-            PlanError::NoPath { .. } => StageErrorKind::Unavailable,
+            PlanError::NoPath { .. } | PlanError::Leg { .. } => StageErrorKind::Unavailable,
             PlanError::Config(_) => StageErrorKind::Fatal,
         };
         StageError::new("plan", kind, e)

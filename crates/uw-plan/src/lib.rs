@@ -58,5 +58,5 @@ mod smooth;
 
 pub use astar::{AStarPlanner, GridPath, Heuristic, Mode, PlanError, PlannerConfig};
 pub use metrics::{RouteMetrics, route_metrics};
-pub use mission::{MissionPlan, MissionTarget, plan_mission};
+pub use mission::{MissionPlan, MissionTarget, plan_mission, plan_mission_with};
 pub use smooth::smooth_path;

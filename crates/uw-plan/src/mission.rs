@@ -1,6 +1,6 @@
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
-use uw_core::{CostMap, Route};
+use uw_core::{CostMap, Planner, Route};
 
 use crate::{AStarPlanner, Mode, PlanError, PlannerConfig};
 
@@ -32,6 +32,18 @@ pub fn plan_mission(
     start_m: Point2<f64>,
     targets: &[MissionTarget],
     config: PlannerConfig,
+) -> Result<MissionPlan, PlanError> {
+    plan_mission_with(map, start_m, targets, config, &mut AStarPlanner::new(config))
+}
+
+/// [`plan_mission`] with the legs planned by any [`Planner`] (the order is still found on
+/// plain A* distances with `config`'s connectivity).
+pub fn plan_mission_with(
+    map: &CostMap,
+    start_m: Point2<f64>,
+    targets: &[MissionTarget],
+    config: PlannerConfig,
+    leg_planner: &mut dyn Planner,
 ) -> Result<MissionPlan, PlanError> {
     let mut plain = AStarPlanner::new(PlannerConfig {
         mode: Mode::Plain,
@@ -108,12 +120,18 @@ pub fn plan_mission(
             }
         }
     }
-    let mut planner = AStarPlanner::new(config);
     let mut legs = Vec::with_capacity(order.len());
     let mut from = start_m;
     for &s in &order {
         let goal = map.geometry.center_of(stops[s].0, stops[s].1);
-        legs.push(planner.plan_route(map, from, goal)?);
+        legs.push(
+            leg_planner
+                .plan(map, from, goal)
+                .map_err(|e| PlanError::Leg {
+                    target: kept[s - 1],
+                    message: e.to_string(),
+                })?,
+        );
         from = goal;
     }
     Ok(MissionPlan {

@@ -34,6 +34,14 @@ pub enum SlamError {
         got: (u32, u32),
         expected: (u32, u32),
     },
+    #[error("frame at {stamp_s} s: {bytes} bytes for {width}x{height} {format:?}")]
+    FrameBuffer {
+        stamp_s: f64,
+        bytes: usize,
+        width: u32,
+        height: u32,
+        format: uw_core::PixelFormat,
+    },
     #[error("{path}:{line}: {reason}")]
     Parse {
         path: std::path::PathBuf,

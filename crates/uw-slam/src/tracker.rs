@@ -57,6 +57,10 @@ pub struct SlamConfig {
     pub ba_window: usize,
     /// Classes whose boxes get no features (moving things: bio by default).
     pub dynamic_classes: Vec<ClassId>,
+    /// A dynamic box covering more than this fraction of the image does not mask features:
+    /// a moving object is never most of the view, and masking it would lose the frame to
+    /// one false detection.
+    pub max_mask_fraction: f64,
 }
 
 impl Default for SlamConfig {
@@ -75,6 +79,7 @@ impl Default for SlamConfig {
             local_map_frames: 15,
             ba_window: 8,
             dynamic_classes: vec![ClassId::BIO],
+            max_mask_fraction: 0.25,
         }
     }
 }
@@ -256,11 +261,15 @@ impl MonoTracker {
         };
         let mut mask =
             Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(255.0))?;
+        let image_area = f64::from(w) * f64::from(h);
         for d in detections
             .iter()
             .filter(|d| self.config.dynamic_classes.contains(&d.class_id))
         {
             let b = d.bbox.clipped(w as f32, h as f32);
+            if f64::from(b.width() * b.height()) > self.config.max_mask_fraction * image_area {
+                continue;
+            }
             let rect = core::Rect::new(
                 b.x_min as i32,
                 b.y_min as i32,
@@ -1002,6 +1011,17 @@ impl MonoTracker {
                 expected: (self.intrinsics.width_px, self.intrinsics.height_px),
             });
         }
+        if frame.data.len()
+            != frame.width_px as usize * frame.height_px as usize * frame.format.channels()
+        {
+            return Err(SlamError::FrameBuffer {
+                stamp_s: frame.stamp.as_secs(),
+                bytes: frame.data.len(),
+                width: frame.width_px,
+                height: frame.height_px,
+                format: frame.format,
+            });
+        }
         let (grey, mask) = self.grey_and_mask(frame, detections)?;
         let features = self.extractor.extract(&grey, &mask)?;
         self.last_stamp = Some(frame.stamp);
@@ -1071,7 +1091,9 @@ impl Tracker for MonoTracker {
     ) -> Result<TrackedFrame, StageError> {
         self.step(frame, detections).map_err(|e| {
             let kind = match e {
-                SlamError::OutOfOrder { .. } | SlamError::FrameSize { .. } => {
+                SlamError::OutOfOrder { .. }
+                | SlamError::FrameSize { .. }
+                | SlamError::FrameBuffer { .. } => {
                     StageErrorKind::InvalidInput
                 }
                 _ => StageErrorKind::Fatal,
@@ -1103,5 +1125,10 @@ impl Tracker for MonoTracker {
                 }
             })
             .collect()
+    }
+
+    fn map_origin_stamp(&self) -> Option<Timestamp> {
+        // The first keyframe is the map frame and stays fixed in bundle adjustment.
+        self.keyframes.first().map(|k| k.stamp)
     }
 }

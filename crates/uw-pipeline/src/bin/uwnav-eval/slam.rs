@@ -5,14 +5,13 @@
 //! On the simulator the detector is the renderer's object-id buffer (every visible object's
 //! pixel box with its true class), so feature gating can be measured without a trained network.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
-use uw_core::{BoundingBox, Detection, ImageFrame, StampedPose, Tracker, TrackingState};
+use uw_core::{Detection, ImageFrame, StampedPose, Tracker, TrackingState};
 use uw_slam::kitti::KittiSequence;
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::plot::{self, Series};
@@ -45,36 +44,6 @@ type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
 pub struct SlamResult {
     pub json: Value,
     pub data: String,
-}
-
-/// Boxes of the objects visible in a rendered frame, from its object-id buffer.
-fn sim_detections(sim: &uw_sim::Simulation, ids: &[u16], width: u32) -> Vec<Detection> {
-    let mut boxes: HashMap<u16, (u32, u32, u32, u32)> = HashMap::new();
-    for (i, &id) in ids.iter().enumerate() {
-        if id == 0 {
-            continue;
-        }
-        let (x, y) = (i as u32 % width, i as u32 / width);
-        let b = boxes.entry(id).or_insert((x, y, x, y));
-        *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
-    }
-    boxes
-        .into_iter()
-        .filter_map(|(id, (x0, y0, x1, y1))| {
-            let object = sim.world.objects.iter().find(|o| o.id == id)?;
-            Some(Detection {
-                bbox: BoundingBox {
-                    x_min: x0 as f32,
-                    y_min: y0 as f32,
-                    x_max: (x1 + 1) as f32,
-                    y_max: (y1 + 1) as f32,
-                },
-                class_id: object.class_id,
-                score: 1.0,
-                cleaning_priority: object.cleaning_priority,
-            })
-        })
-        .collect()
 }
 
 pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
@@ -130,7 +99,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 (
                     Box::new(move |i| {
                         let r = sim.render(i)?;
-                        let detections = sim_detections(&sim, &r.object_ids, width);
+                        let detections = uw_pipeline::sim::truth_boxes(&sim, &r.object_ids, width);
                         Ok((r.image, detections))
                     }),
                     reference,

@@ -1,0 +1,386 @@
+//! `uwnav`: the mission pipeline from the command line.
+//!
+//! - `uwnav run --sim <seed> [--preset calm|current|turbid]`: a simulated mission through
+//!   every stage; writes the run folder (see `uw_pipeline::output`) and `run.json`.
+//! - `uwnav detect <image|dir> --model <onnx>`: boxes drawn to PNG, detections as JSON lines.
+//! - `uwnav plan --grid <grid.json> --from x,y --to x,y`: one route on a saved grid.
+//! - `uwnav config --print-default`: every parameter with its default, as TOML.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Point2;
+use opencv::core::{Point, Rect, Scalar, Vector};
+use opencv::{imgcodecs, imgproc};
+use uw_core::Planner;
+use uw_detect::{DetectorConfig, YoloDetector};
+use uw_grid::{Overlay, SemanticGrid};
+use uw_pipeline::output::write_run;
+use uw_pipeline::sim::{Faults, run_mission};
+use uw_pipeline::{DetectorChoice, PipelineConfig};
+use uw_plan::AStarPlanner;
+
+#[derive(Parser, Debug)]
+#[command(name = "uwnav", about = "Underwater debris detection, SLAM, fusion and route planning")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(ValueEnum, Debug, Clone, Copy)]
+enum PresetArg {
+    Calm,
+    Current,
+    Turbid,
+}
+
+#[derive(ValueEnum, Debug, Clone, Copy)]
+enum DetectorArg {
+    /// The simulator's box sensor (true classes).
+    Sim,
+    /// The YOLO model given with --model (or in the config).
+    Yolo,
+    None,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a mission through detection, SLAM, fusion, mapping and planning.
+    Run {
+        /// A simulated mission with this seed.
+        #[arg(long)]
+        sim: Option<u64>,
+        /// A EuRoC MAV sequence folder (mav0/).
+        #[arg(long)]
+        euroc: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "current")]
+        preset: PresetArg,
+        /// Mission length, seconds (default 60).
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// Every parameter of every stage (see `uwnav config --print-default`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override the configured detector.
+        #[arg(long, value_enum)]
+        detector: Option<DetectorArg>,
+        /// YOLO model for `--detector yolo`.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Wait for each frame's detections (reproducible; live runs never wait).
+        #[arg(long)]
+        lockstep: bool,
+        /// Output folder (default target/uwnav/run-sim<seed>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Detect objects in an image or every image of a folder; boxes drawn to PNG.
+    Detect {
+        input: PathBuf,
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long, default_value_t = 0.25)]
+        conf: f32,
+        #[arg(long, default_value = "target/uwnav/detect")]
+        out: PathBuf,
+    },
+    /// Plan one route on a saved grid (`grid.json` of a run).
+    Plan {
+        #[arg(long)]
+        grid: PathBuf,
+        /// Start, world metres: x,y
+        #[arg(long, value_parser = parse_xy)]
+        from: Point2<f64>,
+        #[arg(long, value_parser = parse_xy)]
+        to: Point2<f64>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value = "target/uwnav/plan")]
+        out: PathBuf,
+    },
+    /// Configuration.
+    Config {
+        /// Print every parameter with its default, as TOML.
+        #[arg(long)]
+        print_default: bool,
+    },
+}
+
+fn parse_xy(s: &str) -> Result<Point2<f64>, String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [x, y] = parts.as_slice() else {
+        return Err(format!("{s:?}: expected x,y in metres"));
+    };
+    let v = |t: &str| {
+        t.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{t:?} is not a finite number"))
+    };
+    Ok(Point2::new(v(x)?, v(y)?))
+}
+
+fn load_config(path: Option<&Path>) -> Result<PipelineConfig> {
+    Ok(match path {
+        Some(p) => PipelineConfig::load(p)?,
+        None => PipelineConfig::default(),
+    })
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Run {
+            sim,
+            euroc,
+            preset,
+            duration,
+            config,
+            detector,
+            model,
+            lockstep,
+            out,
+        } => {
+            let mut config = load_config(config.as_deref())?;
+            match (detector, model) {
+                (Some(DetectorArg::Yolo), None) if !matches!(config.detector, DetectorChoice::Yolo { .. }) => {
+                    bail!("--detector yolo needs --model <onnx> (or a [detector] section in --config)")
+                }
+                (Some(DetectorArg::Yolo) | None, Some(model)) => {
+                    config.detector = DetectorChoice::Yolo {
+                        model,
+                        config: DetectorConfig::default(),
+                    }
+                }
+                (Some(DetectorArg::Sim), _) => config.detector = DetectorChoice::Sim,
+                (Some(DetectorArg::None), _) => config.detector = DetectorChoice::None,
+                _ => {}
+            }
+            config.run.lockstep_detection |= lockstep;
+            match (sim, euroc) {
+                (Some(seed), None) => run_sim(seed, preset, duration, &config, out),
+                (None, Some(dir)) => bail!(
+                    "{}: EuRoC runs need mav0/cam0 images and a camera model; the bundled \
+                     segment has IMU and ground truth only. Use `cargo xtask eval localize \
+                     --euroc {}` for the IMU evaluation",
+                    dir.display(),
+                    dir.display()
+                ),
+                _ => bail!("give one of --sim <seed> or --euroc <dir>"),
+            }
+        }
+        Command::Detect {
+            input,
+            model,
+            conf,
+            out,
+        } => detect(&input, &model, conf, &out),
+        Command::Plan {
+            grid,
+            from,
+            to,
+            config,
+            out,
+        } => plan(&grid, from, to, config.as_deref(), &out),
+        Command::Config { print_default } => {
+            if !print_default {
+                bail!("nothing to do: try `uwnav config --print-default`");
+            }
+            print!("{}", PipelineConfig::default().to_toml()?);
+            Ok(())
+        }
+    }
+}
+
+fn run_sim(
+    seed: u64,
+    preset: PresetArg,
+    duration: f64,
+    config: &PipelineConfig,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    let preset = match preset {
+        PresetArg::Calm => uw_sim::Preset::Calm,
+        PresetArg::Current => uw_sim::Preset::Current,
+        PresetArg::Turbid => uw_sim::Preset::Turbid,
+    };
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("target/uwnav/run-sim{seed}")));
+    let mut sim_config = uw_sim::SimConfig::preset(preset, seed);
+    sim_config.duration_s = duration;
+    let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
+    let bar = ProgressBar::new(sim.frame_count() as u64).with_style(
+        ProgressStyle::with_template("mission {bar:40} {pos}/{len} frames {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let outcome = run_mission(sim, config, &Faults::default(), &mut |done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    let written = write_run(
+        &out,
+        &outcome.record,
+        &outcome.stages,
+        &outcome.body_from_camera,
+        Some(&outcome.ground_truth),
+    )?;
+    let mut run_json = uw_pipeline::output::run_json(&outcome.record, config, &outcome.data)?;
+    run_json["metrics"] = serde_json::to_value(&outcome.metrics)?;
+    run_json["error"] = serde_json::to_value(&outcome.error)?;
+    let path = out.join("run.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&run_json)? + "\n")
+        .with_context(|| path.display().to_string())?;
+    let m = &outcome.metrics;
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+    println!("{}", outcome.data);
+    println!("  frames                {} ({} tracked, {} lost)", m.frames, outcome.record.counts.frames_tracked, outcome.record.counts.frames_lost);
+    println!("  throughput            {:.1} frames/s wall, {:.1} frames/s pipeline", m.frames_per_s, m.pipeline_frames_per_s);
+    println!("  detection             {} results, {} frames skipped", outcome.record.counts.detection_results, outcome.record.counts.detection_skipped);
+    println!("  map scale             {} (true {})", f(m.map_scale), f(m.true_scale));
+    println!("  RMSE SLAM alone [m]   {}   drift {} %", f(m.slam_rmse_m), f(m.slam_drift_pct));
+    println!("  RMSE fused [m]        {}   drift {} %", f(m.fused_rmse_m), f(m.fused_drift_pct));
+    println!("  targets collected     {}/{}, route {:.1} m", m.targets_collected, m.targets, m.route_length_m);
+    println!("  bio avoidance         {}", m.bio_avoidance_ok.map_or("-".into(), |ok| if ok { "100 %".to_string() } else { "violated".into() }));
+    for note in &outcome.record.notes {
+        println!("  note: {note}");
+    }
+    println!("wrote {} files and run.json to {}", written.len(), out.display());
+    if let Some(e) = outcome.error {
+        bail!("the run stopped early: {e} (everything up to there is in {})", out.display());
+    }
+    Ok(())
+}
+
+fn image_files(input: &Path) -> Result<Vec<PathBuf>> {
+    if input.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(input)
+            .with_context(|| input.display().to_string())?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| ["jpg", "jpeg", "png", "bmp"].contains(&e.to_ascii_lowercase().as_str()))
+            })
+            .collect();
+        files.sort();
+        Ok(files)
+    } else {
+        Ok(vec![input.to_path_buf()])
+    }
+}
+
+fn detect(input: &Path, model: &Path, conf: f32, out: &Path) -> Result<()> {
+    let mut detector = YoloDetector::load(
+        model,
+        DetectorConfig {
+            conf,
+            ..DetectorConfig::default()
+        },
+    )?;
+    std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+    let names = uw_core::Detector::class_names(&detector).to_vec();
+    let colours = [
+        Scalar::new(40.0, 40.0, 230.0, 0.0),
+        Scalar::new(40.0, 200.0, 40.0, 0.0),
+        Scalar::new(230.0, 120.0, 30.0, 0.0),
+    ];
+    let (mut ok, mut failed) = (0, 0);
+    for path in image_files(input)? {
+        // A bad image is reported and skipped; the others are still processed.
+        let result = (|| -> Result<()> {
+            let mut bgr = uw_detect::yolo::read_bgr(&path)?;
+            let detections = detector.detect_bgr(&bgr)?;
+            for d in &detections {
+                let colour = colours[usize::from(d.class_id.0) % colours.len()];
+                let b = &d.bbox;
+                let rect = Rect::new(
+                    b.x_min as i32,
+                    b.y_min as i32,
+                    b.width().max(1.0) as i32,
+                    b.height().max(1.0) as i32,
+                );
+                imgproc::rectangle(&mut bgr, rect, colour, 2, imgproc::LINE_8, 0)?;
+                let label = format!(
+                    "{} {:.2}",
+                    names.get(usize::from(d.class_id.0)).map_or("?", String::as_str),
+                    d.score
+                );
+                imgproc::put_text(
+                    &mut bgr,
+                    &label,
+                    Point::new(b.x_min as i32, (b.y_min as i32 - 4).max(10)),
+                    imgproc::FONT_HERSHEY_SIMPLEX,
+                    0.5,
+                    colour,
+                    1,
+                    imgproc::LINE_AA,
+                    false,
+                )?;
+            }
+            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("image");
+            let png = out.join(format!("{stem}.png"));
+            if !imgcodecs::imwrite(png.to_string_lossy().as_ref(), &bgr, &Vector::new())? {
+                bail!("{}: could not write", png.display());
+            }
+            println!(
+                "{}",
+                serde_json::json!({ "image": path, "png": png, "detections": detections })
+            );
+            Ok(())
+        })();
+        match result {
+            Ok(()) => ok += 1,
+            Err(e) => {
+                failed += 1;
+                eprintln!("{}: {e:#}", path.display());
+            }
+        }
+    }
+    eprintln!("{ok} images drawn to {}, {failed} failed", out.display());
+    if ok == 0 {
+        bail!("no image could be processed");
+    }
+    Ok(())
+}
+
+fn plan(
+    grid_path: &Path,
+    from: Point2<f64>,
+    to: Point2<f64>,
+    config: Option<&Path>,
+    out: &Path,
+) -> Result<()> {
+    let config = load_config(config)?;
+    let grid = SemanticGrid::load(grid_path)?;
+    let map = grid.cost_map();
+    let mut planner = AStarPlanner::new(config.planner);
+    let started = std::time::Instant::now();
+    let route = planner.plan(&map, from, to)?;
+    let ms = started.elapsed().as_secs_f64() * 1e3;
+    std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+    let json = serde_json::json!({
+        "from": [from.x, from.y], "to": [to.x, to.y], "planning_ms": ms,
+        "config": config.planner, "route": route,
+    });
+    let path = out.join("route.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
+        .with_context(|| path.display().to_string())?;
+    grid.render_png(
+        &out.join("route.png"),
+        &[Overlay {
+            label: "route".into(),
+            points_m: route.waypoints.iter().map(|w| w.position_m).collect(),
+            rgb: (230, 20, 200),
+        }],
+    )?;
+    println!(
+        "route of {:.2} m, {} waypoints, {} nodes expanded, {ms:.1} ms; wrote {} and route.png",
+        route.length_m,
+        route.waypoints.len(),
+        route.expanded_nodes,
+        path.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,170 @@
+//! Every parameter of every stage, with the paper's defaults, as one serde (TOML) document:
+//! `uwnav config --print-default` prints it and `--config <toml>` reads it back.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use uw_detect::DetectorConfig;
+use uw_ekf::UwEkfConfig;
+use uw_grid::GridConfig;
+use uw_plan::PlannerConfig;
+use uw_slam::SlamConfig;
+
+use crate::PipelineError;
+
+/// Which detector feeds the pipeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum DetectorChoice {
+    /// No detection: no feature gating, no labels, no targets.
+    None,
+    /// The simulator's box sensor (every visible object with its true class, from the
+    /// renderer's object ids); only for `--sim` runs.
+    Sim,
+    /// A YOLO ONNX model through `uw-detect`.
+    Yolo {
+        model: PathBuf,
+        #[serde(default)]
+        config: DetectorConfig,
+    },
+}
+
+/// How the composition itself behaves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Frames waiting for the detector; a frame that finds the queue full is skipped.
+    pub detection_queue: usize,
+    /// Wait for every frame's detections before tracking it (reproducible offline runs). Off
+    /// for live use: tracking then uses the newest detections no older than
+    /// `max_detection_age_s`.
+    pub lockstep_detection: bool,
+    pub max_detection_age_s: f64,
+    /// Distance the vehicle travels (by the fused estimate) after SLAM initialises before the
+    /// map scale is fitted and SLAM poses are fused.
+    pub scale_warmup_m: f64,
+    /// SLAM is fused only once the scale fit leaves less than this share of the
+    /// dead-reckoned displacements unexplained (given up after 4 warm-up distances).
+    pub max_scale_residual: f64,
+    /// Relative scale uncertainty of the monocular map: SLAM position sigma grows by this
+    /// times the distance from the map origin.
+    pub slam_scale_sigma: f64,
+    /// Floor of the SLAM position sigma, metres.
+    pub slam_min_sigma_m: f64,
+    /// Sigma of the start fix (the surface position the mission starts from), metres.
+    pub start_fix_sigma_m: f64,
+    /// Send the SLAM map to the grid every this many keyframes.
+    pub map_every_keyframes: usize,
+    /// Integrate the fused pose into the grid's `err_loc` every this many frames.
+    pub pose_every_frames: usize,
+    /// Replan at most this often, seconds, when a new target appears or the route is blocked.
+    pub replan_interval_s: f64,
+    /// A target this far from every known one is new.
+    pub new_target_distance_m: f64,
+    /// A sensor stream silent for longer than this is noted as stopped, seconds.
+    pub sensor_timeout_s: f64,
+    /// Range at which a detection is placed when no map point lies in its box, metres.
+    pub detection_range_m: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            detection_queue: 1,
+            lockstep_detection: false,
+            max_detection_age_s: 0.3,
+            scale_warmup_m: 2.0,
+            max_scale_residual: 0.05,
+            slam_scale_sigma: 0.02,
+            slam_min_sigma_m: 0.03,
+            start_fix_sigma_m: 0.05,
+            map_every_keyframes: 5,
+            pose_every_frames: 5,
+            replan_interval_s: 5.0,
+            new_target_distance_m: 0.5,
+            sensor_timeout_s: 1.0,
+            detection_range_m: 2.5,
+        }
+    }
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineConfig {
+    pub run: RunConfig,
+    pub detector: DetectorChoice,
+    pub slam: SlamConfig,
+    pub ekf: UwEkfConfig,
+    pub grid: GridConfig,
+    pub planner: PlannerConfig,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            run: RunConfig::default(),
+            detector: DetectorChoice::Sim,
+            slam: SlamConfig::default(),
+            // A tactical-grade MEMS gyro's turn-on bias is a few mrad/s; the estimator's
+            // generic 0.1 rad/s prior lets DVL updates turn the heading while SLAM warms up
+            // (measured: 1.1 m against 0.03 m fused RMSE over the first 12 s of sim seed 1).
+            ekf: UwEkfConfig {
+                initial_gyro_bias_sigma: 0.01,
+                ..UwEkfConfig::default()
+            },
+            grid: GridConfig::default(),
+            planner: PlannerConfig::default(),
+        }
+    }
+}
+
+impl PipelineConfig {
+    pub fn to_toml(&self) -> Result<String, PipelineError> {
+        toml::to_string(self).map_err(|e| PipelineError::Config(e.to_string()))
+    }
+
+    pub fn from_toml(text: &str) -> Result<Self, PipelineError> {
+        toml::from_str(text).map_err(|e| PipelineError::Config(e.to_string()))
+    }
+
+    /// Reads a TOML file; unknown keys are errors naming the key.
+    pub fn load(path: &Path) -> Result<Self, PipelineError> {
+        let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io {
+            path: path.into(),
+            source,
+        })?;
+        toml::from_str(&text)
+            .map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_round_trips_through_toml() -> Result<(), PipelineError> {
+        let config = PipelineConfig::default();
+        let text = config.to_toml()?;
+        assert_eq!(PipelineConfig::from_toml(&text)?, config);
+        let yolo = PipelineConfig {
+            detector: DetectorChoice::Yolo {
+                model: "models/m.onnx".into(),
+                config: DetectorConfig::default(),
+            },
+            ..config
+        };
+        assert_eq!(PipelineConfig::from_toml(&yolo.to_toml()?)?, yolo);
+        Ok(())
+    }
+
+    #[test]
+    fn unknown_keys_are_named() {
+        let err = PipelineConfig::from_toml("[run]\nreplan_every = 3\n");
+        assert!(
+            matches!(&err, Err(PipelineError::Config(m)) if m.contains("replan_every")),
+            "{err:?}"
+        );
+    }
+}

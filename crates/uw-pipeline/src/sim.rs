@@ -1,0 +1,475 @@
+//! A `uw-sim` mission through the pipeline: the renderer on its own thread feeding frames,
+//! the sensor stream interleaved by timestamp, the simulator's ground truth for the metrics.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use nalgebra::{Matrix6, Point2};
+use serde::Serialize;
+use uw_core::{
+    BoundingBox, ClassId, Detection, Detector, ImageFrame, Measurement, PoseWithCovariance,
+    StageError, StageErrorKind, StampedPose, Timestamp,
+};
+use uw_ekf::UwEkf;
+use uw_grid::{GridConfig, SemanticGrid};
+use uw_plan::{AStarPlanner, route_metrics};
+use uw_sim::Simulation;
+use uw_slam::MonoTracker;
+use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
+
+use crate::{DetectorChoice, Pipeline, PipelineConfig, PipelineError, RunRecord, Stages};
+
+/// Boxes of the objects visible in a rendered frame, from its object-id buffer, with their
+/// true class and priority.
+pub fn truth_boxes(sim: &Simulation, object_ids: &[u16], width_px: u32) -> Vec<Detection> {
+    let mut boxes: HashMap<u16, (u32, u32, u32, u32)> = HashMap::new();
+    for (i, &id) in object_ids.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (x, y) = (i as u32 % width_px, i as u32 / width_px);
+        let b = boxes.entry(id).or_insert((x, y, x, y));
+        *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
+    }
+    let mut detections: Vec<Detection> = boxes
+        .into_iter()
+        .filter_map(|(id, (x0, y0, x1, y1))| {
+            let object = sim.world.objects.iter().find(|o| o.id == id)?;
+            Some(Detection {
+                bbox: BoundingBox {
+                    x_min: x0 as f32,
+                    y_min: y0 as f32,
+                    x_max: (x1 + 1) as f32,
+                    y_max: (y1 + 1) as f32,
+                },
+                class_id: object.class_id,
+                score: 1.0,
+                cleaning_priority: object.cleaning_priority,
+            })
+        })
+        .collect();
+    // HashMap order is random: keep runs reproducible.
+    detections.sort_by(|a, b| a.bbox.x_min.total_cmp(&b.bbox.x_min));
+    detections
+}
+
+/// Boxes the renderer computed, by frame stamp, for [`SimDetector`].
+pub type SimBoxes = Arc<Mutex<VecDeque<(Timestamp, Vec<Detection>)>>>;
+
+/// The simulator's box sensor as a [`Detector`]: it returns the boxes the renderer stored
+/// for the frame's stamp (a perfect detector, so the other stages can be measured without a
+/// network trained on rendered images).
+#[derive(Debug)]
+pub struct SimDetector {
+    boxes: SimBoxes,
+    names: Vec<String>,
+}
+
+impl SimDetector {
+    pub fn new(boxes: SimBoxes) -> Self {
+        Self {
+            boxes,
+            names: ["plastic", "bio", "rov"].map(String::from).to_vec(),
+        }
+    }
+}
+
+impl Detector for SimDetector {
+    fn detect(&mut self, frame: &ImageFrame) -> Result<Vec<Detection>, StageError> {
+        let mut boxes = self
+            .boxes
+            .lock()
+            .map_err(|_| StageError::new("sim-detector", StageErrorKind::Fatal, "poisoned"))?;
+        // Frames come in order: older entries belong to skipped frames.
+        while boxes
+            .front()
+            .is_some_and(|(s, _)| s.as_secs() < frame.stamp.as_secs())
+        {
+            boxes.pop_front();
+        }
+        match boxes.front() {
+            Some((s, d)) if s.as_secs() == frame.stamp.as_secs() => Ok(d.clone()),
+            _ => Err(StageError::new(
+                "sim-detector",
+                StageErrorKind::Unavailable,
+                format!("no rendered boxes for the frame at {}", frame.stamp),
+            )),
+        }
+    }
+
+    fn class_names(&self) -> &[String] {
+        &self.names
+    }
+}
+
+/// The grid over the simulated survey area, with the obstacle band just above the seabed.
+pub fn sim_grid_config(sim: &Simulation, base: &GridConfig) -> GridConfig {
+    let [ax, ay] = sim.config.area_m;
+    GridConfig {
+        origin_m: [-1.0, -1.0],
+        width_m: ax + 2.0,
+        height_m: ay + 2.0,
+        // Things that rise 0.8 m above the mean seabed reach the vehicle's layer.
+        obstacle_band_m: [sim.world.mean_seabed_z_m + 0.8, 0.0],
+        ..base.clone()
+    }
+}
+
+/// Builds the configured stages; `sim_boxes` is needed for [`DetectorChoice::Sim`].
+pub fn build_stages(
+    config: &PipelineConfig,
+    intrinsics: uw_core::CameraIntrinsics,
+    grid: GridConfig,
+    sim_boxes: Option<SimBoxes>,
+) -> Result<Stages, PipelineError> {
+    let stage = |stage: &'static str, e: String| {
+        PipelineError::Stage(StageError::new(stage, StageErrorKind::Fatal, e))
+    };
+    let detector: Option<Box<dyn Detector>> = match (&config.detector, sim_boxes) {
+        (DetectorChoice::None, _) => None,
+        (DetectorChoice::Sim, Some(boxes)) => Some(Box::new(SimDetector::new(boxes))),
+        (DetectorChoice::Sim, None) => {
+            return Err(PipelineError::Config(
+                "detector kind \"sim\" works only on simulated runs; give a YOLO model".into(),
+            ));
+        }
+        (DetectorChoice::Yolo { model, config }, _) => Some(Box::new(
+            uw_detect::YoloDetector::load(model, config.clone())
+                .map_err(|e| stage("detect", e.to_string()))?,
+        )),
+    };
+    Ok(Stages {
+        detector,
+        tracker: Box::new(
+            MonoTracker::new(intrinsics, config.slam.clone())
+                .map_err(|e| stage("slam", e.to_string()))?,
+        ),
+        estimator: Box::new(
+            UwEkf::new(config.ekf.clone()).map_err(|e| stage("ekf", e.to_string()))?,
+        ),
+        mapper: Box::new(SemanticGrid::new(grid).map_err(|e| stage("grid", e.to_string()))?),
+        planner: Box::new(AStarPlanner::new(config.planner)),
+    })
+}
+
+/// Localisation, mapping and planning figures of a run against the simulator's truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissionMetrics {
+    pub frames: usize,
+    pub wall_s: f64,
+    /// Frames per second of wall time, rendering included (it runs on its own thread).
+    pub frames_per_s: f64,
+    /// Frames per second of the pipeline's own time per frame (detection overlaps).
+    pub pipeline_frames_per_s: f64,
+    pub length_m: f64,
+    /// SLAM alone, put in the world by the anchor (no alignment to the truth), and the fused
+    /// estimate on the same frames, and the fused estimate on every frame.
+    pub slam_rmse_m: Option<f64>,
+    pub slam_drift_pct: Option<f64>,
+    pub fused_rmse_m: Option<f64>,
+    pub fused_drift_pct: Option<f64>,
+    pub fused_all_frames_rmse_m: Option<f64>,
+    /// SLAM after a Sim(3) alignment to the truth: its shape, whatever the anchor.
+    pub slam_sim3_rmse_m: Option<f64>,
+    pub slam_frames: usize,
+    pub map_scale: Option<f64>,
+    pub true_scale: Option<f64>,
+    pub targets: usize,
+    pub targets_collected: usize,
+    pub route_length_m: f64,
+    pub min_bio_clearance_m: Option<f64>,
+    pub bio_avoidance_ok: Option<bool>,
+    pub bio_cells: usize,
+}
+
+/// A finished simulated run.
+#[derive(Debug)]
+pub struct SimOutcome {
+    pub record: RunRecord,
+    pub stages: Stages,
+    pub ground_truth: Trajectory,
+    pub metrics: MissionMetrics,
+    pub data: String,
+    pub body_from_camera: nalgebra::Isometry3<f64>,
+    pub error: Option<String>,
+}
+
+/// Faults injected into a simulated run, to exercise the degraded modes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct Faults {
+    /// The first IMU sample after this time carries NaN.
+    pub nan_imu_at_s: Option<f64>,
+    /// The DVL stream stops here (no more samples).
+    pub dvl_stops_at_s: Option<f64>,
+    /// This frame arrives truncated (half its bytes).
+    pub corrupt_frame: Option<usize>,
+}
+
+/// Runs the mission; `progress(done, total)` after each frame. A fatal stage error ends the
+/// run early: the outcome keeps what was computed and says why in `error`.
+pub fn run_mission(
+    sim: Arc<Simulation>,
+    config: &PipelineConfig,
+    faults: &Faults,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<SimOutcome, PipelineError> {
+    let boxes: SimBoxes = Arc::default();
+    let intrinsics = *sim.intrinsics();
+    let grid = sim_grid_config(&sim, &config.grid);
+    let stages = build_stages(config, intrinsics, grid, Some(boxes.clone()))?;
+    let body_from_camera = sim.body_from_camera();
+    let start = sim
+        .frame_ground_truth(0)
+        .ok_or_else(|| PipelineError::Config("the simulation has no frames".into()))?;
+    let sigma = config.run.start_fix_sigma_m;
+    let mut cov = Matrix6::identity() * (sigma * sigma);
+    for i in 3..6 {
+        cov[(i, i)] = 1e-4;
+    }
+    let fix = PoseWithCovariance::new(start.stamp, start.world_from_body, cov)
+        .map_err(|e| PipelineError::Config(e.to_string()))?;
+    let mut pipeline = Pipeline::new(
+        stages,
+        config.run.clone(),
+        config.planner,
+        body_from_camera,
+        Some(fix),
+    )?;
+    let n = sim.frame_count();
+    // The renderer runs ahead on its own thread.
+    let (tx, rx) = mpsc::sync_channel::<Result<(usize, ImageFrame), String>>(4);
+    let renderer = {
+        let sim = sim.clone();
+        let boxes = boxes.clone();
+        std::thread::Builder::new()
+            .name("uwnav-render".into())
+            .spawn(move || {
+                for i in 0..n {
+                    let msg = sim.render(i).map_err(|e| e.to_string()).map(|r| {
+                        let d = truth_boxes(&sim, &r.object_ids, r.image.width_px);
+                        if let Ok(mut b) = boxes.lock() {
+                            b.push_back((r.image.stamp, d));
+                        }
+                        (i, r.image)
+                    });
+                    if tx.send(msg).is_err() {
+                        return;
+                    }
+                }
+            })
+            .map_err(|source| PipelineError::Io {
+                path: "renderer thread".into(),
+                source,
+            })?
+    };
+    // The simulator's own drifting pose sensor stands in for SLAM elsewhere; here SLAM is
+    // real, so it is left out.
+    let mut nan_pending = faults.nan_imu_at_s;
+    let faulty: Vec<Measurement> = sim
+        .measurements()
+        .iter()
+        .filter(|m| !matches!(m, Measurement::VisualPose(_)))
+        .filter(|m| {
+            !matches!(m, Measurement::Dvl(_))
+                || faults
+                    .dvl_stops_at_s
+                    .is_none_or(|t| m.stamp().as_secs() < t)
+        })
+        .map(|m| match m {
+            Measurement::Imu(s) if nan_pending.is_some_and(|t| s.stamp.as_secs() >= t) => {
+                nan_pending = None;
+                let mut s = *s;
+                s.linear_acceleration_mps2.x = f64::NAN;
+                Measurement::Imu(s)
+            }
+            _ => m.clone(),
+        })
+        .collect();
+    let mut measurements = faulty.iter().peekable();
+    let started = Instant::now();
+    let mut error = None;
+    for msg in rx {
+        let (i, mut frame) = match msg {
+            Ok(f) => f,
+            Err(e) => {
+                error = Some(format!("renderer: {e}"));
+                break;
+            }
+        };
+        while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs())
+        {
+            pipeline.process_measurement(m);
+        }
+        if faults.corrupt_frame == Some(i) {
+            frame.data.truncate(frame.data.len() / 2);
+        }
+        if let Err(e) = pipeline.process_frame(i, &frame) {
+            error = Some(e.to_string());
+            break;
+        }
+        progress(i + 1, n);
+    }
+    if error.is_none() {
+        for m in measurements {
+            pipeline.process_measurement(m);
+        }
+    }
+    let _ = renderer.join();
+    let (record, stages) = pipeline.finish();
+    let wall_s = started.elapsed().as_secs_f64();
+    let ground_truth = Trajectory {
+        poses: (0..n)
+            .filter_map(|i| sim.frame_ground_truth(i))
+            .map(|g| StampedPose {
+                stamp: g.stamp,
+                world_from_body: g.world_from_body,
+            })
+            .collect(),
+    };
+    let metrics = mission_metrics(&record, &stages, &ground_truth, &body_from_camera, wall_s)?;
+    let data = format!(
+        "uw-sim seed {}, preset {:?}, {} s ({n} frames at {} Hz, {}x{} px)",
+        sim.config.seed,
+        sim.config.preset,
+        sim.config.duration_s,
+        sim.config.camera_rate_hz,
+        sim.config.width_px,
+        sim.config.height_px
+    );
+    Ok(SimOutcome {
+        record,
+        stages,
+        ground_truth,
+        metrics,
+        data,
+        body_from_camera,
+        error,
+    })
+}
+
+fn rmse_and_drift(
+    truth: &Trajectory,
+    estimate: &Trajectory,
+    alignment: Alignment,
+) -> (Option<f64>, Option<f64>) {
+    if estimate.len() < 3 {
+        return (None, None);
+    }
+    let config = EvalConfig {
+        association: Some(Association {
+            max_diff_s: 0.01,
+            offset_s: 0.0,
+        }),
+        alignment,
+        ..EvalConfig::default()
+    };
+    match uw_traj::evaluate(truth, estimate, &config) {
+        Ok((r, _)) => (Some(r.ape.rmse), r.drift_pct),
+        Err(_) => (None, None),
+    }
+}
+
+fn mission_metrics(
+    record: &RunRecord,
+    stages: &Stages,
+    truth: &Trajectory,
+    body_from_camera: &nalgebra::Isometry3<f64>,
+    wall_s: f64,
+) -> Result<MissionMetrics, PipelineError> {
+    let slam = record.slam_world(body_from_camera);
+    let slam_stamps: Vec<f64> = slam.poses.iter().map(|p| p.stamp.as_secs()).collect();
+    let fused_on_slam = Trajectory {
+        poses: record
+            .fused
+            .poses
+            .iter()
+            .filter(|p| {
+                slam_stamps
+                    .binary_search_by(|s| s.total_cmp(&p.stamp.as_secs()))
+                    .is_ok()
+            })
+            .cloned()
+            .collect(),
+    };
+    let (slam_rmse_m, slam_drift_pct) = rmse_and_drift(truth, &slam, Alignment::None);
+    let (fused_rmse_m, fused_drift_pct) = rmse_and_drift(truth, &fused_on_slam, Alignment::None);
+    let (fused_all_frames_rmse_m, _) = rmse_and_drift(truth, &record.fused, Alignment::None);
+    // The Sim(3) check of SLAM's own shape, on the raw map-frame poses.
+    let slam_raw = Trajectory {
+        poses: record
+            .slam_map
+            .iter()
+            .map(|(stamp, pose)| StampedPose {
+                stamp: *stamp,
+                world_from_body: *pose * body_from_camera.inverse(),
+            })
+            .collect(),
+    };
+    let (slam_sim3_rmse_m, _) = rmse_and_drift(truth, &slam_raw, Alignment::Sim3);
+    let true_scale = if slam_raw.len() >= 3 {
+        uw_traj::evaluate(
+            truth,
+            &slam_raw,
+            &EvalConfig {
+                association: Some(Association {
+                    max_diff_s: 0.01,
+                    offset_s: 0.0,
+                }),
+                alignment: Alignment::Sim3,
+                ..EvalConfig::default()
+            },
+        )
+        .ok()
+        .map(|(r, _)| r.sim3.scale)
+    } else {
+        None
+    };
+    let frames = record.frames.len();
+    let busy_s: f64 = record.frames.iter().map(|f| f.total_ms).sum::<f64>() / 1e3
+        + record.measurement_seconds;
+    let plan = record.plans.last();
+    let (mut min_clearance, mut avoidance, mut bio_cells) = (None, None, 0);
+    if let (Some(plan), Some(grid)) = (plan, stages.mapper.as_any().downcast_ref::<SemanticGrid>())
+    {
+        let g = *grid.geometry();
+        let bio: Vec<Point2<f64>> = (0..g.height)
+            .flat_map(|r| (0..g.width).map(move |c| (c, r)))
+            .filter(|&(c, r)| grid.class_at(c, r) == Some(ClassId::BIO))
+            .map(|(c, r)| g.center_of(c, r))
+            .collect();
+        bio_cells = bio.len();
+        let route = uw_core::Route {
+            waypoints: plan.waypoints.clone(),
+            length_m: plan.length_m,
+            expanded_nodes: 0,
+        };
+        let m = route_metrics(&route, &g, &bio, grid.config().bio_clearance_m);
+        min_clearance = Some(m.min_bio_clearance_m);
+        avoidance = Some(m.bio_avoidance_ok);
+    }
+    Ok(MissionMetrics {
+        frames,
+        wall_s,
+        frames_per_s: frames as f64 / wall_s.max(1e-9),
+        pipeline_frames_per_s: frames as f64 / busy_s.max(1e-9),
+        length_m: uw_traj::path_length_m(truth),
+        slam_rmse_m,
+        slam_drift_pct,
+        fused_rmse_m,
+        fused_drift_pct,
+        fused_all_frames_rmse_m,
+        slam_sim3_rmse_m,
+        slam_frames: slam.len(),
+        map_scale: record.anchor.map(|a| a.scale),
+        true_scale,
+        targets: plan.map_or(0, |p| p.targets.len()),
+        targets_collected: plan.map_or(0, |p| p.order.len()),
+        route_length_m: plan.map_or(0.0, |p| p.length_m),
+        min_bio_clearance_m: min_clearance,
+        bio_avoidance_ok: avoidance,
+        bio_cells,
+    })
+}

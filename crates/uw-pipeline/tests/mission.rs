@@ -1,0 +1,114 @@
+//! A simulated mission through the real stages (MonoTracker, UwEkf, SemanticGrid, A*, the
+//! simulator's box sensor on its own thread), end to end, outputs included.
+
+use std::sync::Arc;
+
+use uw_pipeline::output::{run_json, write_run};
+use uw_pipeline::sim::{Faults, run_mission};
+use uw_pipeline::{PipelineConfig, PipelineError};
+
+fn sim(seed: u64, duration_s: f64) -> Result<Arc<uw_sim::Simulation>, PipelineError> {
+    let mut config = uw_sim::SimConfig::preset(uw_sim::Preset::Current, seed);
+    config.duration_s = duration_s;
+    Ok(Arc::new(uw_sim::Simulation::new(config)?))
+}
+
+fn lockstep() -> PipelineConfig {
+    let mut config = PipelineConfig::default();
+    config.run.lockstep_detection = true;
+    config
+}
+
+#[test]
+fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), PipelineError> {
+    let config = lockstep();
+    let outcome = run_mission(sim(1, 40.0)?, &config, &Faults::default(), &mut |_, _| {})?;
+    let m = &outcome.metrics;
+    assert!(outcome.error.is_none(), "{:?}", outcome.error);
+    assert!(
+        outcome.record.counts.frames_tracked as f64 >= 0.95 * m.frames as f64,
+        "{:?}",
+        outcome.record.counts
+    );
+    let (slam, fused) = (m.slam_rmse_m.unwrap_or(f64::NAN), m.fused_rmse_m.unwrap_or(f64::NAN));
+    assert!(fused < slam, "fused {fused} m, SLAM alone {slam} m: {m:?} {:?}", outcome.record.notes);
+    assert!(fused < 0.02 * m.length_m, "fused {fused} m over {} m", m.length_m);
+    assert!(m.targets > 0 && m.targets_collected > 0, "{m:?}");
+    assert!(m.bio_cells > 0, "the grid has no bio cell: nothing was avoided");
+    assert_eq!(m.bio_avoidance_ok, Some(true), "{m:?}");
+    assert!(outcome.record.counts.slam_poses_fused > 100, "{:?}", outcome.record.counts);
+
+    let dir = std::env::temp_dir().join(format!("uwnav-mission-{}", std::process::id()));
+    let written = write_run(
+        &dir,
+        &outcome.record,
+        &outcome.stages,
+        &outcome.body_from_camera,
+        Some(&outcome.ground_truth),
+    )?;
+    for name in [
+        "trajectory_fused.tum",
+        "trajectory_slam.tum",
+        "ground_truth.tum",
+        "detections.jsonl",
+        "map.ply",
+        "grid.json",
+        "grid.png",
+        "route.json",
+        "route.png",
+    ] {
+        assert!(written.contains(&dir.join(name)), "{name} missing");
+    }
+    // The saved grid loads back to the same planner view.
+    let grid = uw_grid::SemanticGrid::load(&dir.join("grid.json"))
+        .map_err(|e| PipelineError::Config(e.to_string()))?;
+    assert_eq!(grid.cost_map(), outcome.stages.mapper.cost_map());
+    let lines = std::fs::read_to_string(dir.join("detections.jsonl")).map_err(|source| {
+        PipelineError::Io {
+            path: dir.clone(),
+            source,
+        }
+    })?;
+    assert_eq!(lines.lines().count() as u64, outcome.record.counts.detection_results);
+    let json = run_json(&outcome.record, &config, &outcome.data)?;
+    assert!(json["pipeline_frames_per_s"].as_f64().is_some_and(|f| f > 0.0));
+    std::fs::remove_dir_all(&dir).map_err(|source| PipelineError::Io { path: dir, source })?;
+    Ok(())
+}
+
+#[test]
+fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
+    let faults = Faults {
+        nan_imu_at_s: Some(3.0),
+        dvl_stops_at_s: Some(8.0),
+        corrupt_frame: Some(50),
+    };
+    let outcome = run_mission(sim(1, 12.0)?, &lockstep(), &faults, &mut |_, _| {})?;
+    let c = &outcome.record.counts;
+    assert!(outcome.error.is_none(), "{:?}", outcome.error);
+    assert_eq!(c.measurements_invalid, 1, "{c:?}");
+    assert_eq!(c.frames_rejected, 1, "{c:?}");
+    assert_eq!(c.frames, 121);
+    let notes = outcome.record.notes.join("\n");
+    assert!(notes.contains("IMU measurement refused at t=3.0"), "{notes}");
+    assert!(notes.contains("frame 50 refused by the tracker"), "{notes}");
+    // Every frame after the bad ones still has a fused pose, to the end of the run.
+    let last = outcome.record.fused.poses.last().map(|p| p.stamp.as_secs());
+    assert!(last.is_some_and(|t| t > 11.8), "{last:?}");
+    assert!(notes.contains("DVL silent since t=7.8"), "{notes}");
+    // Until the DVL stops the estimate stays good; after it, IMU alone drifts (no bound).
+    let before = |t: &uw_traj::Trajectory| uw_traj::Trajectory {
+        poses: t.poses.iter().filter(|p| p.stamp.as_secs() < 8.0).cloned().collect(),
+    };
+    let (report, _) = uw_traj::evaluate(
+        &before(&outcome.ground_truth),
+        &before(&outcome.record.fused),
+        &uw_traj::EvalConfig {
+            association: Some(uw_traj::Association { max_diff_s: 0.01, offset_s: 0.0 }),
+            alignment: uw_traj::Alignment::None,
+            ..uw_traj::EvalConfig::default()
+        },
+    )?;
+    assert!(report.ape.rmse < 0.3, "fused rmse before the DVL stopped: {}", report.ape.rmse);
+    Ok(())
+}
