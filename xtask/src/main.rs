@@ -63,6 +63,13 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Run the `uwnav` binary after provisioning: `cargo xtask uwnav run --sim 1`,
+    /// `... detect <image|dir> --model <onnx>`, `... plan --grid <json> --from x,y --to x,y`.
+    #[command(disable_help_flag = true)]
+    Uwnav {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
     Provision,
     /// Only run the layering check.
@@ -80,6 +87,10 @@ fn main() -> Result<()> {
         Task::Train { args } => {
             let tools = provision::all(&root)?;
             training::train(&root, &args, &tools.env())
+        }
+        Task::Uwnav { args } => {
+            let tools = provision::all(&root)?;
+            run_bin(&root, "uwnav", &tools.env(), &args)
         }
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
@@ -105,25 +116,27 @@ fn run_tool(root: &std::path::Path, command: &str, args: &[String]) -> Result<()
 
 /// `uwnav-eval ARGS` (built on demand) with the given environment.
 fn uwnav_eval(root: &std::path::Path, env: &[(String, String)], args: &[String]) -> Result<()> {
+    run_bin(root, "uwnav-eval", env, args)
+}
+
+/// A uw-pipeline binary (built on demand) with the given environment.
+fn run_bin(
+    root: &std::path::Path,
+    bin: &str,
+    env: &[(String, String)],
+    args: &[String],
+) -> Result<()> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(cargo)
-        .args([
-            "run",
-            "--quiet",
-            "-p",
-            "uw-pipeline",
-            "--bin",
-            "uwnav-eval",
-            "--",
-        ])
+        .args(["run", "--quiet", "-p", "uw-pipeline", "--bin", bin, "--"])
         .args(args)
         .current_dir(root)
         .envs(env.iter().cloned())
         .status()
-        .context("could not start cargo run for uwnav-eval")?;
+        .with_context(|| format!("could not start cargo run for {bin}"))?;
     if !status.success() {
         bail!(
-            "uwnav-eval {} failed ({status})",
+            "{bin} {} failed ({status})",
             args.first().map_or("", String::as_str)
         );
     }

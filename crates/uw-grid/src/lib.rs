@@ -24,5 +24,5 @@ mod grid;
 mod render;
 
 pub use grid::{GridConfig, GridError, SemanticGrid};
-pub use uw_core::Target;
 pub use render::Overlay;
+pub use uw_core::Target;

@@ -44,7 +44,11 @@ impl MapAnchor {
     ) -> Result<PoseWithCovariance, uw_core::CoreError> {
         let world_from_camera = self.camera_to_world(map_from_camera);
         let world_from_body = world_from_camera * body_from_camera.inverse();
-        let r = self.world_from_map.rotation.to_rotation_matrix().into_inner();
+        let r = self
+            .world_from_map
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
         let mut cov = Matrix6::zeros();
         let pos: Matrix3<f64> = r
             * covariance_in_map.fixed_view::<3, 3>(0, 0)

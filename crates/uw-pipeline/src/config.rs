@@ -134,8 +134,7 @@ impl PipelineConfig {
             path: path.into(),
             source,
         })?;
-        toml::from_str(&text)
-            .map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))
+        toml::from_str(&text).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))
     }
 }
 

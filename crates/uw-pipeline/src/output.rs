@@ -134,11 +134,14 @@ pub fn write_run(
         None => {
             let path = dir.join("cost_map.json");
             let map = stages.mapper.cost_map();
-            std::fs::write(&path, serde_json::to_string(&map).map_err(|e| out_err(&path, e))?)
-                .map_err(|source| PipelineError::Io {
-                    path: path.clone(),
-                    source,
-                })?;
+            std::fs::write(
+                &path,
+                serde_json::to_string(&map).map_err(|e| out_err(&path, e))?,
+            )
+            .map_err(|source| PipelineError::Io {
+                path: path.clone(),
+                source,
+            })?;
             written.push(path);
         }
     }
@@ -163,12 +166,12 @@ pub fn run_json(
     config: &crate::PipelineConfig,
     data: &str,
 ) -> Result<serde_json::Value, PipelineError> {
-    let per = |f: fn(&crate::FrameRecord) -> f64| -> Vec<f64> { record.frames.iter().map(f).collect() };
+    let per =
+        |f: fn(&crate::FrameRecord) -> f64| -> Vec<f64> { record.frames.iter().map(f).collect() };
     let mut detection: Vec<f64> = record.detections.iter().map(|d| d.detector_ms).collect();
     let fps = record.frames.len() as f64
         / (record.frames.iter().map(|f| f.total_ms).sum::<f64>() / 1e3).max(1e-9);
-    let config = serde_json::to_value(config)
-        .map_err(|e| PipelineError::Config(e.to_string()))?;
+    let config = serde_json::to_value(config).map_err(|e| PipelineError::Config(e.to_string()))?;
     Ok(serde_json::json!({
         "data": data,
         "frames_processed": record.frames.len(),

@@ -189,7 +189,7 @@ fn nearest_free(map: &uw_core::CostMap, p_m: Point2<f64>, radius_m: f64) -> Opti
         .filter_map(|(dx, dy)| {
             let (c, r) = (col as i64 + dx, row as i64 + dy);
             (c >= 0 && r >= 0 && (c as usize) < g.width && (r as usize) < g.height)
-                .then(|| (c as usize, r as usize))
+                .then_some((c as usize, r as usize))
         })
         .filter(|&(c, r)| !map.blocked[g.index(c, r)])
         .map(|(c, r)| g.center_of(c, r))
@@ -354,7 +354,8 @@ impl Pipeline {
                 && frame.stamp.as_secs() - last > self.run.sensor_timeout_s
             {
                 let name = SENSOR_NAMES[k];
-                let text = format!("{name} silent since t={last:.1} s: the estimator goes on without it");
+                let text =
+                    format!("{name} silent since t={last:.1} s: the estimator goes on without it");
                 self.record.note(text);
             }
         }
@@ -390,7 +391,8 @@ impl Pipeline {
             Ok(tracked) => tracked,
             Err(e) if e.kind != StageErrorKind::Fatal => {
                 self.record.counts.frames_rejected += 1;
-                self.record.note(format!("frame {index} refused by the tracker: {e}"));
+                self.record
+                    .note(format!("frame {index} refused by the tracker: {e}"));
                 return Ok(());
             }
             Err(e) => return Err(e.into()),
@@ -554,8 +556,8 @@ impl Pipeline {
             let camera_now = now.world_from_body * self.body_from_camera;
             let world_d =
                 camera_now.translation.vector - reference.world_from_camera.translation.vector;
-            let world_from_map_rotation = reference.world_from_camera.rotation
-                * reference.map_from_camera.rotation.inverse();
+            let world_from_map_rotation =
+                reference.world_from_camera.rotation * reference.map_from_camera.rotation.inverse();
             let map_d = world_from_map_rotation
                 * (map_from_camera.translation.vector
                     - reference.map_from_camera.translation.vector);
@@ -596,13 +598,11 @@ impl Pipeline {
             self.run.slam_scale_sigma,
             self.run.slam_min_sigma_m,
         );
-        match measurement
-            .map_err(|e| e.to_string())
-            .and_then(|m| {
-                self.estimator
-                    .process(&Measurement::VisualPose(m))
-                    .map_err(|e| e.to_string())
-            }) {
+        match measurement.map_err(|e| e.to_string()).and_then(|m| {
+            self.estimator
+                .process(&Measurement::VisualPose(m))
+                .map_err(|e| e.to_string())
+        }) {
             Ok(step) if step.accepted => self.record.counts.slam_poses_fused += 1,
             Ok(_) => self.record.counts.slam_poses_rejected += 1,
             Err(e) => {
@@ -628,7 +628,8 @@ impl Pipeline {
 
     fn integrate(&mut self, observation: &MapObservation) {
         if let Err(e) = self.mapper.integrate(observation) {
-            self.record.note(format!("grid refused an observation: {e}"));
+            self.record
+                .note(format!("grid refused an observation: {e}"));
         }
     }
 

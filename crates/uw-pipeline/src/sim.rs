@@ -299,8 +299,7 @@ pub fn run_mission(
                 break;
             }
         };
-        while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs())
-        {
+        while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs()) {
             pipeline.process_measurement(m);
         }
         if faults.corrupt_frame == Some(i) {
@@ -428,8 +427,8 @@ fn mission_metrics(
         None
     };
     let frames = record.frames.len();
-    let busy_s: f64 = record.frames.iter().map(|f| f.total_ms).sum::<f64>() / 1e3
-        + record.measurement_seconds;
+    let busy_s: f64 =
+        record.frames.iter().map(|f| f.total_ms).sum::<f64>() / 1e3 + record.measurement_seconds;
     let plan = record.plans.last();
     let (mut min_clearance, mut avoidance, mut bio_cells) = (None, None, 0);
     if let (Some(plan), Some(grid)) = (plan, stages.mapper.as_any().downcast_ref::<SemanticGrid>())

@@ -30,13 +30,31 @@ fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), 
         "{:?}",
         outcome.record.counts
     );
-    let (slam, fused) = (m.slam_rmse_m.unwrap_or(f64::NAN), m.fused_rmse_m.unwrap_or(f64::NAN));
-    assert!(fused < slam, "fused {fused} m, SLAM alone {slam} m: {m:?} {:?}", outcome.record.notes);
-    assert!(fused < 0.02 * m.length_m, "fused {fused} m over {} m", m.length_m);
+    let (slam, fused) = (
+        m.slam_rmse_m.unwrap_or(f64::NAN),
+        m.fused_rmse_m.unwrap_or(f64::NAN),
+    );
+    assert!(
+        fused < slam,
+        "fused {fused} m, SLAM alone {slam} m: {m:?} {:?}",
+        outcome.record.notes
+    );
+    assert!(
+        fused < 0.02 * m.length_m,
+        "fused {fused} m over {} m",
+        m.length_m
+    );
     assert!(m.targets > 0 && m.targets_collected > 0, "{m:?}");
-    assert!(m.bio_cells > 0, "the grid has no bio cell: nothing was avoided");
+    assert!(
+        m.bio_cells > 0,
+        "the grid has no bio cell: nothing was avoided"
+    );
     assert_eq!(m.bio_avoidance_ok, Some(true), "{m:?}");
-    assert!(outcome.record.counts.slam_poses_fused > 100, "{:?}", outcome.record.counts);
+    assert!(
+        outcome.record.counts.slam_poses_fused > 100,
+        "{:?}",
+        outcome.record.counts
+    );
 
     let dir = std::env::temp_dir().join(format!("uwnav-mission-{}", std::process::id()));
     let written = write_run(
@@ -69,9 +87,16 @@ fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), 
             source,
         }
     })?;
-    assert_eq!(lines.lines().count() as u64, outcome.record.counts.detection_results);
+    assert_eq!(
+        lines.lines().count() as u64,
+        outcome.record.counts.detection_results
+    );
     let json = run_json(&outcome.record, &config, &outcome.data)?;
-    assert!(json["pipeline_frames_per_s"].as_f64().is_some_and(|f| f > 0.0));
+    assert!(
+        json["pipeline_frames_per_s"]
+            .as_f64()
+            .is_some_and(|f| f > 0.0)
+    );
     std::fs::remove_dir_all(&dir).map_err(|source| PipelineError::Io { path: dir, source })?;
     Ok(())
 }
@@ -90,7 +115,10 @@ fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
     assert_eq!(c.frames_rejected, 1, "{c:?}");
     assert_eq!(c.frames, 121);
     let notes = outcome.record.notes.join("\n");
-    assert!(notes.contains("IMU measurement refused at t=3.0"), "{notes}");
+    assert!(
+        notes.contains("IMU measurement refused at t=3.0"),
+        "{notes}"
+    );
     assert!(notes.contains("frame 50 refused by the tracker"), "{notes}");
     // Every frame after the bad ones still has a fused pose, to the end of the run.
     let last = outcome.record.fused.poses.last().map(|p| p.stamp.as_secs());
@@ -98,17 +126,29 @@ fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
     assert!(notes.contains("DVL silent since t=7.8"), "{notes}");
     // Until the DVL stops the estimate stays good; after it, IMU alone drifts (no bound).
     let before = |t: &uw_traj::Trajectory| uw_traj::Trajectory {
-        poses: t.poses.iter().filter(|p| p.stamp.as_secs() < 8.0).cloned().collect(),
+        poses: t
+            .poses
+            .iter()
+            .filter(|p| p.stamp.as_secs() < 8.0)
+            .cloned()
+            .collect(),
     };
     let (report, _) = uw_traj::evaluate(
         &before(&outcome.ground_truth),
         &before(&outcome.record.fused),
         &uw_traj::EvalConfig {
-            association: Some(uw_traj::Association { max_diff_s: 0.01, offset_s: 0.0 }),
+            association: Some(uw_traj::Association {
+                max_diff_s: 0.01,
+                offset_s: 0.0,
+            }),
             alignment: uw_traj::Alignment::None,
             ..uw_traj::EvalConfig::default()
         },
     )?;
-    assert!(report.ape.rmse < 0.3, "fused rmse before the DVL stopped: {}", report.ape.rmse);
+    assert!(
+        report.ape.rmse < 0.3,
+        "fused rmse before the DVL stopped: {}",
+        report.ape.rmse
+    );
     Ok(())
 }

@@ -33,7 +33,13 @@ pub fn plan_mission(
     targets: &[MissionTarget],
     config: PlannerConfig,
 ) -> Result<MissionPlan, PlanError> {
-    plan_mission_with(map, start_m, targets, config, &mut AStarPlanner::new(config))
+    plan_mission_with(
+        map,
+        start_m,
+        targets,
+        config,
+        &mut AStarPlanner::new(config),
+    )
 }
 
 /// [`plan_mission`] with the legs planned by any [`Planner`] (the order is still found on

@@ -1093,9 +1093,7 @@ impl Tracker for MonoTracker {
             let kind = match e {
                 SlamError::OutOfOrder { .. }
                 | SlamError::FrameSize { .. }
-                | SlamError::FrameBuffer { .. } => {
-                    StageErrorKind::InvalidInput
-                }
+                | SlamError::FrameBuffer { .. } => StageErrorKind::InvalidInput,
                 _ => StageErrorKind::Fatal,
             };
             StageError::new("slam", kind, e)

@@ -9,6 +9,7 @@
 mod augment;
 mod detect;
 mod localize;
+mod mission;
 mod plan;
 mod report;
 mod slam;

@@ -384,6 +384,9 @@ fn default_report(root: &Path, out: &Path) -> Result<()> {
     let localize_out = out.join("localize");
     std::fs::create_dir_all(&localize_out)?;
     let localize = crate::localize::evaluate_sim(1, uw_sim::Preset::Current, 120.0, &localize_out)?;
+    let mission_out = out.join("mission");
+    std::fs::create_dir_all(&mission_out)?;
+    let mission = crate::mission::evaluate(&[1, 2, 3], 60.0, &mission_out)?;
     let detect_out = out.join("detect");
     std::fs::create_dir_all(&detect_out)?;
     let detect_args = crate::detect::DetectArgs::defaults();
@@ -423,6 +426,14 @@ fn default_report(root: &Path, out: &Path) -> Result<()> {
             header: crate::localize::HEADER.to_vec(),
             rows: localize.rows,
             json: localize.json,
+        },
+        Section {
+            title: "Table 2b: the whole pipeline (uw-slam + UwEkf + grid + planner) on simulated missions".into(),
+            data: mission.data,
+            settings: "detector: the simulator's box sensor on the detection thread (lockstep); monocular uw-slam anchored in the world by the fused pose at its origin frame, scale fitted to the dead-reckoned (IMU, DVL, depth) displacement over the first 2 m, fused only if that fit explains 95 % of it; SLAM alone = those anchored poses, fused = UwEkf on the same frames; RMSE is APE translation without alignment against the truth; targets and bio cells from the grid the run built; run folders in mission/seed*/".into(),
+            header: crate::mission::HEADER.to_vec(),
+            rows: mission.rows,
+            json: mission.json,
         },
         Section {
             title: "Table 3: planning on a simulated mission".into(),

@@ -24,7 +24,10 @@ use uw_pipeline::{DetectorChoice, PipelineConfig};
 use uw_plan::AStarPlanner;
 
 #[derive(Parser, Debug)]
-#[command(name = "uwnav", about = "Underwater debris detection, SLAM, fusion and route planning")]
+#[command(
+    name = "uwnav",
+    about = "Underwater debris detection, SLAM, fusion and route planning"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -146,8 +149,12 @@ fn main() -> Result<()> {
         } => {
             let mut config = load_config(config.as_deref())?;
             match (detector, model) {
-                (Some(DetectorArg::Yolo), None) if !matches!(config.detector, DetectorChoice::Yolo { .. }) => {
-                    bail!("--detector yolo needs --model <onnx> (or a [detector] section in --config)")
+                (Some(DetectorArg::Yolo), None)
+                    if !matches!(config.detector, DetectorChoice::Yolo { .. }) =>
+                {
+                    bail!(
+                        "--detector yolo needs --model <onnx> (or a [detector] section in --config)"
+                    )
                 }
                 (Some(DetectorArg::Yolo) | None, Some(model)) => {
                     config.detector = DetectorChoice::Yolo {
@@ -235,20 +242,58 @@ fn run_sim(
     let m = &outcome.metrics;
     let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
     println!("{}", outcome.data);
-    println!("  frames                {} ({} tracked, {} lost)", m.frames, outcome.record.counts.frames_tracked, outcome.record.counts.frames_lost);
-    println!("  throughput            {:.1} frames/s wall, {:.1} frames/s pipeline", m.frames_per_s, m.pipeline_frames_per_s);
-    println!("  detection             {} results, {} frames skipped", outcome.record.counts.detection_results, outcome.record.counts.detection_skipped);
-    println!("  map scale             {} (true {})", f(m.map_scale), f(m.true_scale));
-    println!("  RMSE SLAM alone [m]   {}   drift {} %", f(m.slam_rmse_m), f(m.slam_drift_pct));
-    println!("  RMSE fused [m]        {}   drift {} %", f(m.fused_rmse_m), f(m.fused_drift_pct));
-    println!("  targets collected     {}/{}, route {:.1} m", m.targets_collected, m.targets, m.route_length_m);
-    println!("  bio avoidance         {}", m.bio_avoidance_ok.map_or("-".into(), |ok| if ok { "100 %".to_string() } else { "violated".into() }));
+    println!(
+        "  frames                {} ({} tracked, {} lost)",
+        m.frames, outcome.record.counts.frames_tracked, outcome.record.counts.frames_lost
+    );
+    println!(
+        "  throughput            {:.1} frames/s wall, {:.1} frames/s pipeline",
+        m.frames_per_s, m.pipeline_frames_per_s
+    );
+    println!(
+        "  detection             {} results, {} frames skipped",
+        outcome.record.counts.detection_results, outcome.record.counts.detection_skipped
+    );
+    println!(
+        "  map scale             {} (true {})",
+        f(m.map_scale),
+        f(m.true_scale)
+    );
+    println!(
+        "  RMSE SLAM alone [m]   {}   drift {} %",
+        f(m.slam_rmse_m),
+        f(m.slam_drift_pct)
+    );
+    println!(
+        "  RMSE fused [m]        {}   drift {} %",
+        f(m.fused_rmse_m),
+        f(m.fused_drift_pct)
+    );
+    println!(
+        "  targets collected     {}/{}, route {:.1} m",
+        m.targets_collected, m.targets, m.route_length_m
+    );
+    println!(
+        "  bio avoidance         {}",
+        m.bio_avoidance_ok.map_or("-".into(), |ok| if ok {
+            "100 %".to_string()
+        } else {
+            "violated".into()
+        })
+    );
     for note in &outcome.record.notes {
         println!("  note: {note}");
     }
-    println!("wrote {} files and run.json to {}", written.len(), out.display());
+    println!(
+        "wrote {} files and run.json to {}",
+        written.len(),
+        out.display()
+    );
     if let Some(e) = outcome.error {
-        bail!("the run stopped early: {e} (everything up to there is in {})", out.display());
+        bail!(
+            "the run stopped early: {e} (everything up to there is in {})",
+            out.display()
+        );
     }
     Ok(())
 }
@@ -259,9 +304,9 @@ fn image_files(input: &Path) -> Result<Vec<PathBuf>> {
             .with_context(|| input.display().to_string())?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| {
-                p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| ["jpg", "jpeg", "png", "bmp"].contains(&e.to_ascii_lowercase().as_str()))
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    ["jpg", "jpeg", "png", "bmp"].contains(&e.to_ascii_lowercase().as_str())
+                })
             })
             .collect();
         files.sort();
@@ -304,7 +349,9 @@ fn detect(input: &Path, model: &Path, conf: f32, out: &Path) -> Result<()> {
                 imgproc::rectangle(&mut bgr, rect, colour, 2, imgproc::LINE_8, 0)?;
                 let label = format!(
                     "{} {:.2}",
-                    names.get(usize::from(d.class_id.0)).map_or("?", String::as_str),
+                    names
+                        .get(usize::from(d.class_id.0))
+                        .map_or("?", String::as_str),
                     d.score
                 );
                 imgproc::put_text(
