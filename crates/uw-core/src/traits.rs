@@ -94,6 +94,26 @@ pub struct EstimatorStep {
 pub trait StateEstimator: Send {
     fn process(&mut self, measurement: &Measurement) -> Result<EstimatorStep, StageError>;
     fn estimate(&self) -> Option<PoseWithCovariance>;
+    /// Ties a SLAM map to the world: from now on [`Measurement::VisualPose`] is
+    /// `map_from_body` in map units, with `world = world_from_map · (scale · map)`, and the
+    /// estimator refines `scale` (prior sigma of its logarithm given). Estimators that cannot
+    /// answer `Unavailable`, and the caller then converts poses to the world itself.
+    fn anchor_map(
+        &mut self,
+        _world_from_map: &Isometry3<f64>,
+        _scale: f64,
+        _log_scale_sigma: f64,
+    ) -> Result<(), StageError> {
+        Err(StageError::new(
+            "estimator",
+            crate::StageErrorKind::Unavailable,
+            "this estimator does not estimate a map scale",
+        ))
+    }
+    /// The map scale in use after [`StateEstimator::anchor_map`].
+    fn map_scale(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// Evidence a grid mapper integrates.

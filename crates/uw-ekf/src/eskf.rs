@@ -34,6 +34,9 @@ pub struct UwEkfConfig {
     pub map_scale: f64,
     pub estimate_map_scale: bool,
     pub initial_log_scale_sigma: f64,
+    /// Random walk of the log map scale per sqrt(second): a monocular map's scale drifts.
+    #[serde(default)]
+    pub log_scale_walk: f64,
     /// Chi-square gating at 0.999 (false: accept everything).
     pub gating: bool,
     /// Updates of each kind accepted ungated (and not used for noise adaptation) while the
@@ -69,6 +72,7 @@ impl Default for UwEkfConfig {
             map_scale: 1.0,
             estimate_map_scale: false,
             initial_log_scale_sigma: 0.3,
+            log_scale_walk: 0.0,
             gating: true,
             warmup_updates: 10,
             max_consecutive_rejections: 5,
@@ -193,6 +197,42 @@ impl UwEkf {
         self.filter
             .as_ref()
             .map_or(self.config.map_scale, |f| f.x.log_scale.exp())
+    }
+
+    /// Ties a SLAM map to the world from now on: later pose measurements are `map_from_body`
+    /// in map units, mapped by `world_from_map · (scale · map)`, and the scale is estimated
+    /// from `scale` with `log_scale_sigma` (the replay window is cleared: older states knew no
+    /// map).
+    pub fn anchor_map(
+        &mut self,
+        world_from_map: Isometry3<f64>,
+        scale: f64,
+        log_scale_sigma: f64,
+    ) -> Result<(), EkfError> {
+        if !(scale.is_finite()
+            && scale > 0.0
+            && log_scale_sigma.is_finite()
+            && log_scale_sigma >= 0.0)
+        {
+            return Err(EkfError::Config(format!(
+                "map anchor: scale {scale} and sigma {log_scale_sigma} must be finite, scale > 0"
+            )));
+        }
+        self.config.world_from_map = world_from_map;
+        self.config.map_scale = scale;
+        self.config.estimate_map_scale = true;
+        self.history.clear();
+        if let Some(f) = self.filter.as_mut() {
+            f.x.log_scale = scale.ln();
+            for i in 0..N {
+                f.x.cov[(15, i)] = 0.0;
+                f.x.cov[(i, 15)] = 0.0;
+            }
+            f.x.cov[(15, 15)] = log_scale_sigma * log_scale_sigma;
+            f.pose_pos = Adaptive::new();
+            f.pose_rot = Adaptive::new();
+        }
+        Ok(())
     }
 
     /// Estimated gyro and accelerometer biases.
@@ -428,6 +468,9 @@ impl UwEkf {
                 self.counts.model_predictions += 1;
             }
         }
+        if c.estimate_map_scale {
+            q[(15, 15)] = c.log_scale_walk * c.log_scale_walk * dt;
+        }
         x.cov = phi * x.cov * phi.transpose() + q;
         x.cov = 0.5 * (x.cov + x.cov.transpose());
         x.stamp = stamp;
@@ -606,6 +649,26 @@ fn scaled(pose: &Isometry3<f64>, scale: f64) -> Isometry3<f64> {
 impl StateEstimator for UwEkf {
     fn process(&mut self, measurement: &Measurement) -> Result<EstimatorStep, StageError> {
         Ok(self.process_measurement(measurement)?)
+    }
+
+    fn anchor_map(
+        &mut self,
+        world_from_map: &Isometry3<f64>,
+        scale: f64,
+        log_scale_sigma: f64,
+    ) -> Result<(), StageError> {
+        Ok(UwEkf::anchor_map(
+            self,
+            *world_from_map,
+            scale,
+            log_scale_sigma,
+        )?)
+    }
+
+    fn map_scale(&self) -> Option<f64> {
+        self.config
+            .estimate_map_scale
+            .then(|| UwEkf::map_scale(self))
     }
 
     fn estimate(&self) -> Option<PoseWithCovariance> {

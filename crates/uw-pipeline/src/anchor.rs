@@ -66,6 +66,32 @@ impl MapAnchor {
     }
 }
 
+/// A SLAM camera pose as the body pose in the map (map units) for an estimator that holds
+/// the anchor itself ([`uw_core::StateEstimator::anchor_map`]): the camera-to-body lever arm
+/// is divided by `scale`, and the position sigma floored at `min_sigma_m` (metres).
+pub fn map_measurement(
+    stamp: uw_core::Timestamp,
+    map_from_camera: &Isometry3<f64>,
+    covariance_in_map: &Matrix6<f64>,
+    body_from_camera: &Isometry3<f64>,
+    scale: f64,
+    min_sigma_m: f64,
+) -> Result<PoseWithCovariance, uw_core::CoreError> {
+    let camera_from_body = body_from_camera.inverse();
+    let lever = Isometry3::from_parts(
+        Translation3::from(camera_from_body.translation.vector / scale),
+        camera_from_body.rotation,
+    );
+    let mut cov = *covariance_in_map;
+    let floor = (min_sigma_m / scale).powi(2);
+    for i in 0..3 {
+        cov[(i, i)] += floor;
+        cov[(i + 3, i + 3)] += 1e-6;
+    }
+    let cov = 0.5 * (cov + cov.transpose());
+    PoseWithCovariance::new(stamp, map_from_camera * lever, cov)
+}
+
 /// Least-squares scale from pairs (world displacement, map displacement rotated into the
 /// world): s = Σ w·m / Σ m·m.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -46,7 +46,9 @@ pub struct RunConfig {
     /// SLAM is fused only once the scale fit leaves less than this share of the
     /// dead-reckoned displacements unexplained (given up after 4 warm-up distances).
     pub max_scale_residual: f64,
-    /// Relative scale uncertainty of the monocular map: SLAM position sigma grows by this
+    /// Sigma of the log scale handed to an estimator that refines it.
+    pub scale_prior_sigma: f64,
+    /// For an estimator that cannot refine the scale: SLAM position sigma grows by this
     /// times the distance from the map origin.
     pub slam_scale_sigma: f64,
     /// Floor of the SLAM position sigma, metres.
@@ -75,6 +77,7 @@ impl Default for RunConfig {
             max_detection_age_s: 0.3,
             scale_warmup_m: 2.0,
             max_scale_residual: 0.05,
+            scale_prior_sigma: 0.05,
             slam_scale_sigma: 0.02,
             slam_min_sigma_m: 0.03,
             start_fix_sigma_m: 0.05,
@@ -109,8 +112,10 @@ impl Default for PipelineConfig {
             // A tactical-grade MEMS gyro's turn-on bias is a few mrad/s; the estimator's
             // generic 0.1 rad/s prior lets DVL updates turn the heading while SLAM warms up
             // (measured: 1.1 m against 0.03 m fused RMSE over the first 12 s of sim seed 1).
+            // The map scale drifts about 1 % per 10 s in the simulated missions.
             ekf: UwEkfConfig {
                 initial_gyro_bias_sigma: 0.01,
+                log_scale_walk: 0.01,
                 ..UwEkfConfig::default()
             },
             grid: GridConfig::default(),

@@ -238,6 +238,8 @@ pub struct Pipeline {
     scale: ScaleFit,
     scale_fixed: bool,
     slam_distrusted: bool,
+    /// The estimator took the map anchor and gets map-frame poses.
+    estimator_holds_map: bool,
     /// Last stamp of each sensor stream (see `SENSOR_NAMES`).
     sensor_last_s: [Option<f64>; 4],
     latest_detections: Option<(Timestamp, Vec<Detection>)>,
@@ -285,6 +287,7 @@ impl Pipeline {
             scale: ScaleFit::default(),
             scale_fixed: false,
             slam_distrusted: false,
+            estimator_holds_map: false,
             sensor_last_s: [None; 4],
             latest_detections: None,
             to_place: Vec::new(),
@@ -585,19 +588,41 @@ impl Pipeline {
             }
             self.scale_fixed = true;
             self.record.fusing_since = Some(stamp);
+            if let Some(anchor) = self.record.anchor {
+                // An estimator that can refine the scale gets the map itself.
+                self.estimator_holds_map = self
+                    .estimator
+                    .anchor_map(
+                        &anchor.world_from_map,
+                        anchor.scale,
+                        self.run.scale_prior_sigma,
+                    )
+                    .is_ok();
+            }
             self.send_map();
         }
         let Some(anchor) = self.record.anchor else {
             return;
         };
-        let measurement = anchor.body_measurement(
-            stamp,
-            map_from_camera,
-            covariance,
-            &self.body_from_camera,
-            self.run.slam_scale_sigma,
-            self.run.slam_min_sigma_m,
-        );
+        let measurement = if self.estimator_holds_map {
+            crate::anchor::map_measurement(
+                stamp,
+                map_from_camera,
+                covariance,
+                &self.body_from_camera,
+                self.estimator.map_scale().unwrap_or(anchor.scale),
+                self.run.slam_min_sigma_m,
+            )
+        } else {
+            anchor.body_measurement(
+                stamp,
+                map_from_camera,
+                covariance,
+                &self.body_from_camera,
+                self.run.slam_scale_sigma,
+                self.run.slam_min_sigma_m,
+            )
+        };
         match measurement.map_err(|e| e.to_string()).and_then(|m| {
             self.estimator
                 .process(&Measurement::VisualPose(m))
@@ -667,9 +692,12 @@ impl Pipeline {
 
     /// The whole SLAM map, in the world, to the grid (once the map is anchored and scaled).
     fn send_map(&mut self) {
-        let Some(anchor) = self.record.anchor.filter(|_| self.scale_fixed) else {
+        let Some(mut anchor) = self.record.anchor.filter(|_| self.scale_fixed) else {
             return;
         };
+        if let Some(scale) = self.estimator.map_scale() {
+            anchor.scale = scale;
+        }
         let points: Vec<SemanticMapPoint> = self
             .tracker
             .map_points()

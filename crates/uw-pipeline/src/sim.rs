@@ -174,7 +174,10 @@ pub struct MissionMetrics {
     /// SLAM after a Sim(3) alignment to the truth: its shape, whatever the anchor.
     pub slam_sim3_rmse_m: Option<f64>,
     pub slam_frames: usize,
+    /// The warm-up fit (what SLAM alone uses), the estimator's scale at the end, and the
+    /// Sim(3) scale of SLAM's whole path against the truth.
     pub map_scale: Option<f64>,
+    pub estimator_map_scale: Option<f64>,
     pub true_scale: Option<f64>,
     pub targets: usize,
     pub targets_collected: usize,
@@ -463,6 +466,7 @@ fn mission_metrics(
         slam_sim3_rmse_m,
         slam_frames: slam.len(),
         map_scale: record.anchor.map(|a| a.scale),
+        estimator_map_scale: stages.estimator.map_scale(),
         true_scale,
         targets: plan.map_or(0, |p| p.targets.len()),
         targets_collected: plan.map_or(0, |p| p.order.len()),

@@ -19,7 +19,7 @@ pub struct MissionResult {
 pub const HEADER: [&str; 9] = [
     "mission",
     "frames tracked",
-    "map scale fit / true",
+    "map scale fit / fused / true",
     "SLAM alone RMSE [m]",
     "fused RMSE [m]",
     "fused drift [%]",
@@ -58,7 +58,12 @@ pub fn evaluate(seeds: &[u64], duration_s: f64, out: &Path) -> Result<MissionRes
         rows.push(vec![
             format!("seed {seed}"),
             format!("{}/{}", c.frames_tracked, m.frames),
-            format!("{} / {}", f(m.map_scale, 2), f(m.true_scale, 2)),
+            format!(
+                "{} / {} / {}",
+                f(m.map_scale, 2),
+                f(m.estimator_map_scale, 2),
+                f(m.true_scale, 2)
+            ),
             f(m.slam_rmse_m, 3),
             f(m.fused_rmse_m, 3),
             f(m.fused_drift_pct, 1),

@@ -255,8 +255,9 @@ fn run_sim(
         outcome.record.counts.detection_results, outcome.record.counts.detection_skipped
     );
     println!(
-        "  map scale             {} (true {})",
+        "  map scale             {} fitted, {} fused (true {})",
         f(m.map_scale),
+        f(m.estimator_map_scale),
         f(m.true_scale)
     );
     println!(
