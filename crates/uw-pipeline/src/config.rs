@@ -63,6 +63,12 @@ pub struct RunConfig {
     pub replan_interval_s: f64,
     /// A target this far from every known one is new.
     pub new_target_distance_m: f64,
+    /// Grid target patches smaller than this many cells are noise, not debris.
+    pub min_target_cells: usize,
+    /// Debris inside a blocked zone is collected from the nearest free cell within this reach.
+    pub collect_reach_m: f64,
+    /// SLAM map points seen in fewer keyframes stay out of the grid.
+    pub min_point_observations: u32,
     /// A sensor stream silent for longer than this is noted as stopped, seconds.
     pub sensor_timeout_s: f64,
     /// Range at which a detection is placed when no map point lies in its box, metres.
@@ -85,6 +91,9 @@ impl Default for RunConfig {
             pose_every_frames: 5,
             replan_interval_s: 5.0,
             new_target_distance_m: 0.5,
+            min_target_cells: 4,
+            collect_reach_m: 0.8,
+            min_point_observations: 3,
             sensor_timeout_s: 1.0,
             detection_range_m: 2.5,
         }

@@ -702,6 +702,8 @@ impl Pipeline {
             .tracker
             .map_points()
             .into_iter()
+            // A point seen from few views is often a bad triangulation, and would be an obstacle.
+            .filter(|p| p.observations >= self.run.min_point_observations)
             .map(|p| SemanticMapPoint {
                 point_in_world: anchor.point_to_world(&p.point_in_world),
                 ..p
@@ -724,7 +726,12 @@ impl Pipeline {
         let Some(position) = self.estimator.estimate() else {
             return;
         };
-        let targets = self.mapper.targets();
+        let targets: Vec<uw_core::Target> = self
+            .mapper
+            .targets()
+            .into_iter()
+            .filter(|t| t.cells >= self.run.min_target_cells)
+            .collect();
         if targets.is_empty() {
             return;
         }
@@ -764,10 +771,12 @@ impl Pipeline {
             ));
             return;
         };
+        // Debris is picked up from the nearest cell the vehicle may be in, within reach.
         let mission_targets: Vec<MissionTarget> = targets
             .iter()
             .map(|t| MissionTarget {
-                position_m: t.position_m,
+                position_m: nearest_free(&map, t.position_m, self.run.collect_reach_m)
+                    .unwrap_or(t.position_m),
                 priority: t.priority,
             })
             .collect();
