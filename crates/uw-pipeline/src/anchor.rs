@@ -8,6 +8,14 @@
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, Vector3};
 use uw_core::PoseWithCovariance;
 
+/// `pose` with its translation multiplied by `scale` (a change of length unit).
+pub fn scaled(pose: &Isometry3<f64>, scale: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(pose.translation.vector * scale),
+        pose.rotation,
+    )
+}
+
 /// world = world_from_map · (scale · map).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct MapAnchor {
@@ -23,11 +31,7 @@ impl MapAnchor {
 
     /// A SLAM camera pose in the world, metric.
     pub fn camera_to_world(&self, map_from_camera: &Isometry3<f64>) -> Isometry3<f64> {
-        let scaled = Isometry3::from_parts(
-            Translation3::from(map_from_camera.translation.vector * self.scale),
-            map_from_camera.rotation,
-        );
-        self.world_from_map * scaled
+        self.world_from_map * scaled(map_from_camera, self.scale)
     }
 
     /// The body pose and covariance the estimator receives for a SLAM camera pose: the
@@ -77,11 +81,7 @@ pub fn map_measurement(
     scale: f64,
     min_sigma_m: f64,
 ) -> Result<PoseWithCovariance, uw_core::CoreError> {
-    let camera_from_body = body_from_camera.inverse();
-    let lever = Isometry3::from_parts(
-        Translation3::from(camera_from_body.translation.vector / scale),
-        camera_from_body.rotation,
-    );
+    let lever = scaled(&body_from_camera.inverse(), 1.0 / scale);
     let mut cov = *covariance_in_map;
     let floor = (min_sigma_m / scale).powi(2);
     for i in 0..3 {

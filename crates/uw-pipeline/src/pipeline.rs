@@ -207,12 +207,9 @@ struct Reference {
 impl Reference {
     /// world = world_from_camera · scaled(map_from_camera)⁻¹ · (scale · map).
     fn anchor(&self, scale: f64) -> MapAnchor {
-        let scaled = Isometry3::from_parts(
-            nalgebra::Translation3::from(self.map_from_camera.translation.vector * scale),
-            self.map_from_camera.rotation,
-        );
         MapAnchor {
-            world_from_map: self.world_from_camera * scaled.inverse(),
+            world_from_map: self.world_from_camera
+                * crate::anchor::scaled(&self.map_from_camera, scale).inverse(),
             scale,
         }
     }
