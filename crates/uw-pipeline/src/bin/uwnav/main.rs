@@ -299,22 +299,27 @@ fn run_sim(
     Ok(())
 }
 
+/// The image itself, or every image under a folder (recursively, sorted).
 fn image_files(input: &Path) -> Result<Vec<PathBuf>> {
-    if input.is_dir() {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(input)
-            .with_context(|| input.display().to_string())?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                    ["jpg", "jpeg", "png", "bmp"].contains(&e.to_ascii_lowercase().as_str())
-                })
-            })
-            .collect();
-        files.sort();
-        Ok(files)
-    } else {
-        Ok(vec![input.to_path_buf()])
+    if !input.is_dir() {
+        return Ok(vec![input.to_path_buf()]);
     }
+    let (mut files, mut dirs) = (Vec::new(), vec![input.to_path_buf()]);
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).with_context(|| dir.display().to_string())? {
+            let path = entry.with_context(|| dir.display().to_string())?.path();
+            let is_image = path.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                ["jpg", "jpeg", "png", "bmp"].contains(&e.to_ascii_lowercase().as_str())
+            });
+            if path.is_dir() {
+                dirs.push(path);
+            } else if is_image {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    Ok(files)
 }
 
 fn detect(input: &Path, model: &Path, conf: f32, out: &Path) -> Result<()> {
