@@ -121,10 +121,12 @@ impl Default for PipelineConfig {
             // A tactical-grade MEMS gyro's turn-on bias is a few mrad/s; the estimator's
             // generic 0.1 rad/s prior lets DVL updates turn the heading while SLAM warms up
             // (measured: 1.1 m against 0.03 m fused RMSE over the first 12 s of sim seed 1).
-            // The map scale drifts about 1 % per 10 s in the simulated missions.
+            // A slow scale walk: 0.001/sqrt(s) gave 0.15 m fused RMSE on sim seeds 1 and 3
+            // (60 s), 0.003 gave 0.66 m and 0.01 gave 0.86 m on seed 3 (it then follows
+            // SLAM's own scale drift).
             ekf: UwEkfConfig {
                 initial_gyro_bias_sigma: 0.01,
-                log_scale_walk: 0.01,
+                log_scale_walk: 0.001,
                 ..UwEkfConfig::default()
             },
             grid: GridConfig::default(),
