@@ -50,8 +50,9 @@ fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), 
         "the grid has no bio cell: nothing was avoided"
     );
     assert_eq!(m.bio_avoidance_ok, Some(true), "{m:?}");
-    // Every plan, sampled every 2 cm, stays in free cells of the map it was planned on (the
-    // last one is planned on the final map).
+    // The last plan (made on the final map), sampled every 2 cm between step ends (a route
+    // may run along a cell edge or touch a corner: that is not entering the cell), stays in
+    // free cells.
     let map = outcome.stages.mapper.cost_map();
     let plan = outcome
         .record
@@ -62,12 +63,15 @@ fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), 
     for w in plan.windows(2) {
         let (a, b) = (w[0].position_m, w[1].position_m);
         let n = ((b - a).norm() / 0.02).ceil().max(1.0) as usize;
-        for k in 0..=n {
-            let p = a + (b - a) * (k as f64 / n as f64);
+        for k in 0..n {
+            let p = a + (b - a) * ((k as f64 + 0.5) / n as f64);
             let cell = map.geometry.cell_of(&p);
             assert!(
                 cell.is_some_and(|(c, r)| !map.blocked[map.geometry.index(c, r)]),
-                "route point {p:?} in a blocked cell {cell:?}"
+                "route point {p:?} in a blocked cell {cell:?}; plan at {:?} ({:?}); notes {:?}",
+                outcome.record.plans.last().map(|p| p.stamp_s),
+                outcome.record.plans.last().map(|p| p.reason.clone()),
+                outcome.record.notes
             );
         }
     }
