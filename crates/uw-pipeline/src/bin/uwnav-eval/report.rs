@@ -23,6 +23,27 @@ pub struct EvalArgs {
     /// Where to write the report (default: target/eval).
     #[arg(long, global = true)]
     out: Option<PathBuf>,
+    /// Default report only: a Trash-ICRA19 root for Table 1 (default: ../shared, else the
+    /// bundled sample).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Default report only: the detector for Table 1 (default: the committed model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Default report only: the first simulation seed (missions use it and the next two).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Default report only: 200 test images, one 30 s mission, 60 s localisation.
+    #[arg(long)]
+    quick: bool,
+}
+
+/// What the default report runs on.
+struct DefaultOptions {
+    data: Option<PathBuf>,
+    model: Option<PathBuf>,
+    seed: u64,
+    quick: bool,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -227,7 +248,16 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
             );
             Ok(())
         }
-        None => default_report(root, &out),
+        None => default_report(
+            root,
+            &out,
+            &DefaultOptions {
+                data: args.data,
+                model: args.model,
+                seed: args.seed,
+                quick: args.quick,
+            },
+        ),
     }
 }
 
@@ -377,19 +407,33 @@ struct Section {
 }
 
 /// The embedded default: every evaluation that exists, on the default data.
-fn default_report(root: &Path, out: &Path) -> Result<()> {
+fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
     let plan_out = out.join("plan");
     std::fs::create_dir_all(&plan_out)?;
-    let plan = crate::plan::evaluate(1, &plan_out)?;
+    let plan = crate::plan::evaluate(o.seed, &plan_out)?;
     let localize_out = out.join("localize");
     std::fs::create_dir_all(&localize_out)?;
-    let localize = crate::localize::evaluate_sim(1, uw_sim::Preset::Current, 120.0, &localize_out)?;
+    let localize = crate::localize::evaluate_sim(
+        o.seed,
+        uw_sim::Preset::Current,
+        if o.quick { 60.0 } else { 120.0 },
+        &localize_out,
+    )?;
     let mission_out = out.join("mission");
     std::fs::create_dir_all(&mission_out)?;
-    let mission = crate::mission::evaluate(&[1, 2, 3], 60.0, &mission_out)?;
+    let mission = if o.quick {
+        crate::mission::evaluate(&[o.seed], 30.0, &mission_out)?
+    } else {
+        crate::mission::evaluate(&[o.seed, o.seed + 1, o.seed + 2], 60.0, &mission_out)?
+    };
     let detect_out = out.join("detect");
     std::fs::create_dir_all(&detect_out)?;
-    let detect_args = crate::detect::DetectArgs::defaults();
+    let detect_args = crate::detect::DetectArgs {
+        data: o.data.clone(),
+        model: o.model.clone(),
+        limit: o.quick.then_some(200),
+        ..crate::detect::DetectArgs::defaults()
+    };
     let detect = crate::detect::evaluate(root, &detect_args, &detect_out)?;
     write_json(&detect_out.join("detect.json"), &detect.json)?;
     let mut detect_rows = vec![crate::detect::row(&detect.json)];
