@@ -24,6 +24,7 @@
 pub mod anchor;
 pub mod config;
 mod detection;
+pub mod euroc;
 pub mod output;
 mod pipeline;
 pub mod sim;

@@ -154,6 +154,34 @@ pub fn build_stages(
     })
 }
 
+/// Feeds measurements and frames in timestamp order: every measurement up to a frame's stamp,
+/// then the frame, then what is left. Returns why it stopped early, if it did.
+pub fn drive(
+    pipeline: &mut Pipeline,
+    measurements: &[Measurement],
+    frames: impl Iterator<Item = Result<(usize, ImageFrame), String>>,
+    progress: &mut dyn FnMut(usize),
+) -> Option<String> {
+    let mut measurements = measurements.iter().peekable();
+    for msg in frames {
+        let (i, frame) = match msg {
+            Ok(f) => f,
+            Err(e) => return Some(e),
+        };
+        while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs()) {
+            pipeline.process_measurement(m);
+        }
+        if let Err(e) = pipeline.process_frame(i, &frame) {
+            return Some(e.to_string());
+        }
+        progress(i);
+    }
+    for m in measurements {
+        pipeline.process_measurement(m);
+    }
+    None
+}
+
 /// Localisation, mapping and planning figures of a run against the simulator's truth.
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionMetrics {
@@ -291,34 +319,17 @@ pub fn run_mission(
             _ => m.clone(),
         })
         .collect();
-    let mut measurements = faulty.iter().peekable();
     let started = Instant::now();
-    let mut error = None;
-    for msg in rx {
-        let (i, mut frame) = match msg {
-            Ok(f) => f,
-            Err(e) => {
-                error = Some(format!("renderer: {e}"));
-                break;
+    let frames = rx.into_iter().map(|msg| {
+        msg.map(|(i, mut frame)| {
+            if faults.corrupt_frame == Some(i) {
+                frame.data.truncate(frame.data.len() / 2);
             }
-        };
-        while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs()) {
-            pipeline.process_measurement(m);
-        }
-        if faults.corrupt_frame == Some(i) {
-            frame.data.truncate(frame.data.len() / 2);
-        }
-        if let Err(e) = pipeline.process_frame(i, &frame) {
-            error = Some(e.to_string());
-            break;
-        }
-        progress(i + 1, n);
-    }
-    if error.is_none() {
-        for m in measurements {
-            pipeline.process_measurement(m);
-        }
-    }
+            (i, frame)
+        })
+        .map_err(|e| format!("renderer: {e}"))
+    });
+    let error = drive(&mut pipeline, &faulty, frames, &mut |i| progress(i + 1, n));
     let _ = renderer.join();
     let (record, stages) = pipeline.finish();
     let wall_s = started.elapsed().as_secs_f64();
@@ -374,7 +385,7 @@ fn rmse_and_drift(
     }
 }
 
-fn mission_metrics(
+pub(crate) fn mission_metrics(
     record: &RunRecord,
     stages: &Stages,
     truth: &Trajectory,

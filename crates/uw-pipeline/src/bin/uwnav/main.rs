@@ -169,13 +169,7 @@ fn main() -> Result<()> {
             config.run.lockstep_detection |= lockstep;
             match (sim, euroc) {
                 (Some(seed), None) => run_sim(seed, preset, duration, &config, out),
-                (None, Some(dir)) => bail!(
-                    "{}: EuRoC runs need mav0/cam0 images and a camera model; the bundled \
-                     segment has IMU and ground truth only. Use `cargo xtask eval localize \
-                     --euroc {}` for the IMU evaluation",
-                    dir.display(),
-                    dir.display()
-                ),
+                (None, Some(dir)) => run_euroc(&dir, &config, out),
                 _ => bail!("give one of --sim <seed> or --euroc <dir>"),
             }
         }
@@ -202,6 +196,31 @@ fn main() -> Result<()> {
     }
 }
 
+fn run_euroc(dir: &Path, config: &PipelineConfig, out: Option<PathBuf>) -> Result<()> {
+    let seq = uw_pipeline::euroc::EurocSequence::open(dir)?;
+    let mut config = config.clone();
+    if config.detector == DetectorChoice::Sim {
+        // The box sensor exists only inside the simulator; recorded data gets a model or none.
+        eprintln!("no simulator here: running without a detector (give --model for YOLO)");
+        config.detector = DetectorChoice::None;
+    }
+    let config = &config;
+    let out = out.unwrap_or_else(|| PathBuf::from("target/uwnav/run-euroc"));
+    let bar = progress_bar(seq.frames.len());
+    let outcome = uw_pipeline::euroc::run_sequence(&seq, config, &mut |done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    finish_run(outcome, config, &out)
+}
+
+fn progress_bar(frames: usize) -> ProgressBar {
+    ProgressBar::new(frames as u64).with_style(
+        ProgressStyle::with_template("mission {bar:40} {pos}/{len} frames {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    )
+}
+
 fn run_sim(
     seed: u64,
     preset: PresetArg,
@@ -218,16 +237,22 @@ fn run_sim(
     let mut sim_config = uw_sim::SimConfig::preset(preset, seed);
     sim_config.duration_s = duration;
     let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
-    let bar = ProgressBar::new(sim.frame_count() as u64).with_style(
-        ProgressStyle::with_template("mission {bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = progress_bar(sim.frame_count());
     let outcome = run_mission(sim, config, &Faults::default(), &mut |done, _| {
         bar.set_position(done as u64)
     })?;
     bar.finish_and_clear();
+    finish_run(outcome, config, &out)
+}
+
+/// Writes the run folder and `run.json`, prints the summary.
+fn finish_run(
+    outcome: uw_pipeline::sim::SimOutcome,
+    config: &PipelineConfig,
+    out: &Path,
+) -> Result<()> {
     let written = write_run(
-        &out,
+        out,
         &outcome.record,
         &outcome.stages,
         &outcome.body_from_camera,
