@@ -1,7 +1,8 @@
 //! `cargo xtask eval localize` (`uwnav-eval eval localize`): SLAM alone against the paper's EKF and ours (Table 2).
 //!
 //! On a simulated mission the pose input is the simulator's noisy-pose sensor (drifting, as
-//! visual SLAM does) until `uw-slam` feeds real SLAM poses; the report says so.
+//! visual SLAM does), which isolates the estimators; `mission.rs` measures them on uw-slam's
+//! poses through the pipeline.
 
 use std::path::Path;
 
@@ -225,7 +226,7 @@ pub fn evaluate_sim(
         })
     });
     let json = json!({
-        "input": "uw-sim noisy-pose sensor standing in for SLAM (uw-slam not yet wired in)",
+        "input": "uw-sim noisy-pose sensor standing in for SLAM (uw-slam through the pipeline: Table 2b)",
         "sim": { "seed": seed, "preset": format!("{preset:?}").to_lowercase(), "duration_s": duration_s },
         "true_final_biases": true_bias,
         "results": results,

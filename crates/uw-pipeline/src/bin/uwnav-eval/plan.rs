@@ -1,8 +1,9 @@
 //! `cargo xtask eval plan` (`uwnav-eval eval plan`): the decision layer on a simulated mission (the paper's Table 3).
 //!
 //! The grid is built the way the pipeline builds it: labelled map points on every object and
-//! unlabelled ones on the seabed (standing in for `uw-slam`'s semantic map, taken from the
-//! simulator's ground truth until SLAM feeds it), and the vehicle's poses with the covariance of
+//! unlabelled ones on the seabed (the simulator's ground truth, so the planner is measured on
+//! a known map; `mission.rs` measures it on the grid the pipeline builds from uw-slam), and the
+//! vehicle's poses with the covariance of
 //! the simulator's pose sensor (until `uw-ekf` provides fused covariances). Then a collection
 //! tour over the debris the grid holds, semantic planner against plain.
 

@@ -482,7 +482,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         Section {
             title: "Table 3: planning on a simulated mission".into(),
             data: plan.data,
-            settings: "10 cm grid, vehicle radius 0.3 m, bio clearance 1.0 m; semantic: f = g + h + 0.3 err_loc + 0.2 w_bio + 0.1 (1 - cos turn) over (cell, heading), shortcut + B-spline; tour by priority-weighted nearest neighbour + 2-opt; map points and poses from the simulator (no SLAM/EKF yet); plot in plan/plan.png".into(),
+            settings: "10 cm grid, vehicle radius 0.3 m, bio clearance 1.0 m; semantic: f = g + h + 0.3 err_loc + 0.2 w_bio + 0.1 (1 - cos turn) over (cell, heading), shortcut + B-spline; tour by priority-weighted nearest neighbour + 2-opt; map points and poses from the simulator (the grid the pipeline builds itself from SLAM, detections and fused poses is measured in Table 2b); plot in plan/plan.png".into(),
             header: crate::plan::HEADER.to_vec(),
             rows: plan.rows,
             json: plan.json,
