@@ -4,7 +4,7 @@
 //! unlabelled ones on the seabed (the simulator's ground truth, so the planner is measured on
 //! a known map; `mission.rs` measures it on the grid the pipeline builds from uw-slam), and the
 //! vehicle's poses with the covariance of
-//! the simulator's pose sensor (until `uw-ekf` provides fused covariances). Then a collection
+//! the simulator's pose sensor. Then a collection
 //! tour over the debris the grid holds, semantic planner against plain.
 
 use std::path::Path;
