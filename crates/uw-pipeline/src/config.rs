@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use uw_detect::DetectorConfig;
-use uw_ekf::UwEkfConfig;
+use uw_ekf::{PaperEkfConfig, UwEkfConfig};
 use uw_grid::GridConfig;
 use uw_plan::PlannerConfig;
 use uw_slam::SlamConfig;
@@ -27,6 +27,17 @@ pub enum DetectorChoice {
         #[serde(default)]
         config: DetectorConfig,
     },
+}
+
+/// Which estimator fuses the sensors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimatorChoice {
+    /// `UwEkf` (`[ekf]`): IMU, depth, DVL and SLAM, with the map scale as a state.
+    Uw,
+    /// The paper's `PaperEkf` (`[paper_ekf]`): SLAM pose and thrust only; SLAM poses reach it
+    /// already in the world (it cannot refine the scale).
+    Paper,
 }
 
 /// How the composition itself behaves.
@@ -107,7 +118,9 @@ pub struct PipelineConfig {
     pub run: RunConfig,
     pub detector: DetectorChoice,
     pub slam: SlamConfig,
+    pub estimator: EstimatorChoice,
     pub ekf: UwEkfConfig,
+    pub paper_ekf: PaperEkfConfig,
     pub grid: GridConfig,
     pub planner: PlannerConfig,
 }
@@ -118,6 +131,8 @@ impl Default for PipelineConfig {
             run: RunConfig::default(),
             detector: DetectorChoice::Sim,
             slam: SlamConfig::default(),
+            estimator: EstimatorChoice::Uw,
+            paper_ekf: PaperEkfConfig::default(),
             // A tactical-grade MEMS gyro's turn-on bias is a few mrad/s; the estimator's
             // generic 0.1 rad/s prior lets DVL updates turn the heading while SLAM warms up
             // (measured: 1.1 m against 0.03 m fused RMSE over the first 12 s of sim seed 1).

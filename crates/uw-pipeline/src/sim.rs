@@ -19,7 +19,9 @@ use uw_sim::Simulation;
 use uw_slam::MonoTracker;
 use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
 
-use crate::{DetectorChoice, Pipeline, PipelineConfig, PipelineError, RunRecord, Stages};
+use crate::{
+    DetectorChoice, EstimatorChoice, Pipeline, PipelineConfig, PipelineError, RunRecord, Stages,
+};
 
 /// Boxes of the objects visible in a rendered frame, from its object-id buffer, with their
 /// true class and priority.
@@ -146,9 +148,15 @@ pub fn build_stages(
             MonoTracker::new(intrinsics, config.slam.clone())
                 .map_err(|e| stage("slam", e.to_string()))?,
         ),
-        estimator: Box::new(
-            UwEkf::new(config.ekf.clone()).map_err(|e| stage("ekf", e.to_string()))?,
-        ),
+        estimator: match config.estimator {
+            EstimatorChoice::Uw => {
+                Box::new(UwEkf::new(config.ekf.clone()).map_err(|e| stage("ekf", e.to_string()))?)
+            }
+            EstimatorChoice::Paper => Box::new(
+                uw_ekf::PaperEkf::new(config.paper_ekf.clone())
+                    .map_err(|e| stage("ekf", e.to_string()))?,
+            ),
+        },
         mapper: Box::new(SemanticGrid::new(grid).map_err(|e| stage("grid", e.to_string()))?),
         planner: Box::new(AStarPlanner::new(config.planner)),
     })

@@ -177,3 +177,24 @@ fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
     );
     Ok(())
 }
+
+#[test]
+fn the_papers_filter_composes_too() -> Result<(), PipelineError> {
+    // PaperEkf cannot hold the map anchor: the pipeline hands it world poses instead.
+    let config = PipelineConfig {
+        estimator: uw_pipeline::EstimatorChoice::Paper,
+        ..lockstep()
+    };
+    let outcome = run_mission(sim(1, 15.0)?, &config, &Faults::default(), &mut |_, _| {})?;
+    let m = &outcome.metrics;
+    assert!(outcome.error.is_none(), "{:?}", outcome.error);
+    assert_eq!(m.estimator_map_scale, None);
+    assert!(
+        outcome.record.counts.slam_poses_fused > 50,
+        "{:?}",
+        outcome.record.counts
+    );
+    let fused = m.fused_rmse_m.unwrap_or(f64::NAN);
+    assert!(fused < 0.5, "PaperEkf fused rmse {fused} m: {m:?}");
+    Ok(())
+}

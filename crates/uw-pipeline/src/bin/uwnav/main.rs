@@ -49,6 +49,14 @@ enum DetectorArg {
     None,
 }
 
+#[derive(ValueEnum, Debug, Clone, Copy)]
+enum EstimatorArg {
+    /// UwEkf: IMU, depth, DVL and SLAM.
+    Uw,
+    /// The paper's EKF: SLAM pose and thrust.
+    Paper,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run a mission through detection, SLAM, fusion, mapping and planning.
@@ -76,6 +84,9 @@ enum Command {
         /// Wait for each frame's detections (reproducible; live runs never wait).
         #[arg(long)]
         lockstep: bool,
+        /// Override the configured estimator.
+        #[arg(long, value_enum)]
+        estimator: Option<EstimatorArg>,
         /// Output folder (default target/uwnav/run-sim<seed>).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -145,6 +156,7 @@ fn main() -> Result<()> {
             detector,
             model,
             lockstep,
+            estimator,
             out,
         } => {
             let mut config = load_config(config.as_deref())?;
@@ -167,6 +179,11 @@ fn main() -> Result<()> {
                 _ => {}
             }
             config.run.lockstep_detection |= lockstep;
+            match estimator {
+                Some(EstimatorArg::Uw) => config.estimator = uw_pipeline::EstimatorChoice::Uw,
+                Some(EstimatorArg::Paper) => config.estimator = uw_pipeline::EstimatorChoice::Paper,
+                None => {}
+            }
             match (sim, euroc) {
                 (Some(seed), None) => run_sim(seed, preset, duration, &config, out),
                 (None, Some(dir)) => run_euroc(&dir, &config, out),
