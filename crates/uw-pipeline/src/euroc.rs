@@ -40,10 +40,15 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
     }
 }
 
+/// `line` 0: the file as a whole.
 fn bad(path: &Path, line: usize, reason: impl std::fmt::Display) -> PipelineError {
     PipelineError::Output {
         path: path.to_path_buf(),
-        reason: format!("line {line}: {reason}"),
+        reason: if line == 0 {
+            reason.to_string()
+        } else {
+            format!("line {line}: {reason}")
+        },
     }
 }
 

@@ -30,7 +30,7 @@ mod pipeline;
 pub mod sim;
 
 pub use anchor::{MapAnchor, ScaleFit};
-pub use config::{DetectorChoice, EstimatorChoice, PipelineConfig, RunConfig};
+pub use config::{DetectorChoice, EstimatorChoice, PipelineConfig, PresetArg, RunConfig};
 pub use pipeline::{FrameRecord, MapperObject, Pipeline, PlanRecord, RunRecord, Stages};
 
 /// Errors of the pipeline library.

@@ -108,22 +108,7 @@ fn list(data: &std::path::Path, split: &str, out: &std::path::Path) -> Result<()
     Ok(())
 }
 
-#[derive(clap::ValueEnum, Clone, Copy, Debug)]
-pub enum PresetArg {
-    Calm,
-    Current,
-    Turbid,
-}
-
-impl From<PresetArg> for uw_sim::Preset {
-    fn from(p: PresetArg) -> Self {
-        match p {
-            PresetArg::Calm => uw_sim::Preset::Calm,
-            PresetArg::Current => uw_sim::Preset::Current,
-            PresetArg::Turbid => uw_sim::Preset::Turbid,
-        }
-    }
-}
+pub use uw_pipeline::PresetArg;
 
 fn sim(seed: u64, preset: PresetArg, duration: Option<f64>, out: &std::path::Path) -> Result<()> {
     let mut config = uw_sim::SimConfig::preset(preset.into(), seed);

@@ -20,7 +20,7 @@ use uw_detect::{DetectorConfig, YoloDetector};
 use uw_grid::{Overlay, SemanticGrid};
 use uw_pipeline::output::write_run;
 use uw_pipeline::sim::{Faults, run_mission};
-use uw_pipeline::{DetectorChoice, PipelineConfig};
+use uw_pipeline::{DetectorChoice, PipelineConfig, PresetArg};
 use uw_plan::AStarPlanner;
 
 #[derive(Parser, Debug)]
@@ -31,13 +31,6 @@ use uw_plan::AStarPlanner;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-#[derive(ValueEnum, Debug, Clone, Copy)]
-enum PresetArg {
-    Calm,
-    Current,
-    Turbid,
 }
 
 #[derive(ValueEnum, Debug, Clone, Copy)]
@@ -245,11 +238,7 @@ fn run_sim(
     config: &PipelineConfig,
     out: Option<PathBuf>,
 ) -> Result<()> {
-    let preset = match preset {
-        PresetArg::Calm => uw_sim::Preset::Calm,
-        PresetArg::Current => uw_sim::Preset::Current,
-        PresetArg::Turbid => uw_sim::Preset::Turbid,
-    };
+    let preset = uw_sim::Preset::from(preset);
     let out = out.unwrap_or_else(|| PathBuf::from(format!("target/uwnav/run-sim{seed}")));
     let mut sim_config = uw_sim::SimConfig::preset(preset, seed);
     sim_config.duration_s = duration;
