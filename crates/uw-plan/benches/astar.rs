@@ -156,14 +156,21 @@ fn grids(c: &mut Criterion) {
         smoothing: false,
         ..PlannerConfig::default()
     });
-    if let (Ok(p), Ok(s)) = (
-        plain.search(&m, start, goal),
-        semantic.search(&m, start, goal),
-    ) {
-        println!(
-            "1000x1000: plain length {:.1} cells, {} expanded; semantic {} expanded",
-            p.length_cells, p.expanded, s.expanded
-        );
+    for mode in [Mode::Plain, Mode::Semantic] {
+        for heuristic in [Heuristic::Euclidean, Heuristic::Octile] {
+            let mut p = AStarPlanner::new(PlannerConfig {
+                mode,
+                heuristic,
+                smoothing: false,
+                ..PlannerConfig::default()
+            });
+            if let Ok(path) = p.search(&m, start, goal) {
+                println!(
+                    "1000x1000 {mode:?} {heuristic:?}: length {:.1} cells, cost {:.2}, {} expanded",
+                    path.length_cells, path.cost, path.expanded
+                );
+            }
+        }
     }
     let mut group = c.benchmark_group("grid_1000x1000_20pct");
     group.sample_size(20);

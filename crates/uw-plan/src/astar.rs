@@ -1,11 +1,8 @@
-use std::cmp::Reverse;
-
-use radix_heap::RadixHeapMap;
-
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
-use uw_core::{CostMap, Planner, Route, StageError, StageErrorKind};
+use uw_core::{CostMap, GridGeometry, Planner, Route, StageError, StageErrorKind};
 
+use crate::queue::MonotoneQueue;
 use crate::smooth::smooth_path;
 
 /// Errors of the planner.
@@ -102,25 +99,51 @@ pub struct GridPath {
     pub expanded: usize,
 }
 
-/// The radix-heap key of `f >= 0`: its bits, which order like the value for non-negative
-/// floats, raised to the key last popped. With a consistent heuristic that changes nothing but
-/// the last-ulp rounding of `g + h`; with Manhattan (inconsistent) it keeps the queue monotone,
-/// and the search stays complete but, as documented, not optimal.
-fn f_key(f: f64, top: u64) -> u64 {
-    f.to_bits().max(top)
+const NO_HEADING: usize = 8;
+/// States per cell in semantic mode: 8 headings and the start's "no heading".
+const HEADING_STATES: usize = NO_HEADING + 1;
+/// Bits of the 8 headings in a state mask.
+const HEADINGS: u16 = (1 << NO_HEADING) - 1;
+/// Link of the start state: it has no parent.
+const NO_LINK: u8 = u8::MAX;
+
+/// The search record of one cell and its `N` states (1 in plain mode, 9 in semantic mode), in
+/// one place so that reaching a cell touches one or two cache lines.
+#[derive(Debug, Clone, Copy)]
+struct CellRecord<const N: usize> {
+    /// The search these masks belong to; older means "nothing seen", so a new search needs no
+    /// clearing.
+    generation: u32,
+    /// Bit `k`: state `k` was pushed (in semantic mode bit 8 is the start's "no heading").
+    reached: u16,
+    /// Bit `k`: state `k` was expanded, or dropped as dominated.
+    closed: u16,
+    /// Per state: the move that entered it (bits 0..3, an index into `NEIGHBOURS_8`) and the
+    /// parent's state (bits 3..7); [`NO_LINK`] for the start.
+    link: [u8; N],
+    /// Cost so far, per state; valid where `reached`.
+    g: [f64; N],
 }
 
-const NO_HEADING: usize = 8;
-const NONE: u32 = u32::MAX;
+impl<const N: usize> CellRecord<N> {
+    const UNSEEN: Self = Self {
+        generation: 0,
+        reached: 0,
+        closed: 0,
+        link: [NO_LINK; N],
+        g: [f64::INFINITY; N],
+    };
+}
 
-/// Per-state search record, kept together so one cache line serves a lookup.
-#[derive(Debug, Clone, Copy)]
-struct Slot {
-    g: f64,
-    parent: u32,
-    /// `2 * generation` when opened in this search, `+ 1` once closed; older values mean
-    /// "not seen", so a new search needs no clearing.
-    tag: u32,
+/// Iterates the set bits of `mask`.
+fn bits(mut mask: u16) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let k = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            k
+        })
+    })
 }
 
 /// A* over a cost map; keeps its search buffers between calls (generation-tagged, so a new
@@ -128,11 +151,49 @@ struct Slot {
 #[derive(Debug, Default)]
 pub struct AStarPlanner {
     pub config: PlannerConfig,
-    slots: Vec<Slot>,
+    plain_cells: Vec<CellRecord<1>>,
+    heading_cells: Vec<CellRecord<HEADING_STATES>>,
+    /// Semantic mode: the cost of entering each cell without step and turn, infinite where
+    /// blocked, so that one 8-byte read per neighbour answers both questions.
+    entry_cost: Vec<f64>,
     generation: u32,
-    /// Open states keyed by f. A* with a consistent heuristic pops f in non-decreasing order,
-    /// which is what a radix heap needs; equal keys pop last-in first, i.e. deeper first.
-    open: RadixHeapMap<Reverse<u64>, u32>,
+    open: MonotoneQueue,
+}
+
+/// The search's lower bound on the cost from a cell to the goal.
+#[derive(Debug, Clone, Copy)]
+struct LowerBound {
+    heuristic: Heuristic,
+    goal: (f64, f64),
+    /// The least semantic cost of entering any free cell: every move adds at least this, and a
+    /// path needs at least the Chebyshev distance in moves.
+    per_move: f64,
+}
+
+impl LowerBound {
+    fn at(&self, col: usize, row: usize) -> f64 {
+        let (dx, dy) = (
+            (col as f64 - self.goal.0).abs(),
+            (row as f64 - self.goal.1).abs(),
+        );
+        let distance = match self.heuristic {
+            Heuristic::Euclidean => (dx * dx + dy * dy).sqrt(),
+            Heuristic::Octile => dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy),
+            Heuristic::Manhattan => dx + dy,
+        };
+        distance + self.per_move * dx.max(dy)
+    }
+}
+
+/// What one search needs besides its buffers.
+#[derive(Debug, Clone, Copy)]
+struct Problem {
+    geometry: GridGeometry,
+    start: (usize, usize),
+    goal: (usize, usize),
+    bound: LowerBound,
+    w_smooth: f64,
+    generation: u32,
 }
 
 impl AStarPlanner {
@@ -176,6 +237,44 @@ impl AStarPlanner {
         Ok((col, row))
     }
 
+    /// The semantic cost of entering cell `i`, without the step length and the turn; infinite
+    /// where blocked.
+    fn entry_cost_of(&self, map: &CostMap, i: usize) -> f64 {
+        if map.blocked[i] {
+            f64::INFINITY
+        } else {
+            self.config.w_err_loc * f64::from(map.err_loc_m[i])
+                + self.config.w_bio * f64::from(map.bio_weight[i])
+        }
+    }
+
+    fn lower_bound(&self, goal: (usize, usize), least_entry_cost: f64) -> LowerBound {
+        LowerBound {
+            heuristic: self.config.heuristic,
+            goal: (goal.0 as f64, goal.1 as f64),
+            per_move: if least_entry_cost.is_finite() {
+                least_entry_cost
+            } else {
+                0.0
+            },
+        }
+    }
+
+    /// The heuristic the search uses from `from` to `goal`: the configured distance plus, in
+    /// semantic mode, the least per-cell semantic cost times the least number of moves
+    /// (Chebyshev distance). Both parts are lower bounds and change by at most one move's
+    /// cost per move, so the sum stays consistent (except with Manhattan).
+    pub fn heuristic_cost(&self, map: &CostMap, from: (usize, usize), goal: (usize, usize)) -> f64 {
+        let least = if self.config.mode == Mode::Semantic {
+            (0..map.blocked.len())
+                .map(|i| self.entry_cost_of(map, i))
+                .fold(f64::INFINITY, f64::min)
+        } else {
+            0.0
+        };
+        self.lower_bound(goal, least).at(from.0, from.1)
+    }
+
     /// Searches from `start` to `goal` cells.
     pub fn search(
         &mut self,
@@ -185,221 +284,69 @@ impl AStarPlanner {
     ) -> Result<GridPath, PlanError> {
         self.check_config()?;
         map.validate().map_err(|e| PlanError::Map(e.to_string()))?;
-        let geo = map.geometry;
-        let (w, h) = (geo.width, geo.height);
+        let geometry = map.geometry;
         for (which, (col, row)) in [("start", start), ("goal", goal)] {
-            if col >= w || row >= h {
+            if col >= geometry.width || row >= geometry.height {
                 return Err(PlanError::OutsideGrid {
                     which,
                     x: col as f64,
                     y: row as f64,
                 });
             }
-            if map.blocked[geo.index(col, row)] {
+            if map.blocked[geometry.index(col, row)] {
                 return Err(PlanError::Blocked { which, col, row });
             }
         }
         let semantic = self.config.mode == Mode::Semantic;
-        let stride = if semantic { NO_HEADING + 1 } else { 1 };
-        let states = geo
+        let stride = if semantic { HEADING_STATES } else { 1 };
+        geometry
             .len()
             .checked_mul(stride)
-            .filter(|n| *n < NONE as usize)
+            .filter(|n| *n < u32::MAX as usize)
             .ok_or_else(|| {
-                PlanError::Map(format!("{} cells are too many for one search", geo.len()))
+                PlanError::Map(format!(
+                    "{} cells are too many for one search",
+                    geometry.len()
+                ))
             })?;
-        if self.slots.len() < states {
-            self.slots.resize(
-                states,
-                Slot {
-                    g: f64::INFINITY,
-                    parent: NONE,
-                    tag: 0,
-                },
-            );
-        }
         self.generation += 1;
-        if self.generation >= u32::MAX / 2 {
-            // Tags would wrap: clear once every 2 billion searches.
-            self.slots.iter_mut().for_each(|s| s.tag = 0);
+        if self.generation == u32::MAX {
+            // Generations would wrap: clear once every 4 billion searches.
+            self.plain_cells.iter_mut().for_each(|c| c.generation = 0);
+            self.heading_cells.iter_mut().for_each(|c| c.generation = 0);
             self.generation = 1;
         }
-        let (open_tag, closed_tag) = (2 * self.generation, 2 * self.generation + 1);
-        let heuristic = self.config.heuristic;
-        let (gx, gy) = (goal.0 as f64, goal.1 as f64);
-        let h_of = |col: usize, row: usize| {
-            let (dx, dy) = ((col as f64 - gx).abs(), (row as f64 - gy).abs());
-            match heuristic {
-                Heuristic::Euclidean => (dx * dx + dy * dy).sqrt(),
-                Heuristic::Octile => dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy),
-                Heuristic::Manhattan => dx + dy,
-            }
+        let mut problem = Problem {
+            geometry,
+            start,
+            goal,
+            bound: self.lower_bound(goal, 0.0),
+            w_smooth: self.config.w_smooth,
+            generation: self.generation,
         };
-        let (w_err, w_bio, w_smooth) = (
-            self.config.w_err_loc,
-            self.config.w_bio,
-            self.config.w_smooth,
-        );
-        // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
-        // Dominance: heading states of one cell differ only in the turn cost of their next
-        // move. A state at heading b is matched, continuation by continuation, by a state at
-        // heading a of the same cell whose g is lower by at least
-        // max over next moves d of w_smooth (turn(a, d) - turn(b, d)); that bound depends only
-        // on the angle between a and b (index: multiples of 45 degrees).
-        let turn_cost: [f64; 5] =
-            std::array::from_fn(|k| 1.0 - (k as f64 * std::f64::consts::FRAC_PI_4).cos());
-        let turn = |a: usize, b: usize| {
-            let diff = (a + 8 - b) % 8;
-            turn_cost[diff.min(8 - diff)]
-        };
-        let dominance: [f64; 5] = std::array::from_fn(|k| {
-            (0..8)
-                .map(|d| w_smooth * (turn(0, d) - turn(k, d)))
-                .fold(0.0, f64::max)
-        });
-        let start_state =
-            geo.index(start.0, start.1) * stride + if semantic { NO_HEADING } else { 0 };
-        self.open.clear();
-        self.slots[start_state] = Slot {
-            g: 0.0,
-            parent: NONE,
-            tag: open_tag,
-        };
-        // Cast: states < u32::MAX, checked above.
-        self.open.push(
-            Reverse(f_key(h_of(start.0, start.1), 0)),
-            start_state as u32,
-        );
-        let mut expanded = 0usize;
-        let goal_index = geo.index(goal.0, goal.1);
-        let blocked = &map.blocked;
-        while let Some((Reverse(top), state)) = self.open.pop() {
-            let s = state as usize;
-            let slot = &mut self.slots[s];
-            // A state pushed again with a lower g pops before its older entry (same h): the
-            // older one finds it closed.
-            if slot.tag == closed_tag {
-                continue;
+        if semantic {
+            let mut entry_cost = std::mem::take(&mut self.entry_cost);
+            entry_cost.clear();
+            entry_cost.extend((0..geometry.len()).map(|i| self.entry_cost_of(map, i)));
+            let least = entry_cost.iter().copied().fold(f64::INFINITY, f64::min);
+            problem.bound = self.lower_bound(goal, least);
+            if self.heading_cells.len() < geometry.len() {
+                self.heading_cells
+                    .resize(geometry.len(), CellRecord::UNSEEN);
             }
-            let g = slot.g;
-            let cell = s / stride;
-            let heading_in = s % stride;
-            // Dominated by an expanded heading state of its cell (see below): its every
-            // continuation is already matched.
-            if semantic && heading_in != NO_HEADING {
-                let base = cell * stride;
-                let dominated = (0..NO_HEADING).any(|other| {
-                    let o = &self.slots[base + other];
-                    let diff = (other + 8 - heading_in) % 8;
-                    other != heading_in
-                        && o.tag == closed_tag
-                        && g - o.g >= dominance[diff.min(8 - diff)]
-                });
-                if dominated {
-                    self.slots[s].tag = closed_tag;
-                    continue;
-                }
+            let result = run(&mut self.heading_cells, &mut self.open, &problem, |i| {
+                Some(entry_cost[i]).filter(|c| c.is_finite())
+            });
+            self.entry_cost = entry_cost;
+            result
+        } else {
+            if self.plain_cells.len() < geometry.len() {
+                self.plain_cells.resize(geometry.len(), CellRecord::UNSEEN);
             }
-            self.slots[s].tag = closed_tag;
-            expanded += 1;
-            if cell == goal_index {
-                return Ok(self.reconstruct(s, stride, w, g, expanded));
-            }
-            let (col, row) = ((cell % w) as i64, (cell / w) as i64);
-            for (dir, &(dx, dy)) in uw_core::NEIGHBOURS_8.iter().enumerate() {
-                let (nc, nr) = (col + dx, row + dy);
-                if nc < 0 || nr < 0 || nc >= w as i64 || nr >= h as i64 {
-                    continue;
-                }
-                // Casts: inside the grid.
-                let next = nr as usize * w + nc as usize;
-                if blocked[next] {
-                    continue;
-                }
-                let diagonal = dx != 0 && dy != 0;
-                if diagonal
-                    && (blocked[row as usize * w + nc as usize]
-                        || blocked[nr as usize * w + col as usize])
-                {
-                    continue;
-                }
-                let mut step = if diagonal {
-                    std::f64::consts::SQRT_2
-                } else {
-                    1.0
-                };
-                if semantic {
-                    step += w_err * f64::from(map.err_loc_m[next])
-                        + w_bio * f64::from(map.bio_weight[next]);
-                    if heading_in != NO_HEADING {
-                        step += w_smooth * turn(dir, heading_in);
-                    }
-                }
-                let next_state = next * stride + if semantic { dir } else { 0 };
-                let ng = g + step;
-                // Skip a state that a reached heading state of the same cell dominates. Only
-                // pushed states dominate, and pushed states are never dropped, so the chain of
-                // dominating states always ends at one that is expanded: exact.
-                if semantic {
-                    let base = next * stride;
-                    let dominated = (0..NO_HEADING).any(|other| {
-                        let o = &self.slots[base + other];
-                        let diff = (other + 8 - dir) % 8;
-                        other != dir
-                            && (o.tag == open_tag || o.tag == closed_tag)
-                            && ng - o.g >= dominance[diff.min(8 - diff)]
-                    });
-                    if dominated {
-                        continue;
-                    }
-                }
-                let slot = &mut self.slots[next_state];
-                let seen = slot.tag == open_tag || slot.tag == closed_tag;
-                if !seen || (slot.tag == open_tag && ng < slot.g) {
-                    *slot = Slot {
-                        g: ng,
-                        parent: state,
-                        tag: open_tag,
-                    };
-                    let f = ng + h_of(nc as usize, nr as usize);
-                    self.open.push(Reverse(f_key(f, top)), next_state as u32);
-                }
-            }
-        }
-        Err(PlanError::NoPath { expanded })
-    }
-
-    fn reconstruct(
-        &self,
-        goal_state: usize,
-        stride: usize,
-        width: usize,
-        cost: f64,
-        expanded: usize,
-    ) -> GridPath {
-        let mut cells = Vec::new();
-        let mut s = goal_state as u32;
-        while s != NONE {
-            let cell = s as usize / stride;
-            cells.push((cell % width, cell / width));
-            s = self.slots[s as usize].parent;
-        }
-        cells.reverse();
-        let length_cells = cells
-            .windows(2)
-            .map(|w| {
-                if w[0].0 != w[1].0 && w[0].1 != w[1].1 {
-                    std::f64::consts::SQRT_2
-                } else {
-                    1.0
-                }
+            let blocked = &map.blocked;
+            run(&mut self.plain_cells, &mut self.open, &problem, |i| {
+                (!blocked[i]).then_some(0.0)
             })
-            .sum();
-        GridPath {
-            cells,
-            cost,
-            length_cells,
-            expanded,
         }
     }
 
@@ -424,6 +371,189 @@ impl AStarPlanner {
             centres
         };
         Ok(crate::smooth::route_from_points(points, path.expanded))
+    }
+}
+
+/// The search proper, compiled once per state layout: `N` is 1 (plain) or 9 (semantic).
+/// `entry(i)` is the semantic cost of entering cell `i`, `None` where it is blocked.
+fn run<const N: usize>(
+    cells: &mut [CellRecord<N>],
+    open: &mut MonotoneQueue,
+    problem: &Problem,
+    entry: impl Fn(usize) -> Option<f64>,
+) -> Result<GridPath, PlanError> {
+    let semantic = N > 1;
+    let Problem {
+        geometry,
+        start,
+        goal,
+        bound,
+        w_smooth,
+        generation,
+    } = *problem;
+    let (w, h) = (geometry.width as i64, geometry.height as i64);
+    // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
+    // Dominance: heading states of one cell differ only in the turn cost of their next move. A
+    // state at heading b is matched, continuation by continuation, by a state at heading a of
+    // the same cell whose g is lower by at least max over next moves d of
+    // w_smooth (turn(a, d) - turn(b, d)); that bound depends only on the angle between a and b
+    // (index: multiples of 45 degrees).
+    let turn_cost: [f64; 5] =
+        std::array::from_fn(|k| 1.0 - (k as f64 * std::f64::consts::FRAC_PI_4).cos());
+    let angle = |a: usize, b: usize| {
+        let diff = (a + 8 - b) % 8;
+        diff.min(8 - diff)
+    };
+    let dominance: [f64; 5] = std::array::from_fn(|k| {
+        (0..8)
+            .map(|d| w_smooth * (turn_cost[angle(0, d)] - turn_cost[angle(k, d)]))
+            .fold(0.0, f64::max)
+    });
+    let start_cell = geometry.index(start.0, start.1);
+    let start_heading = if semantic { NO_HEADING } else { 0 };
+    let record = &mut cells[start_cell];
+    record.generation = generation;
+    record.reached = 1 << start_heading;
+    record.closed = 0;
+    record.g[start_heading] = 0.0;
+    record.link[start_heading] = NO_LINK;
+    open.clear();
+    // Casts: states < u32::MAX, checked by the caller.
+    open.push(
+        bound.at(start.0, start.1),
+        (start_cell * N + start_heading) as u32,
+    );
+    let mut expanded = 0usize;
+    let goal_index = geometry.index(goal.0, goal.1);
+    while let Some((_, state)) = open.pop() {
+        let s = state as usize;
+        let (cell, heading_in) = (s / N, s % N);
+        let bit = 1u16 << heading_in;
+        let record = &mut cells[cell];
+        // A state pushed again with a lower g pops before its older entry (same h): the older
+        // one finds it closed.
+        if record.closed & bit != 0 {
+            continue;
+        }
+        let closed_before = record.closed;
+        record.closed |= bit;
+        let g = record.g[heading_in];
+        // Dominated by an expanded heading state of its cell (see below): its every
+        // continuation is already matched.
+        if semantic
+            && heading_in != NO_HEADING
+            && bits(closed_before & HEADINGS)
+                .any(|other| g - record.g[other] >= dominance[angle(other, heading_in)])
+        {
+            continue;
+        }
+        expanded += 1;
+        if cell == goal_index {
+            return Ok(reconstruct(cells, s, geometry.width, g, expanded));
+        }
+        // Casts: cells index a grid of fewer than u32::MAX states.
+        let (col, row) = (
+            (cell % geometry.width) as i64,
+            (cell / geometry.width) as i64,
+        );
+        for (dir, &(dx, dy)) in uw_core::NEIGHBOURS_8.iter().enumerate() {
+            let (nc, nr) = (col + dx, row + dy);
+            if nc < 0 || nr < 0 || nc >= w || nr >= h {
+                continue;
+            }
+            // Casts: inside the grid.
+            let next = (nr * w + nc) as usize;
+            let Some(cost) = entry(next) else { continue };
+            let diagonal = dx != 0 && dy != 0;
+            if diagonal
+                && (entry((row * w + nc) as usize).is_none()
+                    || entry((nr * w + col) as usize).is_none())
+            {
+                continue;
+            }
+            let mut step = if diagonal {
+                std::f64::consts::SQRT_2
+            } else {
+                1.0
+            };
+            let heading = if semantic {
+                step += cost;
+                if heading_in != NO_HEADING {
+                    step += w_smooth * turn_cost[angle(dir, heading_in)];
+                }
+                dir
+            } else {
+                0
+            };
+            let ng = g + step;
+            let next_bit = 1u16 << heading;
+            let record = &mut cells[next];
+            if record.generation != generation {
+                record.generation = generation;
+                record.reached = 0;
+                record.closed = 0;
+            } else if record.closed & next_bit != 0
+                || (record.reached & next_bit != 0 && ng >= record.g[heading])
+                // Skip a state that a reached heading state of the same cell dominates. Only
+                // pushed states dominate, and pushed states are never dropped, so the chain of
+                // dominating states always ends at one that is expanded: exact.
+                || (semantic
+                    && bits(record.reached & HEADINGS & !next_bit)
+                        .any(|other| ng - record.g[other] >= dominance[angle(other, dir)]))
+            {
+                continue;
+            }
+            record.reached |= next_bit;
+            record.g[heading] = ng;
+            // Casts: dir < 8 and heading_in <= 8 fit the link's bit fields.
+            record.link[heading] = dir as u8 | (heading_in as u8) << 3;
+            open.push(
+                ng + bound.at(nc as usize, nr as usize),
+                (next * N + heading) as u32,
+            );
+        }
+    }
+    Err(PlanError::NoPath { expanded })
+}
+
+fn reconstruct<const N: usize>(
+    cells: &[CellRecord<N>],
+    goal_state: usize,
+    width: usize,
+    cost: f64,
+    expanded: usize,
+) -> GridPath {
+    let mut path = Vec::new();
+    let mut s = goal_state;
+    loop {
+        let (cell, heading) = (s / N, s % N);
+        path.push((cell % width, cell / width));
+        let link = cells[cell].link[heading];
+        if link == NO_LINK {
+            break;
+        }
+        let (dx, dy) = uw_core::NEIGHBOURS_8[usize::from(link & 7)];
+        // Cast: the parent cell is inside the grid, it was expanded.
+        let parent = (cell as i64 - dy * width as i64 - dx) as usize;
+        let parent_heading = if N == 1 { 0 } else { usize::from(link >> 3) };
+        s = parent * N + parent_heading;
+    }
+    path.reverse();
+    let length_cells = path
+        .windows(2)
+        .map(|w| {
+            if w[0].0 != w[1].0 && w[0].1 != w[1].1 {
+                std::f64::consts::SQRT_2
+            } else {
+                1.0
+            }
+        })
+        .sum();
+    GridPath {
+        cells: path,
+        cost,
+        length_cells,
+        expanded,
     }
 }
 

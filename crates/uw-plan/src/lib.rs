@@ -14,21 +14,27 @@
 //!   and outgoing move (0 for the first move). Because the turn depends on the incoming
 //!   direction, the search runs over (cell, heading) states, 8 headings plus "no heading" at the
 //!   start, so that `g` is well defined (reading the turn off a parent pointer, as the paper
-//!   does, makes the cost depend on expansion order). Every added term is ≥ 0, so each step
-//!   costs at least its geometric length and the Euclidean and octile heuristics stay
-//!   admissible and consistent: the semantic mode returns a path of minimum *semantic* cost.
+//!   does, makes the cost depend on expansion order). Every added term is ≥ 0, and in this
+//!   mode the heuristic adds to the configured distance the least semantic cost of entering
+//!   any free cell times the Chebyshev distance (each move enters one cell, and a path needs at
+//!   least that many moves). Both parts change by at most one move's cost per move, so the
+//!   Euclidean and octile heuristics stay admissible and consistent: the semantic mode returns
+//!   a path of minimum *semantic* cost ([`AStarPlanner::heuristic_cost`] is what it uses).
 //!   Heading states are pruned by dominance, exactly: two heading states `a`, `b` of one cell
 //!   differ only in the turn cost of their next move, so `b` is matched in every continuation by
 //!   `a` when `g(b) − g(a) ≥ max_d w_smooth (turn(a, d) − turn(b, d))`, a bound that depends only
-//!   on the angle between `a` and `b` (0.29 w_smooth for 45°, up to 2 w_smooth for 180°). Such a
+//!   on the angle between `a` and `b` (0.71 w_smooth for 45°, up to 2 w_smooth for 180°). Such a
 //!   `b` is not pushed when an open or expanded `a` dominates it, and not expanded when an
 //!   expanded one does. A proptest checks the result against a brute-force Dijkstra over all
 //!   states.
 //!
-//! The open list is a radix heap (`radix-heap`): with a consistent heuristic A* pops `f` in
-//! non-decreasing order, which is all a radix heap asks, and it moves far less memory than a
-//! binary heap. Keys are raised to the last key popped, which only absorbs the last-ulp
-//! rounding of `g + h` (and keeps the queue valid under the inconsistent Manhattan heuristic).
+//! The open list is an exact bucketed queue (`queue.rs`): A* with a consistent heuristic pops
+//! `f` in non-decreasing order, so keys are spread over buckets 1/256 cell wide and only the
+//! current bucket is a (small) binary heap. Keys below the last one popped are raised to it,
+//! which only absorbs the last-ulp rounding of `g + h` (and keeps the queue valid under the
+//! inconsistent Manhattan heuristic). The search record of a cell (which states are reached
+//! and closed, their `g` and parent links) sits in one place, so reaching a cell touches one or
+//! two cache lines.
 //! - [`Heuristic::Manhattan`] overestimates diagonal moves (2 against √2) and is **not
 //!   admissible**: it is offered because the paper names it, and trades optimality for fewer
 //!   expansions.
@@ -47,13 +53,14 @@
 //! 2-opt on the priority-weighted arrival distance) using true path distances, and chains
 //! semantic routes; unreachable targets are reported, not fatal.
 //!
-//! Dependencies: `nalgebra` (points), `radix-heap` (the open list), `serde` (configuration and
+//! Dependencies: `nalgebra` (points), `serde` (configuration and
 //! results), `thiserror` (the crate's error). Dev: `movingai` (benchmark maps and scenarios), `pathfinding` (the A* we
 //! compare against), `criterion`, `proptest`.
 
 mod astar;
 mod metrics;
 mod mission;
+mod queue;
 mod smooth;
 
 pub use astar::{AStarPlanner, GridPath, Heuristic, Mode, PlanError, PlannerConfig};

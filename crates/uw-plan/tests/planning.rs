@@ -276,8 +276,10 @@ fn random_map() -> impl Strategy<Value = CostMap> {
             prop::collection::vec(prop::bool::weighted(0.2), w * h),
             prop::collection::vec(0.0f32..1.0, w * h),
             prop::collection::vec(0.0f32..1.0, w * h),
+            // A floor under err_loc, as after a survey: the heuristic's per-move term.
+            0.0f32..0.5,
         )
-            .prop_map(move |(blocked, bio, err)| {
+            .prop_map(move |(blocked, bio, err, floor)| {
                 let geometry = GridGeometry {
                     origin_m: Point2::origin(),
                     resolution_m: 0.1,
@@ -288,7 +290,7 @@ fn random_map() -> impl Strategy<Value = CostMap> {
                     geometry,
                     blocked,
                     bio_weight: bio,
-                    err_loc_m: err,
+                    err_loc_m: err.into_iter().map(|e| e + floor).collect(),
                 };
                 m.blocked[0] = false;
                 let last = w * h - 1;
@@ -365,16 +367,12 @@ proptest! {
         let goal = (m.geometry.width - 1, m.geometry.height - 1);
         for heuristic in [Heuristic::Euclidean, Heuristic::Octile] {
             // Semantic cost with all weights: the true remaining cost from every path cell is at
-            // least its straight-line (and octile) distance.
+            // least the heuristic the search uses there.
             let mut p = AStarPlanner::new(PlannerConfig { heuristic, smoothing: false, ..PlannerConfig::default() });
             let Ok(path) = p.search(&m, (0, 0), goal) else { continue };
             for &(c, r) in &path.cells {
                 let Ok(rest) = p.search(&m, (c, r), goal) else { continue };
-                let (dx, dy) = ((goal.0 - c) as f64, (goal.1 - r) as f64);
-                let h = match heuristic {
-                    Heuristic::Euclidean => (dx * dx + dy * dy).sqrt(),
-                    _ => dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy),
-                };
+                let h = p.heuristic_cost(&m, (c, r), goal);
                 prop_assert!(h <= rest.cost + 1e-9, "h {} > cost {}", h, rest.cost);
             }
         }
