@@ -18,6 +18,21 @@ pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
     a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
 }
 
+/// An 8-bit grey OpenCV image of a frame (RGB converted); the buffer length must match.
+pub fn grey_image(frame: &uw_core::ImageFrame) -> opencv::Result<Mat> {
+    let (w, h) = (frame.width_px as i32, frame.height_px as i32);
+    match frame.format {
+        uw_core::PixelFormat::Gray8 => Mat::new_rows_cols_with_data(h, w, &frame.data)?.try_clone(),
+        uw_core::PixelFormat::Rgb8 => {
+            let rgb = Mat::new_rows_cols_with_data(h, w * 3, &frame.data)?;
+            let rgb = rgb.reshape(3, h)?;
+            let mut grey = Mat::default();
+            opencv::imgproc::cvt_color(&rgb, &mut grey, opencv::imgproc::COLOR_RGB2GRAY, 0)?;
+            Ok(grey)
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FeatureConfig {

@@ -3,24 +3,30 @@
 //! Status, honestly: [`MonoTracker`] (a [`uw_core::Tracker`]) initialises from two views,
 //! tracks every frame by projection search and PnP against a local map of triangulated ORB
 //! points, adds keyframes and new points, relocalises after a loss, keeps features off boxes of
-//! dynamic classes, labels map points with the classes of the boxes they were seen in, and runs
-//! a local bundle adjustment at every keyframe. Not yet here: loop closure and stereo
-//! initialisation.
+//! dynamic classes, labels map points with the classes of the boxes they were seen in, runs
+//! a local bundle adjustment at every keyframe and closes loops (bag of words, Sim(3)
+//! verification, pose graph, point fusion).
 //!
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`tracker`]: the tracker.
 //! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
+//! - [`vocabulary`]: the ORB vocabulary tree (trained on our data, embedded) and tf-idf scores.
+//! - [`loop_closure`]: loop configuration and events, the Sim(3) pose graph.
 //! - [`ply`]: the semantic map as a PLY point cloud with class colours.
 //! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
 //!
 //! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding),
-//! `nalgebra` (poses), `serde` (configuration), `thiserror`.
+//! `nalgebra` (poses), `nalgebra-sparse` (the pose graph's sparse Cholesky), `uw-traj`
+//! (Umeyama similarity fits), `rand` (seeded RANSAC samples and vocabulary training), `serde`
+//! (configuration), `thiserror`.
 
 pub mod bundle;
 pub mod features;
 pub mod kitti;
+pub mod loop_closure;
 pub mod ply;
 pub mod tracker;
+pub mod vocabulary;
 
 pub use tracker::{MonoTracker, SlamConfig};
 

@@ -24,15 +24,20 @@ use opencv::core::{self, Mat, Point2f, Point3f, TermCriteria, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
 use uw_core::{
-    CameraIntrinsics, ClassId, Detection, ImageFrame, PixelFormat, SemanticMapPoint, StageError,
-    StageErrorKind, Timestamp, TrackedFrame, Tracker, TrackingState,
+    CameraIntrinsics, ClassId, Detection, ImageFrame, SemanticMapPoint, StageError, StageErrorKind,
+    Timestamp, TrackedFrame, Tracker, TrackingState,
 };
 
 use std::collections::HashMap;
 
+use nalgebra::Similarity3;
+use rand::SeedableRng;
+
 use crate::SlamError;
 use crate::bundle::{BundleConfig, Observation};
 use crate::features::{Descriptor, Extractor, FeatureConfig, Features, best_match, match_mutual};
+use crate::loop_closure::{GraphEdge, LoopClosure, LoopConfig, optimise_pose_graph};
+use crate::vocabulary::{BowVector, Vocabulary};
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -61,6 +66,7 @@ pub struct SlamConfig {
     /// a moving object is never most of the view, and masking it would lose the frame to
     /// one false detection.
     pub max_mask_fraction: f64,
+    pub loop_closure: LoopConfig,
 }
 
 impl Default for SlamConfig {
@@ -80,12 +86,17 @@ impl Default for SlamConfig {
             ba_window: 8,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,
+            loop_closure: LoopConfig::default(),
         }
     }
 }
 
 /// A solved pose and its inlier `(map point, feature)` pairs.
 type PoseFix = (Isometry3<f64>, Vec<(usize, usize)>);
+
+/// A verified loop: `world_old_from_world_current` and the inlier `(current point, old point)`
+/// pairs.
+type LoopFix = (Similarity3<f64>, Vec<(usize, usize)>);
 
 #[derive(Debug, Clone)]
 struct MapPoint {
@@ -96,6 +107,10 @@ struct MapPoint {
     /// Votes per class id (index), from the boxes it was seen in.
     class_votes: Vec<u32>,
     priority: f32,
+    /// The keyframe it was triangulated from: a loop correction moves it with that keyframe.
+    reference_keyframe: usize,
+    /// False once fused into an older point by a loop closure.
+    alive: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -105,6 +120,8 @@ struct Keyframe {
     features: Features,
     /// Map point of each feature.
     point_of: Vec<Option<usize>>,
+    /// Bag-of-words vector (empty without loop closure).
+    bow: BowVector,
 }
 
 #[derive(Debug)]
@@ -129,6 +146,10 @@ pub struct MonoTracker {
     frame_index: usize,
     frames_since_keyframe: usize,
     last_stamp: Option<Timestamp>,
+    vocabulary: Option<Vocabulary>,
+    /// Every accepted loop edge, kept for later pose-graph optimisations.
+    loop_edges: Vec<GraphEdge>,
+    loop_closures: Vec<LoopClosure>,
 }
 
 fn camera_matrix(k: &CameraIntrinsics) -> opencv::Result<Mat> {
@@ -212,8 +233,16 @@ fn projection_matrix(
 
 impl MonoTracker {
     pub fn new(intrinsics: CameraIntrinsics, config: SlamConfig) -> Result<Self, SlamError> {
+        let vocabulary = if config.loop_closure.enabled {
+            Some(Vocabulary::embedded()?)
+        } else {
+            None
+        };
         Ok(Self {
             extractor: Extractor::new(config.features.clone())?,
+            vocabulary,
+            loop_edges: Vec::new(),
+            loop_closures: Vec::new(),
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -232,7 +261,19 @@ impl MonoTracker {
     }
 
     pub fn map_point_count(&self) -> usize {
-        self.map.len()
+        self.map.iter().filter(|p| p.alive).count()
+    }
+
+    /// The loops closed so far, in order.
+    pub fn loop_closures(&self) -> &[LoopClosure] {
+        &self.loop_closures
+    }
+
+    fn bow_of(&self, features: &Features) -> BowVector {
+        self.vocabulary
+            .as_ref()
+            .map(|v| v.transform(&features.descriptors))
+            .unwrap_or_default()
     }
 
     /// Keyframes' stamps and poses `world_from_camera` (after bundle adjustment).
@@ -249,16 +290,7 @@ impl MonoTracker {
         detections: &[Detection],
     ) -> Result<(Mat, Mat), SlamError> {
         let (w, h) = (frame.width_px as i32, frame.height_px as i32);
-        let grey = match frame.format {
-            PixelFormat::Gray8 => Mat::new_rows_cols_with_data(h, w, &frame.data)?.try_clone()?,
-            PixelFormat::Rgb8 => {
-                let rgb = Mat::new_rows_cols_with_data(h, w * 3, &frame.data)?;
-                let rgb = rgb.reshape(3, h)?;
-                let mut grey = Mat::default();
-                imgproc::cvt_color(&rgb, &mut grey, imgproc::COLOR_RGB2GRAY, 0)?;
-                grey
-            }
-        };
+        let grey = crate::features::grey_image(frame)?;
         let mut mask =
             Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(255.0))?;
         let image_area = f64::from(w) * f64::from(h);
@@ -463,12 +495,14 @@ impl MonoTracker {
             stamp: reference_stamp,
             camera_from_world: reference_pose,
             point_of: vec![None; reference_features.len()],
+            bow: self.bow_of(&reference_features),
             features: reference_features,
         };
         let mut second_kf = Keyframe {
             stamp,
             camera_from_world: second,
             point_of: vec![None; features.len()],
+            bow: self.bow_of(features),
             features: features.clone(),
         };
         for (i, j, p) in kept {
@@ -477,6 +511,7 @@ impl MonoTracker {
                 features.descriptors[j],
                 features.points[j],
                 detections,
+                0,
             );
             first_kf.point_of[i] = Some(index);
             second_kf.point_of[j] = Some(index);
@@ -496,6 +531,7 @@ impl MonoTracker {
         descriptor: Descriptor,
         pixel: (f32, f32),
         detections: &[Detection],
+        reference_keyframe: usize,
     ) -> usize {
         let mut point = MapPoint {
             position,
@@ -504,6 +540,8 @@ impl MonoTracker {
             last_seen: self.frame_index,
             class_votes: Vec::new(),
             priority: 0.0,
+            reference_keyframe,
+            alive: true,
         };
         if let Some(d) = Self::class_at(detections, pixel) {
             let c = usize::from(d.class_id.0);
@@ -617,7 +655,9 @@ impl MonoTracker {
         }
         let mut best_for_feature: Vec<Option<(usize, u32)>> = vec![None; features.len()];
         for (index, point) in self.map.iter().enumerate() {
-            if self.frame_index.saturating_sub(point.last_seen) > self.config.local_map_frames {
+            if !point.alive
+                || self.frame_index.saturating_sub(point.last_seen) > self.config.local_map_frames
+            {
                 continue;
             }
             let Some((u, v, _)) = project(&self.intrinsics, pose, &point.position) else {
@@ -777,14 +817,15 @@ impl MonoTracker {
     }
 
     fn relocalise(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
-        let descriptors: Vec<Descriptor> = self.map.iter().map(|p| p.descriptor).collect();
+        let alive: Vec<usize> = (0..self.map.len()).filter(|&p| self.map[p].alive).collect();
+        let descriptors: Vec<Descriptor> = alive.iter().map(|&p| self.map[p].descriptor).collect();
         let matches = match_mutual(
             &features.descriptors,
             &descriptors,
             self.config.max_descriptor_distance,
             0.8,
         );
-        let pairs: Vec<(usize, usize)> = matches.iter().map(|&(k, p)| (p, k)).collect();
+        let pairs: Vec<(usize, usize)> = matches.iter().map(|&(k, p)| (alive[p], k)).collect();
         let Some((pose, _)) = self.solve_pose(features, &pairs, None)? else {
             return Ok(None);
         };
@@ -827,8 +868,13 @@ impl MonoTracker {
                 self.triangulate(&last_pose, &last_features, &pose, features, &matches, None)?;
             let last_index = self.keyframes.len() - 1;
             for (i, j, p) in new_points {
-                let index =
-                    self.add_point(p, features.descriptors[j], features.points[j], detections);
+                let index = self.add_point(
+                    p,
+                    features.descriptors[j],
+                    features.points[j],
+                    detections,
+                    last_index + 1,
+                );
                 point_of[j] = Some(index);
                 self.keyframes[last_index].point_of[i] = Some(index);
             }
@@ -838,10 +884,248 @@ impl MonoTracker {
             camera_from_world: pose,
             features: features.clone(),
             point_of,
+            bow: self.bow_of(features),
         });
         self.frames_since_keyframe = 0;
         self.local_bundle_adjustment();
+        self.close_loop()
+    }
+
+    /// Looks for an older keyframe showing the place the newest one sees, and closes the loop
+    /// when one is verified (see [`crate::loop_closure`]).
+    fn close_loop(&mut self) -> Result<(), SlamError> {
+        let config = self.config.loop_closure.clone();
+        let n = self.keyframes.len();
+        if !config.enabled || self.vocabulary.is_none() || n < config.min_keyframe_gap + 2 {
+            return Ok(());
+        }
+        let current = n - 1;
+        if self
+            .loop_closures
+            .last()
+            .is_some_and(|c| current < c.keyframe + config.cooldown_keyframes)
+        {
+            return Ok(());
+        }
+        let bow = &self.keyframes[current].bow;
+        let neighbour = Vocabulary::score(bow, &self.keyframes[current - 1].bow);
+        let threshold = config.min_score.max(config.min_score_ratio * neighbour);
+        let mut scored: Vec<(usize, f32)> = (0..=current - config.min_keyframe_gap)
+            .map(|j| (j, Vocabulary::score(bow, &self.keyframes[j].bow)))
+            .filter(|&(_, score)| score >= threshold)
+            .collect();
+        scored.sort_by(|a, b| b.1.total_cmp(&a.1));
+        for &(candidate, score) in scored.iter().take(config.candidates) {
+            if let Some((similarity, pairs)) = self.verify_loop(current, candidate)? {
+                self.apply_loop(current, candidate, score, similarity, &pairs);
+                break;
+            }
+        }
         Ok(())
+    }
+
+    /// Matches the current keyframe's map points to those of the candidate and its two
+    /// neighbours each side, and fits `world_old_from_world_current` by RANSAC. Returns the
+    /// similarity and the inlier `(current point, old point)` pairs.
+    fn verify_loop(
+        &self,
+        current: usize,
+        candidate: usize,
+    ) -> Result<Option<LoopFix>, SlamError> {
+        let config = &self.config.loop_closure;
+        let kf = &self.keyframes[current];
+        let ours: Vec<(usize, usize)> = kf
+            .point_of
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| p.filter(|&p| self.map[p].alive).map(|p| (k, p)))
+            .collect();
+        let shared: std::collections::HashSet<usize> = ours.iter().map(|&(_, p)| p).collect();
+        // (keyframe, feature, point) of the old place, one entry per point.
+        let mut theirs: Vec<(usize, usize, usize)> = Vec::new();
+        let mut seen = std::collections::HashSet::new();
+        let last_old = (candidate + 2).min(current.saturating_sub(config.min_keyframe_gap));
+        for old in candidate.saturating_sub(2)..=last_old {
+            for (k, p) in self.keyframes[old].point_of.iter().enumerate() {
+                if let Some(p) = *p
+                    && self.map[p].alive
+                    && !shared.contains(&p)
+                    && seen.insert(p)
+                {
+                    theirs.push((old, k, p));
+                }
+            }
+        }
+        let a: Vec<Descriptor> = ours
+            .iter()
+            .map(|&(k, _)| kf.features.descriptors[k])
+            .collect();
+        let b: Vec<Descriptor> = theirs
+            .iter()
+            .map(|&(old, k, _)| self.keyframes[old].features.descriptors[k])
+            .collect();
+        let matches = match_mutual(&a, &b, self.config.max_descriptor_distance, 0.8);
+        if matches.len() < config.min_inliers {
+            return Ok(None);
+        }
+        let position = |p: usize| self.map[p].position;
+        let tau = config.reprojection_px;
+        let reprojects = |pose: &Isometry3<f64>, point: &Point3<f64>, pixel: (f32, f32)| {
+            project(&self.intrinsics, pose, point).is_some_and(|(u, v, _)| {
+                (u - f64::from(pixel.0)).hypot(v - f64::from(pixel.1)) <= tau
+            })
+        };
+        let inliers_of = |similarity: &Similarity3<f64>| -> Vec<usize> {
+            let inverse = similarity.inverse();
+            (0..matches.len())
+                .filter(|&m| {
+                    let (i, j) = matches[m];
+                    let ((k, ours_p), (old, k_old, theirs_p)) = (ours[i], theirs[j]);
+                    reprojects(
+                        &kf.camera_from_world,
+                        &(inverse * position(theirs_p)),
+                        kf.features.points[k],
+                    ) && reprojects(
+                        &self.keyframes[old].camera_from_world,
+                        &(similarity * position(ours_p)),
+                        self.keyframes[old].features.points[k_old],
+                    )
+                })
+                .collect()
+        };
+        let fit = |chosen: &[usize]| -> Option<Similarity3<f64>> {
+            let x: Vec<Point3<f64>> = chosen
+                .iter()
+                .map(|&m| position(ours[matches[m].0].1))
+                .collect();
+            let y: Vec<Point3<f64>> = chosen
+                .iter()
+                .map(|&m| position(theirs[matches[m].1].2))
+                .collect();
+            let (rotation, translation, scale) = uw_traj::umeyama(&x, &y, true).ok()?;
+            (scale.is_finite() && scale > 0.0).then(|| {
+                Similarity3::from_parts(
+                    Translation3::from(translation),
+                    UnitQuaternion::from_matrix(&rotation),
+                    scale,
+                )
+            })
+        };
+        // Seeded by the keyframe index: the same run closes the same loops.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(current as u64);
+        let mut best: Vec<usize> = Vec::new();
+        for _ in 0..config.ransac_iterations {
+            let sample: Vec<usize> =
+                rand::seq::index::sample(&mut rng, matches.len(), 3).into_vec();
+            let Some(similarity) = fit(&sample) else {
+                continue;
+            };
+            let inliers = inliers_of(&similarity);
+            if inliers.len() > best.len() {
+                best = inliers;
+            }
+        }
+        if best.len() < config.min_inliers {
+            return Ok(None);
+        }
+        let Some(similarity) = fit(&best) else {
+            return Ok(None);
+        };
+        let inliers = inliers_of(&similarity);
+        if inliers.len() < config.min_inliers {
+            return Ok(None);
+        }
+        let pairs = inliers
+            .iter()
+            .map(|&m| (ours[matches[m].0].1, theirs[matches[m].1].2))
+            .collect();
+        Ok(Some((similarity, pairs)))
+    }
+
+    /// Corrects the map with a verified loop: pose graph over all keyframes, points moved with
+    /// their reference keyframe, matched points fused into the old ones, the old place brought
+    /// back into the local map.
+    fn apply_loop(
+        &mut self,
+        current: usize,
+        candidate: usize,
+        score: f32,
+        world_old_from_world_current: Similarity3<f64>,
+        pairs: &[(usize, usize)],
+    ) {
+        let poses: Vec<Similarity3<f64>> = self
+            .keyframes
+            .iter()
+            .map(|k| Similarity3::from_isometry(k.camera_from_world.inverse(), 1.0))
+            .collect();
+        let corrected_current = world_old_from_world_current * poses[current];
+        self.loop_edges.push(GraphEdge {
+            i: candidate,
+            j: current,
+            measured: poses[candidate].inverse() * corrected_current,
+        });
+        let mut edges: Vec<GraphEdge> = (1..poses.len())
+            .map(|i| GraphEdge {
+                i: i - 1,
+                j: i,
+                measured: poses[i - 1].inverse() * poses[i],
+            })
+            .collect();
+        edges.extend(self.loop_edges.iter().copied());
+        let mut nodes = poses.clone();
+        optimise_pose_graph(
+            &mut nodes,
+            &edges,
+            self.config.loop_closure.graph_iterations,
+        );
+        for point in self.map.iter_mut().filter(|p| p.alive) {
+            let r = point.reference_keyframe.min(nodes.len() - 1);
+            let point_in_camera = self.keyframes[r].camera_from_world * point.position;
+            point.position = nodes[r] * point_in_camera;
+        }
+        for (kf, node) in self.keyframes.iter_mut().zip(&nodes) {
+            kf.camera_from_world = node.isometry.inverse();
+        }
+        // Fuse the current duplicates into the old points.
+        let mut merged: HashMap<usize, usize> = HashMap::new();
+        for &(ours, theirs) in pairs {
+            if ours != theirs && !merged.contains_key(&theirs) {
+                merged.insert(ours, theirs);
+            }
+        }
+        for (&ours, &theirs) in &merged {
+            let observations = self.map[ours].observations;
+            self.map[ours].alive = false;
+            self.map[theirs].observations += observations;
+        }
+        for kf in &mut self.keyframes {
+            for p in kf.point_of.iter_mut().flatten() {
+                if let Some(&theirs) = merged.get(p) {
+                    *p = theirs;
+                }
+            }
+        }
+        // The old place joins the local map, so tracking continues against it.
+        for old in candidate.saturating_sub(2)..=(candidate + 2).min(current) {
+            for p in self.keyframes[old].point_of.iter().flatten() {
+                self.map[*p].last_seen = self.frame_index;
+            }
+        }
+        let before = poses[current].isometry.translation.vector;
+        let after = nodes[current].isometry.translation.vector;
+        self.velocity.translation.vector *= nodes[current].scaling();
+        self.camera_from_world = self.keyframes[current].camera_from_world;
+        self.loop_closures.push(LoopClosure {
+            stamp: self.keyframes[current].stamp,
+            keyframe: current,
+            matched_keyframe: candidate,
+            matched_stamp: self.keyframes[candidate].stamp,
+            score,
+            inliers: pairs.len(),
+            scale: world_old_from_world_current.scaling(),
+            correction: (after - before).norm(),
+            fused_points: merged.len(),
+        });
     }
 
     /// Bundle adjustment of the last `ba_window` keyframes and their points; the oldest two of
@@ -1107,6 +1391,7 @@ impl Tracker for MonoTracker {
     fn map_points(&self) -> Vec<SemanticMapPoint> {
         self.map
             .iter()
+            .filter(|p| p.alive)
             .map(|p| {
                 let class = p
                     .class_votes

@@ -93,8 +93,8 @@ pub fn align(
     Ok(sim3)
 }
 
-/// Least-squares `(R, t, c)` with `y ≈ c R x + t`.
-fn umeyama(
+/// Least-squares `(R, t, c)` with `y ≈ c R x + t` (Umeyama 1991); `c = 1` without scale.
+pub fn umeyama(
     x: &[Point3<f64>],
     y: &[Point3<f64>],
     with_scale: bool,

@@ -46,7 +46,7 @@ mod metrics;
 pub mod plot;
 mod report;
 
-pub use align::{Alignment, Sim3, align};
+pub use align::{Alignment, Sim3, align, umeyama};
 pub use associate::{Matches, associate, match_by_index};
 pub use error::TrajError;
 pub use io::{

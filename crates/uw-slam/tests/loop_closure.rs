@@ -1,0 +1,114 @@
+//! Loop closure on a rendered lawn-mower survey that comes back over its start: the loop is
+//! detected and closed, and the keyframe trajectory ends closer to the truth than the same run
+//! without loop closure.
+
+use uw_core::{StampedPose, Timestamp, Tracker, TrackingState};
+use uw_sim::{Preset, SimConfig, Simulation};
+use uw_slam::{MonoTracker, SlamConfig};
+use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+struct Outcome {
+    tracked: usize,
+    frames: usize,
+    closures: Vec<uw_slam::loop_closure::LoopClosure>,
+    keyframe_ape_m: f64,
+    length_m: f64,
+}
+
+fn ape(
+    reference: &Trajectory,
+    keyframes: &[(Timestamp, nalgebra::Isometry3<f64>)],
+) -> Result<(f64, f64), Box<dyn std::error::Error>> {
+    let estimate = Trajectory {
+        poses: keyframes
+            .iter()
+            .map(|&(stamp, world_from_body)| StampedPose {
+                stamp,
+                world_from_body,
+            })
+            .collect(),
+    };
+    let config = EvalConfig {
+        alignment: Alignment::Sim3,
+        association: Some(Association {
+            max_diff_s: 0.01,
+            offset_s: 0.0,
+        }),
+        ..EvalConfig::default()
+    };
+    let (report, _) = uw_traj::evaluate(reference, &estimate, &config)?;
+    Ok((report.ape.rmse, report.length_m))
+}
+
+fn survey(sim: &Simulation, loop_closure: bool) -> Result<Outcome, Box<dyn std::error::Error>> {
+    let mut config = SlamConfig::default();
+    config.loop_closure.enabled = loop_closure;
+    let mut tracker = MonoTracker::new(*sim.intrinsics(), config)?;
+    let mut reference = Trajectory::default();
+    let mut tracked = 0;
+    for i in 0..sim.frame_count() {
+        let out = tracker.track(&sim.render(i)?.image, &[])?;
+        tracked += usize::from(out.state == TrackingState::Ok);
+        if let Some(gt) = sim.frame_ground_truth(i) {
+            reference.poses.push(StampedPose {
+                stamp: gt.stamp,
+                world_from_body: gt.world_from_body * sim.body_from_camera(),
+            });
+        }
+    }
+    let (keyframe_ape_m, length_m) = ape(&reference, &tracker.keyframe_poses())?;
+    Ok(Outcome {
+        tracked,
+        frames: sim.frame_count(),
+        closures: tracker.loop_closures().to_vec(),
+        keyframe_ape_m,
+        length_m,
+    })
+}
+
+#[test]
+fn lawn_mower_revisit_closes_the_loop_and_lowers_ape() -> TestResult {
+    // Two 8 m lanes 4 m apart and back to the start (24 m), then along the first lane again.
+    let mut config = SimConfig::preset(Preset::Calm, 5);
+    config.area_m = [10.0, 6.0];
+    config.duration_s = 62.0;
+    let sim = Simulation::new(config)?;
+    let with = survey(&sim, true)?;
+    let without = survey(&sim, false)?;
+    for c in &with.closures {
+        eprintln!(
+            "loop closed: keyframe {} at {:.1} s with keyframe {} at {:.1} s, score {:.3}, {} inliers, scale {:.3}, moved {:.3}, {} points fused",
+            c.keyframe,
+            c.stamp.as_secs(),
+            c.matched_keyframe,
+            c.matched_stamp.as_secs(),
+            c.score,
+            c.inliers,
+            c.scale,
+            c.correction,
+            c.fused_points
+        );
+    }
+    eprintln!(
+        "lawn-mower {:.1} m: keyframe APE {:.3} m with loop closure, {:.3} m without; tracked {}/{} and {}/{}",
+        with.length_m,
+        with.keyframe_ape_m,
+        without.keyframe_ape_m,
+        with.tracked,
+        with.frames,
+        without.tracked,
+        without.frames
+    );
+    assert!(!with.closures.is_empty(), "no loop closed");
+    assert!(without.closures.is_empty());
+    assert!(with.tracked as f64 >= 0.95 * with.frames as f64);
+    assert!(
+        with.keyframe_ape_m < without.keyframe_ape_m,
+        "APE {} with loop closure, {} without",
+        with.keyframe_ape_m,
+        without.keyframe_ape_m
+    );
+    Ok(())
+}
