@@ -2,35 +2,25 @@
 //! `imu0/data.csv`, the ground truth (`state_groundtruth_estimate0` or `gt0`), and the
 //! underwater extensions `uw-sim` writes in the same layout (`depth0`, `dvl0`, `thrust0`).
 //!
-//! The camera model comes from `cam0/sensor.yaml` (EuRoC: `intrinsics`, `resolution`,
-//! `distortion_coefficients` radial-tangential, `T_BS`) or from `sim.json` beside `mav0/`.
-//! Distorted images are undistorted with OpenCV before tracking.
+//! The camera (model, frame list, undistortion) is read by `uw_slam::euroc::EurocCamera`.
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
-use opencv::core::{Mat, Vector};
-use opencv::prelude::*;
-use uw_core::{
-    CameraIntrinsics, DepthSample, DvlSample, ImageFrame, ImuSample, Measurement, PixelFormat,
-    ThrustSample, Timestamp,
-};
+use nalgebra::{Isometry3, Vector3};
+use uw_core::{DepthSample, DvlSample, ImuSample, Measurement, ThrustSample, Timestamp};
+use uw_slam::euroc::EurocCamera;
 use uw_traj::Trajectory;
 
 use crate::PipelineError;
 
-/// An opened sequence: frame list, sensor stream, camera.
+/// An opened sequence: camera, sensor stream, ground truth.
 #[derive(Debug)]
 pub struct EurocSequence {
     pub dir: PathBuf,
-    pub frames: Vec<(Timestamp, PathBuf)>,
+    pub camera: EurocCamera,
     /// Every non-camera measurement, in timestamp order.
     pub measurements: Vec<Measurement>,
     pub ground_truth: Option<Trajectory>,
-    pub intrinsics: CameraIntrinsics,
-    pub body_from_camera: Isometry3<f64>,
-    /// k1, k2, p1, p2 (all zero: already rectified).
-    pub distortion: [f64; 4],
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
@@ -86,60 +76,6 @@ fn stamp(path: &Path, line: usize, ns: f64) -> Result<Timestamp, PipelineError> 
     Ok(Timestamp::from_nanos(ns as i64))
 }
 
-/// The numbers in `key: [a, b, ...]` (one line) or `key:` followed by `data: [...]` lines.
-fn yaml_numbers(text: &str, key: &str) -> Option<Vec<f64>> {
-    let start = text.find(&format!("{key}:"))?;
-    let rest = &text[start..];
-    let open = rest.find('[')?;
-    let close = rest[open..].find(']')? + open;
-    rest[open + 1..close]
-        .split(',')
-        .map(|v| v.trim().parse::<f64>().ok())
-        .collect()
-}
-
-fn camera_model(dir: &Path) -> Result<(CameraIntrinsics, Isometry3<f64>, [f64; 4]), PipelineError> {
-    let sim_json = dir.join("sim.json");
-    if sim_json.is_file() {
-        let text = std::fs::read_to_string(&sim_json).map_err(io(&sim_json))?;
-        let meta: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| bad(&sim_json, e.line(), e.to_string()))?;
-        let intrinsics: CameraIntrinsics = serde_json::from_value(meta["intrinsics"].clone())
-            .map_err(|e| bad(&sim_json, 0, format!("intrinsics: {e}")))?;
-        let body_from_camera: Isometry3<f64> =
-            serde_json::from_value(meta["body_from_camera"].clone())
-                .map_err(|e| bad(&sim_json, 0, format!("body_from_camera: {e}")))?;
-        return Ok((intrinsics, body_from_camera, [0.0; 4]));
-    }
-    let yaml = dir.join("mav0/cam0/sensor.yaml");
-    let text = std::fs::read_to_string(&yaml).map_err(io(&yaml))?;
-    let k = yaml_numbers(&text, "intrinsics").filter(|v| v.len() == 4);
-    let res = yaml_numbers(&text, "resolution").filter(|v| v.len() == 2);
-    let (Some(k), Some(res)) = (k, res) else {
-        return Err(bad(
-            &yaml,
-            0,
-            "needs intrinsics: [fu, fv, cu, cv] and resolution: [w, h]",
-        ));
-    };
-    let d = yaml_numbers(&text, "distortion_coefficients").unwrap_or_default();
-    let distortion = [0, 1, 2, 3].map(|i| d.get(i).copied().unwrap_or(0.0));
-    let body_from_camera = match yaml_numbers(&text, "T_BS").filter(|v| v.len() == 16) {
-        Some(t) => {
-            let m = Matrix4::from_row_slice(&t);
-            let r = Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
-            Isometry3::from_parts(
-                Translation3::from(Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)])),
-                UnitQuaternion::from_rotation_matrix(&r),
-            )
-        }
-        None => Isometry3::identity(),
-    };
-    let intrinsics = CameraIntrinsics::new(k[0], k[1], k[2], k[3], res[0] as u32, res[1] as u32)
-        .map_err(|e| bad(&yaml, 0, e))?;
-    Ok((intrinsics, body_from_camera, distortion))
-}
-
 impl EurocSequence {
     pub fn open(dir: &Path) -> Result<Self, PipelineError> {
         let mav = dir.join("mav0");
@@ -152,32 +88,7 @@ impl EurocSequence {
                 dir.display()
             )));
         }
-        let (intrinsics, body_from_camera, distortion) = camera_model(dir)?;
-        let mut frames = Vec::new();
-        let text = std::fs::read_to_string(&cam_csv).map_err(io(&cam_csv))?;
-        for (i, line) in text.lines().enumerate() {
-            let line = line.trim();
-            if line.is_empty() || line.starts_with('#') {
-                continue;
-            }
-            let Some((ns, name)) = line.split_once(',') else {
-                return Err(bad(&cam_csv, i + 1, "expected timestamp,filename"));
-            };
-            let ns: f64 = ns.trim().parse().map_err(|e| bad(&cam_csv, i + 1, e))?;
-            frames.push((
-                stamp(&cam_csv, i + 1, ns)?,
-                mav.join("cam0/data").join(name.trim()),
-            ));
-        }
-        if frames
-            .windows(2)
-            .any(|w| w[1].0.as_secs() <= w[0].0.as_secs())
-        {
-            return Err(PipelineError::Config(format!(
-                "{}: frame timestamps are not increasing",
-                cam_csv.display()
-            )));
-        }
+        let camera = EurocCamera::open(dir, "cam0")?;
         let mut measurements = Vec::new();
         let imu = mav.join("imu0/data.csv");
         for (line, v) in rows(&imu, 7)? {
@@ -224,60 +135,12 @@ impl EurocSequence {
             .transpose()?;
         Ok(Self {
             dir: dir.to_path_buf(),
-            frames,
+            camera,
             measurements,
             ground_truth,
-            intrinsics,
-            body_from_camera,
-            distortion,
         })
     }
 
-    /// Frame `index`, decoded (and undistorted when the camera has distortion).
-    pub fn frame(&self, index: usize) -> Result<ImageFrame, String> {
-        let (stamp, path) = self
-            .frames
-            .get(index)
-            .ok_or_else(|| format!("frame {index} does not exist"))?;
-        let img = image::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let (format, data, w, h) = match img {
-            image::DynamicImage::ImageLuma8(g) => {
-                let (w, h) = g.dimensions();
-                (PixelFormat::Gray8, g.into_raw(), w, h)
-            }
-            other => {
-                let rgb = other.to_rgb8();
-                let (w, h) = rgb.dimensions();
-                (PixelFormat::Rgb8, rgb.into_raw(), w, h)
-            }
-        };
-        let data = if self.distortion.iter().any(|&d| d != 0.0) {
-            self.undistort(&data, w, h, format)
-                .map_err(|e| format!("{}: undistort: {e}", path.display()))?
-        } else {
-            data
-        };
-        ImageFrame::new(*stamp, "cam0", w, h, format, data)
-            .map_err(|e| format!("{}: {e}", path.display()))
-    }
-
-    fn undistort(
-        &self,
-        data: &[u8],
-        w: u32,
-        h: u32,
-        format: PixelFormat,
-    ) -> opencv::Result<Vec<u8>> {
-        let channels = format.channels() as i32;
-        let src = Mat::new_rows_cols_with_data(h as i32, w as i32 * channels, data)?;
-        let src = src.reshape(channels, h as i32)?;
-        let k = &self.intrinsics;
-        let camera = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
-        let dist = Vector::<f64>::from_slice(&self.distortion);
-        let mut dst = Mat::default();
-        opencv::calib3d::undistort(&src, &mut dst, &camera, &dist, &camera)?;
-        Ok(dst.data_bytes()?.to_vec())
-    }
 }
 
 /// Runs the sequence through the pipeline; the grid is centred on the start, whose pose is the
@@ -289,6 +152,7 @@ pub fn run_sequence(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<crate::sim::SimOutcome, PipelineError> {
     let first = seq
+        .camera
         .frames
         .first()
         .map(|f| f.0)
@@ -317,12 +181,12 @@ pub fn run_sequence(
         ],
         ..g.clone()
     };
-    let stages = crate::sim::build_stages(config, seq.intrinsics, grid, None)?;
+    let stages = crate::sim::build_stages(config, seq.camera.intrinsics, grid, None)?;
     let mut pipeline = crate::Pipeline::new(
         stages,
         config.run.clone(),
         config.planner,
-        seq.body_from_camera,
+        seq.camera.body_from_camera,
         Some(fix),
     )?;
     if seq.ground_truth.is_none() {
@@ -331,9 +195,9 @@ pub fn run_sequence(
             .notes
             .push("no ground truth: the start fix is the identity".into());
     }
-    let n = seq.frames.len();
+    let n = seq.camera.frames.len();
     let started = std::time::Instant::now();
-    let frames = (0..n).map(|i| seq.frame(i).map(|f| (i, f)));
+    let frames = (0..n).map(|i| seq.camera.frame(i).map(|f| (i, f)).map_err(|e| e.to_string()));
     let error = crate::sim::drive(&mut pipeline, &seq.measurements, frames, &mut |i| {
         progress(i + 1, n)
     });
@@ -344,7 +208,7 @@ pub fn run_sequence(
         &record,
         &stages,
         &ground_truth,
-        &seq.body_from_camera,
+        &seq.camera.body_from_camera,
         wall_s,
     )?;
     Ok(crate::sim::SimOutcome {
@@ -353,7 +217,7 @@ pub fn run_sequence(
         ground_truth,
         metrics,
         data: format!("EuRoC-layout sequence {} ({n} frames)", seq.dir.display()),
-        body_from_camera: seq.body_from_camera,
+        body_from_camera: seq.camera.body_from_camera,
         error,
     })
 }

@@ -55,4 +55,6 @@ pub enum PipelineError {
     Sim(#[from] uw_sim::SimError),
     #[error(transparent)]
     Traj(#[from] uw_traj::TrajError),
+    #[error(transparent)]
+    Slam(#[from] uw_slam::SlamError),
 }

@@ -12,8 +12,8 @@ fn a_sequence_in_the_euroc_layout_runs_end_to_end() -> Result<(), PipelineError>
     let sim = uw_sim::Simulation::new(sim_config)?;
     uw_sim::write_sequence(&sim, &dir)?;
     let seq = EurocSequence::open(&dir)?;
-    assert_eq!(seq.frames.len(), sim.frame_count());
-    assert_eq!(seq.intrinsics, *sim.intrinsics());
+    assert_eq!(seq.camera.frames.len(), sim.frame_count());
+    assert_eq!(seq.camera.intrinsics, *sim.intrinsics());
     let config = PipelineConfig {
         detector: DetectorChoice::None,
         ..PipelineConfig::default()
@@ -83,8 +83,8 @@ fn a_broken_csv_line_is_named() -> Result<(), PipelineError> {
         "#t,wx,wy,wz,ax,ay,az\n1000,0,0,0,0,0,9.8\n",
     )?;
     let seq = EurocSequence::open(&dir)?;
-    assert_eq!(seq.intrinsics.width_px, 752);
-    assert!((seq.distortion[0] + 0.28340811).abs() < 1e-12);
+    assert_eq!(seq.camera.intrinsics.width_px, 752);
+    assert!((seq.camera.distortion[0] + 0.28340811).abs() < 1e-12);
     std::fs::remove_dir_all(&dir).map_err(|source| PipelineError::Io { path: dir, source })?;
     Ok(())
 }

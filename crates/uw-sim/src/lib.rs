@@ -21,7 +21,7 @@
 //!
 //! # On disk
 //! [`write_sequence`] writes an EuRoC-like folder: `mav0/cam0/data/<ns>.png` and
-//! `mav0/cam0/data.csv`, `mav0/imu0/data.csv` (EuRoC columns), `mav0/depth0/data.csv`,
+//! `mav0/cam0/data.csv` (and `cam1` for a stereo run), `mav0/imu0/data.csv` (EuRoC columns), `mav0/depth0/data.csv`,
 //! `mav0/dvl0/data.csv`, `mav0/thrust0/data.csv`, `mav0/pose0/data.csv` (the noisy pose sensor),
 //! `mav0/state_groundtruth_estimate0/data.csv` (EuRoC ground-truth columns), `objects.json`
 //! (every object, class, pose, size, priority) and `sim.json` (configuration, intrinsics,

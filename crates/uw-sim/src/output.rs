@@ -135,32 +135,39 @@ pub fn write_sequence(sim: &Simulation, dir: &Path) -> Result<(), SimError> {
     write(&mav.join("thrust0/data.csv"), &thrust)?;
     write(&mav.join("pose0/data.csv"), &pose)?;
     write(&mav.join("state_groundtruth_estimate0/data.csv"), &gt)?;
-    let cam = mav.join("cam0/data");
-    std::fs::create_dir_all(&cam).map_err(io(&cam))?;
-    let mut cam_csv = String::from("#timestamp [ns],filename\n");
-    for i in 0..sim.frame_count() {
-        if let Some(t) = sim.frame_stamp(i) {
-            let _ = writeln!(cam_csv, "{},{}.png", ns(t), ns(t));
+    let stereo = sim.config.stereo_baseline_m.is_some();
+    for camera in if stereo { &["cam0", "cam1"][..] } else { &["cam0"][..] } {
+        let cam = mav.join(camera).join("data");
+        std::fs::create_dir_all(&cam).map_err(io(&cam))?;
+        let mut cam_csv = String::from("#timestamp [ns],filename\n");
+        for i in 0..sim.frame_count() {
+            if let Some(t) = sim.frame_stamp(i) {
+                let _ = writeln!(cam_csv, "{},{}.png", ns(t), ns(t));
+            }
         }
+        write(&mav.join(camera).join("data.csv"), &cam_csv)?;
+        (0..sim.frame_count())
+            .into_par_iter()
+            .try_for_each(|i| -> Result<(), SimError> {
+                let frame = if *camera == "cam1" {
+                    sim.render_right(i)?
+                } else {
+                    sim.render(i)?
+                };
+                let path = cam.join(format!("{}.png", ns(frame.image.stamp)));
+                image::save_buffer(
+                    &path,
+                    &frame.image.data,
+                    frame.image.width_px,
+                    frame.image.height_px,
+                    image::ExtendedColorType::Rgb8,
+                )
+                .map_err(|e| SimError::Write {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })
+            })?;
     }
-    write(&mav.join("cam0/data.csv"), &cam_csv)?;
-    (0..sim.frame_count())
-        .into_par_iter()
-        .try_for_each(|i| -> Result<(), SimError> {
-            let frame = sim.render(i)?;
-            let path = cam.join(format!("{}.png", ns(frame.image.stamp)));
-            image::save_buffer(
-                &path,
-                &frame.image.data,
-                frame.image.width_px,
-                frame.image.height_px,
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(|e| SimError::Write {
-                path: path.clone(),
-                reason: e.to_string(),
-            })
-        })?;
     let objects =
         serde_json::to_string_pretty(&sim.world.objects).map_err(|e| SimError::Write {
             path: dir.join("objects.json"),
@@ -172,6 +179,7 @@ pub fn write_sequence(sim: &Simulation, dir: &Path) -> Result<(), SimError> {
         "intrinsics": sim.intrinsics(),
         "body_from_camera": sim.body_from_camera(),
         "frames": sim.frame_count(),
+        "stereo_baseline_m": sim.config.stereo_baseline_m,
     });
     write(
         &dir.join("sim.json"),

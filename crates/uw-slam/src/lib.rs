@@ -14,6 +14,7 @@
 //! - [`loop_closure`]: loop configuration and events, the Sim(3) pose graph.
 //! - [`ply`]: the semantic map as a PLY point cloud with class colours.
 //! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
+//! - [`euroc`]: EuRoC camera streams (`mav0/cam0`, `cam1`; uw-sim writes the same layout).
 //!
 //! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding),
 //! `nalgebra` (poses), `nalgebra-sparse` (the pose graph's sparse Cholesky), `uw-traj`
@@ -21,6 +22,7 @@
 //! (configuration), `thiserror`.
 
 pub mod bundle;
+pub mod euroc;
 pub mod features;
 pub mod kitti;
 pub mod loop_closure;
@@ -47,6 +49,12 @@ pub enum SlamError {
         width: u32,
         height: u32,
         format: uw_core::PixelFormat,
+    },
+    /// A file that is wrong as a whole.
+    #[error("{path}: {reason}")]
+    Invalid {
+        path: std::path::PathBuf,
+        reason: String,
     },
     #[error("{path}:{line}: {reason}")]
     Parse {

@@ -165,9 +165,8 @@ impl Vocabulary {
     }
 
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, SlamError> {
-        let bad = |reason: String| SlamError::Parse {
+        let bad = |reason: String| SlamError::Invalid {
             path: path.to_path_buf(),
-            line: 0,
             reason,
         };
         let rest = bytes

@@ -216,7 +216,7 @@ fn run_euroc(dir: &Path, config: &PipelineConfig, out: Option<PathBuf>) -> Resul
     }
     let config = &config;
     let out = out.unwrap_or_else(|| PathBuf::from("target/uwnav/run-euroc"));
-    let bar = progress_bar(seq.frames.len());
+    let bar = progress_bar(seq.camera.frames.len());
     let outcome = uw_pipeline::euroc::run_sequence(&seq, config, &mut |done, _| {
         bar.set_position(done as u64)
     })?;
