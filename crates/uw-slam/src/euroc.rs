@@ -69,9 +69,9 @@ fn camera_model(dir: &Path, camera: &str) -> Result<CameraModel, SlamError> {
                 .map_err(|e| bad(&sim_json, 0, format!("body_from_camera: {e}")))?;
         if camera == "cam1" {
             // uw-sim's right camera: the baseline along the left camera's x axis.
-            let baseline = meta["stereo_baseline_m"].as_f64().ok_or_else(|| {
-                bad(&sim_json, 0, "cam1 needs stereo_baseline_m (a stereo run)")
-            })?;
+            let baseline = meta["stereo_baseline_m"]
+                .as_f64()
+                .ok_or_else(|| bad(&sim_json, 0, "cam1 needs stereo_baseline_m (a stereo run)"))?;
             body_from_camera *= Translation3::new(baseline, 0.0, 0.0);
         }
         return Ok((intrinsics, body_from_camera, [0.0; 4]));

@@ -67,6 +67,11 @@ pub struct SlamConfig {
     /// one false detection.
     pub max_mask_fraction: f64,
     pub loop_closure: LoopConfig,
+    /// Stereo initialisation: how far off the left feature's row a right match may lie,
+    /// pixels (a rectified pair puts it on the same row).
+    pub stereo_row_px: f32,
+    /// Stereo initialisation: nearest depth searched, metres (bounds the disparity).
+    pub stereo_min_depth_m: f64,
 }
 
 impl Default for SlamConfig {
@@ -87,6 +92,8 @@ impl Default for SlamConfig {
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,
             loop_closure: LoopConfig::default(),
+            stereo_row_px: 1.5,
+            stereo_min_depth_m: 0.3,
         }
     }
 }
@@ -525,6 +532,104 @@ impl MonoTracker {
         Ok(true)
     }
 
+    /// Metric initialisation from a rectified stereo pair (the right camera `baseline_m` along
+    /// the left camera's x axis): left features matched to right ones on the same row
+    /// (±`stereo_row_px`) at positive disparity, with the usual descriptor ratio test, give
+    /// points at depth `fx · baseline / disparity`. The left camera is the map frame, in
+    /// metres; tracking then goes on monocularly on the left images, and the scale carries
+    /// over to every point triangulated later. Returns `false` when too few points are found
+    /// (still initialising) or when the tracker is already initialised.
+    pub fn initialise_stereo(
+        &mut self,
+        left: &ImageFrame,
+        right: &ImageFrame,
+        baseline_m: f64,
+        detections: &[Detection],
+    ) -> Result<bool, SlamError> {
+        if !(baseline_m.is_finite() && baseline_m > 0.0) {
+            return Err(SlamError::Invalid {
+                path: "stereo".into(),
+                reason: format!("baseline {baseline_m} m must be positive"),
+            });
+        }
+        if !matches!(self.state, State::Initializing { .. }) {
+            return Ok(false);
+        }
+        for frame in [left, right] {
+            self.check_frame(frame)?;
+        }
+        let (grey, mask) = self.grey_and_mask(left, detections)?;
+        let features = self.extractor.extract(&grey, &mask)?;
+        let (grey_right, _) = self.grey_and_mask(right, &[])?;
+        let full = Mat::new_rows_cols_with_default(
+            grey_right.rows(),
+            grey_right.cols(),
+            core::CV_8UC1,
+            core::Scalar::all(255.0),
+        )?;
+        let right_features = self.extractor.extract(&grey_right, &full)?;
+        let k = self.intrinsics;
+        let max_disparity = (k.fx * baseline_m / self.config.stereo_min_depth_m) as f32;
+        let row_px = self.config.stereo_row_px;
+        let mut points = Vec::new();
+        for (i, &(x, y)) in features.points.iter().enumerate() {
+            let candidates = right_features
+                .points
+                .iter()
+                .enumerate()
+                .filter(|(_, (xr, yr))| {
+                    (y - yr).abs() <= row_px && x - xr > 0.5 && x - xr <= max_disparity
+                })
+                .map(|(j, _)| j);
+            let Some((j, _)) = best_match(
+                &features.descriptors[i],
+                &right_features.descriptors,
+                candidates,
+                self.config.max_descriptor_distance,
+                0.8,
+            ) else {
+                continue;
+            };
+            let disparity = f64::from(x - right_features.points[j].0);
+            let z = k.fx * baseline_m / disparity;
+            let point_in_camera = Point3::new(
+                (f64::from(x) - k.cx) * z / k.fx,
+                (f64::from(y) - k.cy) * z / k.fy,
+                z,
+            );
+            points.push((i, point_in_camera));
+        }
+        if points.len() < self.config.init_min_points {
+            return Ok(false);
+        }
+        self.last_stamp = Some(left.stamp);
+        self.frame_index += 1;
+        let mut keyframe = Keyframe {
+            stamp: left.stamp,
+            camera_from_world: Isometry3::identity(),
+            point_of: vec![None; features.len()],
+            bow: self.bow_of(&features),
+            features: features.clone(),
+        };
+        for (i, point) in points {
+            let index = self.add_point(
+                point,
+                features.descriptors[i],
+                features.points[i],
+                detections,
+                0,
+            );
+            keyframe.point_of[i] = Some(index);
+        }
+        self.map.iter_mut().for_each(|p| p.observations = 1);
+        self.keyframes.push(keyframe);
+        self.camera_from_world = Isometry3::identity();
+        self.velocity = Isometry3::identity();
+        self.frames_since_keyframe = 0;
+        self.state = State::Tracking;
+        Ok(true)
+    }
+
     fn add_point(
         &mut self,
         position: Point3<f64>,
@@ -927,11 +1032,7 @@ impl MonoTracker {
     /// Matches the current keyframe's map points to those of the candidate and its two
     /// neighbours each side, and fits `world_old_from_world_current` by RANSAC. Returns the
     /// similarity and the inlier `(current point, old point)` pairs.
-    fn verify_loop(
-        &self,
-        current: usize,
-        candidate: usize,
-    ) -> Result<Option<LoopFix>, SlamError> {
+    fn verify_loop(&self, current: usize, candidate: usize) -> Result<Option<LoopFix>, SlamError> {
         let config = &self.config.loop_closure;
         let kf = &self.keyframes[current];
         let ours: Vec<(usize, usize)> = kf
@@ -1274,11 +1375,8 @@ impl MonoTracker {
         }
     }
 
-    fn step(
-        &mut self,
-        frame: &ImageFrame,
-        detections: &[Detection],
-    ) -> Result<TrackedFrame, SlamError> {
+    /// Time order, size and buffer length of a frame.
+    fn check_frame(&self, frame: &ImageFrame) -> Result<(), SlamError> {
         if let Some(last) = self.last_stamp
             && frame.stamp <= last
         {
@@ -1306,6 +1404,15 @@ impl MonoTracker {
                 format: frame.format,
             });
         }
+        Ok(())
+    }
+
+    fn step(
+        &mut self,
+        frame: &ImageFrame,
+        detections: &[Detection],
+    ) -> Result<TrackedFrame, SlamError> {
+        self.check_frame(frame)?;
         let (grey, mask) = self.grey_and_mask(frame, detections)?;
         let features = self.extractor.extract(&grey, &mask)?;
         self.last_stamp = Some(frame.stamp);

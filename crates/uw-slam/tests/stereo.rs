@@ -1,0 +1,97 @@
+//! Stereo initialisation on a rendered rectified pair: the map starts in metres, so the
+//! monocular tracking that follows needs no external scale.
+
+use uw_core::{StampedPose, Tracker, TrackingState};
+use uw_sim::{Preset, SimConfig, Simulation};
+use uw_slam::{MonoTracker, SlamConfig};
+use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+#[test]
+fn stereo_pair_gives_a_metric_map() -> TestResult {
+    let mut config = SimConfig::preset(Preset::Calm, 3);
+    config.duration_s = 30.0;
+    config.stereo_baseline_m = Some(0.3);
+    let sim = Simulation::new(config)?;
+    let mut tracker = MonoTracker::new(*sim.intrinsics(), SlamConfig::default())?;
+    let (left, right) = (sim.render(0)?.image, sim.render_right(0)?.image);
+    assert!(tracker.initialise_stereo(&left, &right, 0.3, &[])?);
+    assert!(
+        !tracker.initialise_stereo(&left, &right, 0.3, &[])?,
+        "initialised twice"
+    );
+    let (mut estimate, mut reference) = (Trajectory::default(), Trajectory::default());
+    let mut tracked = 0;
+    for i in 1..sim.frame_count() {
+        let out = tracker.track(&sim.render(i)?.image, &[])?;
+        if let Some(gt) = sim.frame_ground_truth(i) {
+            reference.poses.push(StampedPose {
+                stamp: gt.stamp,
+                world_from_body: gt.world_from_body * sim.body_from_camera(),
+            });
+        }
+        if out.state == TrackingState::Ok {
+            tracked += 1;
+            estimate.poses.push(StampedPose {
+                stamp: out.stamp,
+                world_from_body: out.world_from_camera,
+            });
+        }
+    }
+    let evaluate = |alignment| {
+        let config = EvalConfig {
+            alignment,
+            association: Some(Association {
+                max_diff_s: 0.01,
+                offset_s: 0.0,
+            }),
+            ..EvalConfig::default()
+        };
+        uw_traj::evaluate(&reference, &estimate, &config)
+    };
+    // The initial map's scale: the distance travelled over the first half second (about
+    // 25 cm), estimated against true, before monocular scale drift sets in.
+    let moved = |t: &Trajectory, k: usize| {
+        (t.poses[k].world_from_body.translation.vector
+            - t.poses[0].world_from_body.translation.vector)
+            .norm()
+    };
+    let initial_scale = moved(&reference, 5) / moved(&estimate, 5);
+    let (se3, _) = evaluate(Alignment::Se3)?;
+    let (sim3, _) = evaluate(Alignment::Sim3)?;
+    eprintln!(
+        "stereo init, 30 s: {tracked}/{} tracked; true/estimated distance {:.4} over the first \
+         0.5 s, Sim(3) scale {:.4} over the run; APE {:.3} m with SE(3) alignment (metric), \
+         {:.3} m with Sim(3), path {:.1} m",
+        sim.frame_count() - 1,
+        initial_scale,
+        sim3.sim3.scale,
+        se3.ape.rmse,
+        sim3.ape.rmse,
+        se3.length_m
+    );
+    assert!(tracked as f64 >= 0.98 * (sim.frame_count() - 1) as f64);
+    assert!(
+        (initial_scale - 1.0).abs() < 0.03,
+        "initial scale {initial_scale}"
+    );
+    assert!(
+        (sim3.sim3.scale - 1.0).abs() < 0.06,
+        "scale {}",
+        sim3.sim3.scale
+    );
+    assert!(
+        se3.ape.rmse <= 0.02 * se3.length_m,
+        "metric APE {} m",
+        se3.ape.rmse
+    );
+    // A bad baseline is refused, not used.
+    let mut fresh = MonoTracker::new(*sim.intrinsics(), SlamConfig::default())?;
+    assert!(
+        fresh
+            .initialise_stereo(&left, &right, f64::NAN, &[])
+            .is_err()
+    );
+    Ok(())
+}
