@@ -28,7 +28,7 @@ mod traits;
 pub use camera::CameraIntrinsics;
 pub use detection::{BoundingBox, ClassId, Detection};
 pub use error::{CoreError, StageError, StageErrorKind};
-pub use geometry::{PoseWithCovariance, StampedPose, compose, relative};
+pub use geometry::{PoseWithCovariance, StampedPose, compose, relative, umeyama};
 pub use grid::{CostMap, GridGeometry, NEIGHBOURS_8, Route, Target, Waypoint};
 pub use sensors::{
     DepthSample, DvlSample, ImageFrame, ImuSample, Measurement, PixelFormat, ThrustSample,

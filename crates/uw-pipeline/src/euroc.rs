@@ -140,7 +140,6 @@ impl EurocSequence {
             ground_truth,
         })
     }
-
 }
 
 /// Runs the sequence through the pipeline; the grid is centred on the start, whose pose is the
@@ -197,7 +196,12 @@ pub fn run_sequence(
     }
     let n = seq.camera.frames.len();
     let started = std::time::Instant::now();
-    let frames = (0..n).map(|i| seq.camera.frame(i).map(|f| (i, f)).map_err(|e| e.to_string()));
+    let frames = (0..n).map(|i| {
+        seq.camera
+            .frame(i)
+            .map(|f| (i, f))
+            .map_err(|e| e.to_string())
+    });
     let error = crate::sim::drive(&mut pipeline, &seq.measurements, frames, &mut |i| {
         progress(i + 1, n)
     });

@@ -136,7 +136,11 @@ pub fn write_sequence(sim: &Simulation, dir: &Path) -> Result<(), SimError> {
     write(&mav.join("pose0/data.csv"), &pose)?;
     write(&mav.join("state_groundtruth_estimate0/data.csv"), &gt)?;
     let stereo = sim.config.stereo_baseline_m.is_some();
-    for camera in if stereo { &["cam0", "cam1"][..] } else { &["cam0"][..] } {
+    for camera in if stereo {
+        &["cam0", "cam1"][..]
+    } else {
+        &["cam0"][..]
+    } {
         let cam = mav.join(camera).join("data");
         std::fs::create_dir_all(&cam).map_err(io(&cam))?;
         let mut cam_csv = String::from("#timestamp [ns],filename\n");

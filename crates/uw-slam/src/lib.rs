@@ -16,10 +16,10 @@
 //! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
 //! - [`euroc`]: EuRoC camera streams (`mav0/cam0`, `cam1`; uw-sim writes the same layout).
 //!
-//! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding),
-//! `nalgebra` (poses), `nalgebra-sparse` (the pose graph's sparse Cholesky), `uw-traj`
-//! (Umeyama similarity fits), `rand` (seeded RANSAC samples and vocabulary training), `serde`
-//! (configuration), `thiserror`.
+//! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding,
+//! undistortion), `nalgebra` (poses), `nalgebra-sparse` (the pose graph's sparse Cholesky),
+//! `rand` (seeded RANSAC samples, vocabulary training), `serde` (configuration),
+//! `serde_json` (uw-sim's `sim.json` camera), `thiserror`.
 
 pub mod bundle;
 pub mod euroc;

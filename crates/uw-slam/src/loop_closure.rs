@@ -6,7 +6,7 @@
 //! the score to the previous keyframe are verified geometrically. Verification matches the
 //! current keyframe's map points to those of the candidate and its neighbours by descriptor,
 //! then fits a similarity (monocular maps drift in scale) to the 3D-3D pairs by RANSAC over
-//! Umeyama fits (`uw_traj::umeyama`): a pair is an inlier when the old point, mapped into the
+//! Umeyama fits (`uw_core::umeyama`): a pair is an inlier when the old point, mapped into the
 //! current map, reprojects onto the current feature and the current point, mapped back,
 //! reprojects onto the old feature. Accepted, the correction goes into a Sim(3) pose graph over
 //! all keyframes (sequential edges from the current estimates plus every loop edge so far),

@@ -1103,7 +1103,7 @@ impl MonoTracker {
                 .iter()
                 .map(|&m| position(theirs[matches[m].1].2))
                 .collect();
-            let (rotation, translation, scale) = uw_traj::umeyama(&x, &y, true).ok()?;
+            let (rotation, translation, scale) = uw_core::umeyama(&x, &y, true)?;
             (scale.is_finite() && scale > 0.0).then(|| {
                 Similarity3::from_parts(
                     Translation3::from(translation),

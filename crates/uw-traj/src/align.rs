@@ -93,41 +93,13 @@ pub fn align(
     Ok(sim3)
 }
 
-/// Least-squares `(R, t, c)` with `y ≈ c R x + t` (Umeyama 1991); `c = 1` without scale.
+/// Umeyama's fit (in uw-core, which uw-slam shares), with this crate's error.
 pub fn umeyama(
     x: &[Point3<f64>],
     y: &[Point3<f64>],
     with_scale: bool,
 ) -> Result<(Matrix3<f64>, Vector3<f64>, f64), TrajError> {
-    let n = x.len() as f64;
-    let mean = |p: &[Point3<f64>]| p.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / n;
-    let (mean_x, mean_y) = (mean(x), mean(y));
-    let mut sigma = Matrix3::zeros();
-    let mut var_x = 0.0;
-    for (px, py) in x.iter().zip(y) {
-        let dx = px.coords - mean_x;
-        sigma += (py.coords - mean_y) * dx.transpose();
-        var_x += dx.norm_squared();
-    }
-    sigma /= n;
-    var_x /= n;
-    let svd = sigma.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return Err(TrajError::Degenerate("SVD did not converge"));
-    };
-    let mut s = Matrix3::identity();
-    if u.determinant() * v_t.determinant() < 0.0 {
-        s[(2, 2)] = -1.0;
-    }
-    let rotation = u * s * v_t;
-    let scale = if with_scale {
-        if var_x <= f64::EPSILON {
-            return Err(TrajError::Degenerate("estimate positions do not spread"));
-        }
-        (Matrix3::from_diagonal(&svd.singular_values) * s).trace() / var_x
-    } else {
-        1.0
-    };
-    let translation = mean_y - scale * rotation * mean_x;
-    Ok((rotation, translation, scale))
+    uw_core::umeyama(x, y, with_scale).ok_or(TrajError::Degenerate(
+        "positions do not spread (or the SVD did not converge)",
+    ))
 }

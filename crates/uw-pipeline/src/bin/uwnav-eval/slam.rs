@@ -1,6 +1,6 @@
-//! `cargo xtask eval slam` (`uwnav-eval eval slam`): uw-slam's monocular tracker on KITTI
-//! odometry or a simulated mission, measured by uw-traj (Sim(3) alignment: monocular scale is
-//! arbitrary).
+//! `cargo xtask eval slam` (`uwnav-eval eval slam`): uw-slam on KITTI odometry, a EuRoC-layout
+//! camera stream or a simulated mission, measured by uw-traj (Sim(3) alignment: monocular scale
+//! is arbitrary; with `--stereo` the map is metric and the SE(3)-aligned error is reported too).
 //!
 //! On the simulator the detector is the renderer's object-id buffer (every visible object's
 //! pixel box with its true class), so feature gating can be measured without a trained network.
@@ -22,9 +22,23 @@ pub struct SlamArgs {
     /// A KITTI odometry sequence folder (image_0/, calib.txt, times.txt, poses.txt).
     #[arg(long)]
     pub kitti: Option<PathBuf>,
+    /// A EuRoC-layout sequence folder (mav0/cam0, ground truth; e.g. one `cargo xtask sim`
+    /// wrote).
+    #[arg(long)]
+    pub euroc: Option<PathBuf>,
     /// A simulated mission with this seed.
     #[arg(long)]
     pub sim: Option<u64>,
+    /// Simulated survey area `X,Y` in metres (the lawn-mower lanes cover it, then return to
+    /// the start): `10,6` revisits the start after about 50 s.
+    #[arg(long, value_parser = parse_area)]
+    pub area: Option<[f64; 2]>,
+    /// Simulated stereo: initialise from the rectified pair with this baseline, metres.
+    #[arg(long)]
+    pub stereo: Option<f64>,
+    /// Turn loop closure off (the comparison for it).
+    #[arg(long)]
+    pub no_loop_closure: bool,
     #[arg(long, value_enum, default_value = "calm")]
     pub preset: crate::PresetArg,
     /// Simulated mission length, seconds.
@@ -40,6 +54,19 @@ pub struct SlamArgs {
 
 /// Frame `i` of a sequence with the detections that gate its features.
 type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
+/// The right image of frame `i` (simulated stereo).
+type RightSource = Box<dyn Fn(usize) -> Result<ImageFrame>>;
+
+fn parse_area(text: &str) -> Result<[f64; 2], String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{text}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [x, y] if x > 2.0 && y > 2.0 => Ok([x, y]),
+        _ => Err(format!("{text}: expected X,Y in metres, both above 2")),
+    }
+}
 
 pub struct SlamResult {
     pub json: Value,
@@ -55,10 +82,50 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         },
         ..SlamConfig::default()
     };
+    let mut config = config;
+    config.loop_closure.enabled = !args.no_loop_closure;
+    if args.stereo.is_some() && args.sim.is_none() {
+        bail!("--stereo needs --sim (a rendered rectified pair)");
+    }
+    let mut right: Option<RightSource> = None;
     // Frames, detections and the reference camera trajectory, per source.
     let (frames, reference, intrinsics, data): (FrameSource, Trajectory, _, String) =
-        match (&args.kitti, args.sim) {
-            (Some(dir), None) => {
+        match (&args.kitti, &args.euroc, args.sim) {
+            (None, Some(dir), None) => {
+                let camera = uw_slam::euroc::EurocCamera::open(dir, "cam0")?;
+                let gt = ["state_groundtruth_estimate0/data.csv", "gt0/data.csv"]
+                    .iter()
+                    .map(|p| dir.join("mav0").join(p))
+                    .find(|p| p.is_file())
+                    .ok_or_else(|| {
+                        anyhow::anyhow!("{}: no ground truth in mav0/", dir.display())
+                    })?;
+                // EuRoC's ground truth is the body: the camera is body_from_camera on it.
+                let body = uw_traj::read_euroc(&gt)?;
+                let reference = Trajectory {
+                    poses: body
+                        .poses
+                        .iter()
+                        .map(|p| StampedPose {
+                            stamp: p.stamp,
+                            world_from_body: p.world_from_body * camera.body_from_camera,
+                        })
+                        .collect(),
+                };
+                let intrinsics = camera.intrinsics;
+                let data = format!(
+                    "EuRoC-layout {} ({} frames)",
+                    dir.display(),
+                    camera.frames.len()
+                );
+                (
+                    Box::new(move |i| Ok((camera.frame(i)?, Vec::new()))),
+                    reference,
+                    intrinsics,
+                    data,
+                )
+            }
+            (Some(dir), None, None) => {
                 let seq = KittiSequence::open(dir)?;
                 let reference =
                     uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
@@ -72,10 +139,18 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     data,
                 )
             }
-            (None, Some(seed)) => {
+            (None, None, Some(seed)) => {
                 let mut sim_config = uw_sim::SimConfig::preset(args.preset.into(), seed);
                 sim_config.duration_s = args.duration;
-                let sim = uw_sim::Simulation::new(sim_config)?;
+                if let Some(area) = args.area {
+                    sim_config.area_m = area;
+                }
+                sim_config.stereo_baseline_m = args.stereo;
+                let sim = std::sync::Arc::new(uw_sim::Simulation::new(sim_config)?);
+                if args.stereo.is_some() {
+                    let sim = sim.clone();
+                    right = Some(Box::new(move |i| Ok(sim.render_right(i)?.image)));
+                }
                 let body_from_camera = sim.body_from_camera();
                 let reference = Trajectory {
                     poses: (0..sim.frame_count())
@@ -107,7 +182,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     data,
                 )
             }
-            _ => bail!("give exactly one of --kitti <dir> or --sim <seed>"),
+            _ => bail!("give exactly one of --kitti <dir>, --euroc <dir> or --sim <seed>"),
         };
     let n = args.limit.unwrap_or(usize::MAX).min(reference.len());
     let mut tracker = MonoTracker::new(intrinsics, config)?;
@@ -122,6 +197,18 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         bar.inc(1);
         let (frame, detections) = frames(i)?;
         let started = Instant::now();
+        if let (Some(right), Some(baseline), 0) = (&right, args.stereo, i) {
+            if !tracker.initialise_stereo(&frame, &right(i)?, baseline, &detections)? {
+                bail!("stereo initialisation found too few points on the first pair");
+            }
+            tracking_s += started.elapsed().as_secs_f64();
+            tracked += 1;
+            estimate.poses.push(StampedPose {
+                stamp: frame.stamp,
+                world_from_body: nalgebra::Isometry3::identity(),
+            });
+            continue;
+        }
         let result = tracker.track(&frame, &detections)?;
         tracking_s += started.elapsed().as_secs_f64();
         match result.state {
@@ -174,6 +261,25 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             .collect(),
     };
     uw_traj::write_tum(&out.join("slam_keyframes.tum"), &keyframes)?;
+    // The keyframe trajectory as it ends, after every loop correction.
+    let (keyframe_report, _) = uw_traj::evaluate(&reference, &keyframes, &eval)?;
+    // A stereo map is metric: the error without fitting a scale.
+    let metric_ape_m = match args.stereo {
+        Some(_) => Some(
+            uw_traj::evaluate(
+                &reference,
+                &estimate,
+                &EvalConfig {
+                    alignment: Alignment::Se3,
+                    ..eval.clone()
+                },
+            )?
+            .0
+            .ape
+            .rmse,
+        ),
+        None => None,
+    };
     let json = json!({
         "data": data,
         "frames": n,
@@ -191,6 +297,11 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "endpoint_drift_pct": report.endpoint_drift_pct,
         "fps": n as f64 / tracking_s.max(1e-9),
         "semantic_gating": !args.no_gating,
+        "keyframe_ape_rmse_m": keyframe_report.ape.rmse,
+        "loop_closure": !args.no_loop_closure,
+        "loop_closures": tracker.loop_closures(),
+        "stereo_baseline_m": args.stereo,
+        "se3_ape_rmse_m": metric_ape_m,
     });
     Ok(SlamResult { json, data })
 }
