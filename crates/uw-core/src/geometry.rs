@@ -85,6 +85,49 @@ pub fn relative(world_from_a: &Isometry3<f64>, world_from_b: &Isometry3<f64>) ->
     world_from_a.inverse() * world_from_b
 }
 
+/// Least-squares `(R, t, c)` with `y ≈ c R x + t` over paired points (Umeyama 1991); `c = 1`
+/// without scale. `None` when `x` does not spread (or the SVD fails); `x` and `y` pair up.
+pub fn umeyama(
+    x: &[Point3<f64>],
+    y: &[Point3<f64>],
+    with_scale: bool,
+) -> Option<(Matrix3<f64>, Vector3<f64>, f64)> {
+    if x.is_empty() || x.len() != y.len() {
+        return None;
+    }
+    let n = x.len() as f64;
+    let mean = |p: &[Point3<f64>]| p.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / n;
+    let (mean_x, mean_y) = (mean(x), mean(y));
+    let mut sigma = Matrix3::zeros();
+    let mut var_x = 0.0;
+    for (px, py) in x.iter().zip(y) {
+        let dx = px.coords - mean_x;
+        sigma += (py.coords - mean_y) * dx.transpose();
+        var_x += dx.norm_squared();
+    }
+    sigma /= n;
+    var_x /= n;
+    let svd = sigma.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return None;
+    };
+    let mut s = Matrix3::identity();
+    if u.determinant() * v_t.determinant() < 0.0 {
+        s[(2, 2)] = -1.0;
+    }
+    let rotation = u * s * v_t;
+    let scale = if with_scale {
+        if var_x <= f64::EPSILON {
+            return None;
+        }
+        (Matrix3::from_diagonal(&svd.singular_values) * s).trace() / var_x
+    } else {
+        1.0
+    };
+    let translation = mean_y - scale * rotation * mean_x;
+    Some((rotation, translation, scale))
+}
+
 #[cfg(test)]
 mod tests {
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
@@ -176,47 +219,4 @@ mod tests {
         assert_eq!((back.stamp, back.covariance), (p.stamp, p.covariance));
         Ok(())
     }
-}
-
-/// Least-squares `(R, t, c)` with `y ≈ c R x + t` over paired points (Umeyama 1991); `c = 1`
-/// without scale. `None` when `x` does not spread (or the SVD fails); `x` and `y` pair up.
-pub fn umeyama(
-    x: &[Point3<f64>],
-    y: &[Point3<f64>],
-    with_scale: bool,
-) -> Option<(Matrix3<f64>, Vector3<f64>, f64)> {
-    if x.is_empty() || x.len() != y.len() {
-        return None;
-    }
-    let n = x.len() as f64;
-    let mean = |p: &[Point3<f64>]| p.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / n;
-    let (mean_x, mean_y) = (mean(x), mean(y));
-    let mut sigma = Matrix3::zeros();
-    let mut var_x = 0.0;
-    for (px, py) in x.iter().zip(y) {
-        let dx = px.coords - mean_x;
-        sigma += (py.coords - mean_y) * dx.transpose();
-        var_x += dx.norm_squared();
-    }
-    sigma /= n;
-    var_x /= n;
-    let svd = sigma.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return None;
-    };
-    let mut s = Matrix3::identity();
-    if u.determinant() * v_t.determinant() < 0.0 {
-        s[(2, 2)] = -1.0;
-    }
-    let rotation = u * s * v_t;
-    let scale = if with_scale {
-        if var_x <= f64::EPSILON {
-            return None;
-        }
-        (Matrix3::from_diagonal(&svd.singular_values) * s).trace() / var_x
-    } else {
-        1.0
-    };
-    let translation = mean_y - scale * rotation * mean_x;
-    Some((rotation, translation, scale))
 }

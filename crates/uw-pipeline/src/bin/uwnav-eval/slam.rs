@@ -271,7 +271,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 &estimate,
                 &EvalConfig {
                     alignment: Alignment::Se3,
-                    ..eval.clone()
+                    ..eval
                 },
             )?
             .0
