@@ -1,8 +1,9 @@
-//! Trains the committed ORB vocabulary (`vocabulary/uw-orb-k10-l3.bin`) from our own data:
+//! Trains the committed ORB vocabulary (`vocabulary/uw-orb-k10-l4.bin`) from our own data:
 //! rendered uw-sim frames of all three presets (seeds 101-103, not used by the tests) and,
 //! when given, every 4th frame of a KITTI odometry sequence.
 //!
-//! `cargo run -p uw-slam --release --example train_vocabulary -- [--kitti <dir>] [--out <file>]`
+//! `cargo run -p uw-slam --release --example train_vocabulary -- [--kitti <dir>] [--levels L]
+//! [--out <file>]`
 
 use std::path::PathBuf;
 
@@ -36,7 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .cloned()
     };
     let out = value("--out").map_or_else(
-        || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("vocabulary/uw-orb-k10-l3.bin"),
+        || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("vocabulary/uw-orb-k10-l4.bin"),
         PathBuf::from,
     );
     let mut extractor = Extractor::new(FeatureConfig::default())?;
@@ -62,11 +63,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         eprintln!("KITTI: {} images in all", images.len());
     }
     let count: usize = images.iter().map(Vec::len).sum();
+    let levels: usize = value("--levels").and_then(|l| l.parse().ok()).unwrap_or(4);
     eprintln!(
-        "training k=10, L=3 on {count} descriptors of {} images",
+        "training k=10, L={levels} on {count} descriptors of {} images",
         images.len()
     );
-    let vocabulary = Vocabulary::train(&images, 10, 3, 0);
+    let vocabulary = Vocabulary::train(&images, 10, levels, 0);
     std::fs::write(&out, vocabulary.to_bytes())?;
     eprintln!("wrote {} ({} words)", out.display(), vocabulary.words());
     Ok(())

@@ -5,10 +5,14 @@
 //! older ([`crate::vocabulary`]); the best few above both an absolute score and a fraction of
 //! the score to the previous keyframe are verified geometrically. Verification matches the
 //! current keyframe's map points to those of the candidate and its neighbours by descriptor,
-//! then fits a similarity (monocular maps drift in scale) to the 3D-3D pairs by RANSAC over
-//! Umeyama fits (`uw_core::umeyama`): a pair is an inlier when the old point, mapped into the
-//! current map, reprojects onto the current feature and the current point, mapped back,
-//! reprojects onto the old feature. Accepted, the correction goes into a Sim(3) pose graph over
+//! places the current keyframe in the old map by PnP RANSAC on the old points and, optionally
+//! (`correct_scale`), takes the scale between the maps as the median ratio of old to current
+//! point depths in the current camera. Measured on the 62 s lawn-mower revisit (`cargo xtask
+//! eval slam --sim 5 --area 10,6 --duration 62`, semantic gating on): keyframe APE 0.027 m
+//! without loop closure, 0.020 m with pose-only correction, 0.050 m when the scale is corrected
+//! too, and worse still with a similarity fitted to the 3D-3D pairs: young triangulated points
+//! are too noisy to measure a drift of under 1 %. Accepted, the correction goes into a Sim(3)
+//! pose graph over
 //! all keyframes (sequential edges from the current estimates plus every loop edge so far),
 //! optimised by Levenberg-Marquardt on a sparse Cholesky (`nalgebra-sparse`); points follow
 //! their reference keyframe, and matched duplicates are fused into the old points.
@@ -35,12 +39,16 @@ pub struct LoopConfig {
     pub candidates: usize,
     /// Map points the similarity must explain.
     pub min_inliers: usize,
-    /// Reprojection threshold of the verification, pixels.
-    pub reprojection_px: f64,
-    pub ransac_iterations: usize,
     pub graph_iterations: usize,
     /// Keyframes after a closure before the next may be closed.
     pub cooldown_keyframes: usize,
+    /// Correct the map's scale at a loop too (median ratio of old to current point depths).
+    /// Off by default: on our missions the monocular scale drifts by less than that estimate's
+    /// noise (the ratios of one loop spread by ±4 %), and measured, correcting it made the
+    /// trajectory worse (see the module docs); uw-pipeline takes scale from the EKF instead.
+    pub correct_scale: bool,
+    /// A vocabulary file (`Vocabulary::to_bytes` format) instead of the embedded one.
+    pub vocabulary: Option<std::path::PathBuf>,
 }
 
 impl Default for LoopConfig {
@@ -52,10 +60,10 @@ impl Default for LoopConfig {
             min_score_ratio: 0.5,
             candidates: 3,
             min_inliers: 40,
-            reprojection_px: 4.0,
-            ransac_iterations: 200,
             graph_iterations: 20,
             cooldown_keyframes: 10,
+            correct_scale: false,
+            vocabulary: None,
         }
     }
 }

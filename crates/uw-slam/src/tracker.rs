@@ -31,7 +31,6 @@ use uw_core::{
 use std::collections::HashMap;
 
 use nalgebra::Similarity3;
-use rand::SeedableRng;
 
 use crate::SlamError;
 use crate::bundle::{BundleConfig, Observation};
@@ -240,10 +239,10 @@ fn projection_matrix(
 
 impl MonoTracker {
     pub fn new(intrinsics: CameraIntrinsics, config: SlamConfig) -> Result<Self, SlamError> {
-        let vocabulary = if config.loop_closure.enabled {
-            Some(Vocabulary::embedded()?)
-        } else {
-            None
+        let vocabulary = match (&config.loop_closure.vocabulary, config.loop_closure.enabled) {
+            (_, false) => None,
+            (None, true) => Some(Vocabulary::embedded()?),
+            (Some(path), true) => Some(Vocabulary::load(path)?),
         };
         Ok(Self {
             extractor: Extractor::new(config.features.clone())?,
@@ -1030,8 +1029,12 @@ impl MonoTracker {
     }
 
     /// Matches the current keyframe's map points to those of the candidate and its two
-    /// neighbours each side, and fits `world_old_from_world_current` by RANSAC. Returns the
-    /// similarity and the inlier `(current point, old point)` pairs.
+    /// neighbours each side by descriptor, then places the current keyframe in the old map by
+    /// PnP RANSAC on the old points (pixel-accurate, unlike a fit to noisy triangulated
+    /// points). With `correct_scale`, the scale between the maps is the median ratio of the
+    /// depths, in the current camera, of each matched old point and the current point of the
+    /// same feature; otherwise 1. Returns
+    /// `world_old_from_world_current` and the inlier `(current point, old point)` pairs.
     fn verify_loop(&self, current: usize, candidate: usize) -> Result<Option<LoopFix>, SlamError> {
         let config = &self.config.loop_closure;
         let kf = &self.keyframes[current];
@@ -1042,105 +1045,99 @@ impl MonoTracker {
             .filter_map(|(k, p)| p.filter(|&p| self.map[p].alive).map(|p| (k, p)))
             .collect();
         let shared: std::collections::HashSet<usize> = ours.iter().map(|&(_, p)| p).collect();
-        // (keyframe, feature, point) of the old place, one entry per point.
-        let mut theirs: Vec<(usize, usize, usize)> = Vec::new();
+        let Some(vocabulary) = &self.vocabulary else {
+            return Ok(None);
+        };
+        // Features of the old place with their points, once per point, grouped by vocabulary
+        // node: a current feature is compared only with those of its own node (DBoW2's direct
+        // index), a tenth of the all-pairs work.
+        let level = vocabulary.grouping_level();
+        let mut theirs: Vec<(Descriptor, usize)> = Vec::new();
+        let mut by_node: HashMap<u32, Vec<usize>> = HashMap::new();
         let mut seen = std::collections::HashSet::new();
         let last_old = (candidate + 2).min(current.saturating_sub(config.min_keyframe_gap));
         for old in candidate.saturating_sub(2)..=last_old {
-            for (k, p) in self.keyframes[old].point_of.iter().enumerate() {
+            let old_kf = &self.keyframes[old];
+            for (k, p) in old_kf.point_of.iter().enumerate() {
                 if let Some(p) = *p
                     && self.map[p].alive
                     && !shared.contains(&p)
                     && seen.insert(p)
                 {
-                    theirs.push((old, k, p));
+                    let descriptor = old_kf.features.descriptors[k];
+                    by_node
+                        .entry(vocabulary.node(&descriptor, level))
+                        .or_default()
+                        .push(theirs.len());
+                    theirs.push((descriptor, p));
                 }
             }
         }
-        let a: Vec<Descriptor> = ours
-            .iter()
-            .map(|&(k, _)| kf.features.descriptors[k])
-            .collect();
-        let b: Vec<Descriptor> = theirs
-            .iter()
-            .map(|&(old, k, _)| self.keyframes[old].features.descriptors[k])
-            .collect();
-        let matches = match_mutual(&a, &b, self.config.max_descriptor_distance, 0.8);
+        let their_descriptors: Vec<Descriptor> = theirs.iter().map(|t| t.0).collect();
+        // Best current feature per old point (the closest descriptor wins).
+        let mut best_for_old: HashMap<usize, (usize, u32)> = HashMap::new();
+        for (i, &(k, _)) in ours.iter().enumerate() {
+            let descriptor = &kf.features.descriptors[k];
+            let Some(group) = by_node.get(&vocabulary.node(descriptor, level)) else {
+                continue;
+            };
+            if let Some((j, d)) = best_match(
+                descriptor,
+                &their_descriptors,
+                group.iter().copied(),
+                self.config.max_descriptor_distance,
+                0.8,
+            ) && best_for_old.get(&j).is_none_or(|&(_, old)| d < old)
+            {
+                best_for_old.insert(j, (i, d));
+            }
+        }
+        let mut matches: Vec<(usize, usize)> =
+            best_for_old.iter().map(|(&j, &(i, _))| (i, j)).collect();
+        // Hash order is not the run's: sort, so that the same run closes the same loops.
+        matches.sort_unstable();
         if matches.len() < config.min_inliers {
             return Ok(None);
         }
-        let position = |p: usize| self.map[p].position;
-        let tau = config.reprojection_px;
-        let reprojects = |pose: &Isometry3<f64>, point: &Point3<f64>, pixel: (f32, f32)| {
-            project(&self.intrinsics, pose, point).is_some_and(|(u, v, _)| {
-                (u - f64::from(pixel.0)).hypot(v - f64::from(pixel.1)) <= tau
-            })
-        };
-        let inliers_of = |similarity: &Similarity3<f64>| -> Vec<usize> {
-            let inverse = similarity.inverse();
-            (0..matches.len())
-                .filter(|&m| {
-                    let (i, j) = matches[m];
-                    let ((k, ours_p), (old, k_old, theirs_p)) = (ours[i], theirs[j]);
-                    reprojects(
-                        &kf.camera_from_world,
-                        &(inverse * position(theirs_p)),
-                        kf.features.points[k],
-                    ) && reprojects(
-                        &self.keyframes[old].camera_from_world,
-                        &(similarity * position(ours_p)),
-                        self.keyframes[old].features.points[k_old],
-                    )
-                })
-                .collect()
-        };
-        let fit = |chosen: &[usize]| -> Option<Similarity3<f64>> {
-            let x: Vec<Point3<f64>> = chosen
-                .iter()
-                .map(|&m| position(ours[matches[m].0].1))
-                .collect();
-            let y: Vec<Point3<f64>> = chosen
-                .iter()
-                .map(|&m| position(theirs[matches[m].1].2))
-                .collect();
-            let (rotation, translation, scale) = uw_core::umeyama(&x, &y, true)?;
-            (scale.is_finite() && scale > 0.0).then(|| {
-                Similarity3::from_parts(
-                    Translation3::from(translation),
-                    UnitQuaternion::from_matrix(&rotation),
-                    scale,
-                )
-            })
-        };
-        // Seeded by the keyframe index: the same run closes the same loops.
-        let mut rng = rand::rngs::StdRng::seed_from_u64(current as u64);
-        let mut best: Vec<usize> = Vec::new();
-        for _ in 0..config.ransac_iterations {
-            let sample: Vec<usize> =
-                rand::seq::index::sample(&mut rng, matches.len(), 3).into_vec();
-            let Some(similarity) = fit(&sample) else {
-                continue;
-            };
-            let inliers = inliers_of(&similarity);
-            if inliers.len() > best.len() {
-                best = inliers;
-            }
-        }
-        if best.len() < config.min_inliers {
-            return Ok(None);
-        }
-        let Some(similarity) = fit(&best) else {
+        // (old point, current feature) for PnP; the current point of each feature.
+        let pairs: Vec<(usize, usize)> = matches
+            .iter()
+            .map(|&(i, j)| (theirs[j].1, ours[i].0))
+            .collect();
+        let current_point: HashMap<usize, usize> = ours.iter().copied().collect();
+        let Some((camera_from_world_old, _)) = self.solve_pose(&kf.features, &pairs, None)? else {
             return Ok(None);
         };
-        let inliers = inliers_of(&similarity);
+        let inliers = self.inliers_of(&kf.features, &camera_from_world_old, &pairs);
         if inliers.len() < config.min_inliers {
             return Ok(None);
         }
-        let pairs = inliers
+        let mut ratios: Vec<f64> = inliers
             .iter()
-            .map(|&m| (ours[matches[m].0].1, theirs[matches[m].1].2))
+            .filter_map(|&(old, k)| {
+                let depth_old = (camera_from_world_old * self.map[old].position).z;
+                let depth_ours =
+                    (kf.camera_from_world * self.map[*current_point.get(&k)?].position).z;
+                (depth_old > 0.0 && depth_ours > 0.0).then(|| depth_old / depth_ours)
+            })
             .collect();
-        Ok(Some((similarity, pairs)))
+        if ratios.len() < config.min_inliers {
+            return Ok(None);
+        }
+        ratios.sort_by(f64::total_cmp);
+        let scale = if config.correct_scale {
+            ratios[ratios.len() / 2]
+        } else {
+            1.0
+        };
+        let similarity = Similarity3::from_isometry(camera_from_world_old.inverse(), 1.0)
+            * Similarity3::from_scaling(scale)
+            * Similarity3::from_isometry(kf.camera_from_world, 1.0);
+        let fused = inliers
+            .iter()
+            .filter_map(|&(old, k)| Some((*current_point.get(&k)?, old)))
+            .collect();
+        Ok(Some((similarity, fused)))
     }
 
     /// Corrects the map with a verified loop: pose graph over all keyframes, points moved with

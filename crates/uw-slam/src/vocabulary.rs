@@ -2,7 +2,7 @@
 //!
 //! A vocabulary tree of `k` branches and `levels` levels is trained by k-majority clustering
 //! (k-means with Hamming distance, centres by bitwise majority, k-means++ seeding) of ORB
-//! descriptors from our own data, then committed (`vocabulary/uw-orb-k10-l3.bin`, trained by
+//! descriptors from our own data, then committed (`vocabulary/uw-orb-k10-l4.bin`, trained by
 //! `cargo run -p uw-slam --release --example train_vocabulary`). An image becomes a sparse
 //! tf-idf vector over the leaves (words), L1-normalised, and two images score
 //! `1 - |v - w|_1 / 2` in [0, 1].
@@ -19,7 +19,7 @@ use crate::SlamError;
 use crate::features::{Descriptor, hamming};
 
 /// The committed vocabulary, embedded so that no file is read at run time.
-const DEFAULT_VOCABULARY: &[u8] = include_bytes!("../vocabulary/uw-orb-k10-l3.bin");
+const DEFAULT_VOCABULARY: &[u8] = include_bytes!("../vocabulary/uw-orb-k10-l4.bin");
 const MAGIC: &[u8; 8] = b"UWVOC01\n";
 
 /// A vocabulary tree over 256-bit ORB descriptors.
@@ -41,6 +41,15 @@ impl Vocabulary {
     /// The committed vocabulary.
     pub fn embedded() -> Result<Self, SlamError> {
         Self::from_bytes(DEFAULT_VOCABULARY, Path::new("<embedded vocabulary>"))
+    }
+
+    /// Reads a vocabulary file written by [`Vocabulary::to_bytes`].
+    pub fn load(path: &Path) -> Result<Self, SlamError> {
+        let bytes = std::fs::read(path).map_err(|source| SlamError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path)
     }
 
     pub fn words(&self) -> usize {
@@ -92,9 +101,15 @@ impl Vocabulary {
 
     /// The leaf a descriptor falls in.
     pub fn word(&self, descriptor: &Descriptor) -> u32 {
+        self.node(descriptor, self.levels)
+    }
+
+    /// The node a descriptor falls in at `level` (1 = the root's children; `levels` = the
+    /// words), numbered within that level.
+    pub fn node(&self, descriptor: &Descriptor, level: usize) -> u32 {
         let k = self.branching;
         let (mut level_start, mut level_len, mut node) = (0usize, k, 0usize);
-        for _ in 0..self.levels {
+        for _ in 0..level.clamp(1, self.levels) {
             let children = level_start + node * k..level_start + (node + 1) * k;
             let best = children
                 .min_by_key(|&c| hamming(descriptor, &self.centres[c]))
@@ -105,6 +120,13 @@ impl Vocabulary {
         }
         // Cast: fewer words than u32::MAX (checked on load).
         node as u32
+    }
+
+    /// The level whose nodes group descriptors for matching between two images (DBoW2's
+    /// "direct index"): three above the words (10 groups for the embedded vocabulary). Two
+    /// above (100 groups) lost a third of the loop matches on the lawn-mower run.
+    pub fn grouping_level(&self) -> usize {
+        self.levels.saturating_sub(3).max(1)
     }
 
     /// The image's tf-idf vector, L1-normalised.
@@ -328,7 +350,7 @@ mod tests {
     #[test]
     fn embedded_vocabulary_loads() -> Result<(), SlamError> {
         let voc = Vocabulary::embedded()?;
-        assert_eq!(voc.words(), 1000);
+        assert_eq!(voc.words(), 10_000);
         Ok(())
     }
 }

@@ -39,6 +39,9 @@ pub struct SlamArgs {
     /// Turn loop closure off (the comparison for it).
     #[arg(long)]
     pub no_loop_closure: bool,
+    /// A place-recognition vocabulary file instead of the embedded one.
+    #[arg(long)]
+    pub vocabulary: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "calm")]
     pub preset: crate::PresetArg,
     /// Simulated mission length, seconds.
@@ -84,6 +87,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     };
     let mut config = config;
     config.loop_closure.enabled = !args.no_loop_closure;
+    config.loop_closure.vocabulary.clone_from(&args.vocabulary);
     if args.stereo.is_some() && args.sim.is_none() {
         bail!("--stereo needs --sim (a rendered rectified pair)");
     }
