@@ -55,6 +55,9 @@ enum Command {
         /// Mission length, seconds (default: the preset's).
         #[arg(long)]
         duration: Option<f64>,
+        /// Also write a right camera (`mav0/cam1`) this far to the right, metres.
+        #[arg(long)]
+        stereo: Option<f64>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -74,8 +77,9 @@ fn main() -> Result<()> {
             seed,
             preset,
             duration,
+            stereo,
             out,
-        } => sim(seed, preset, duration, &out),
+        } => sim(seed, preset, duration, stereo, &out),
     }
 }
 
@@ -110,11 +114,18 @@ fn list(data: &std::path::Path, split: &str, out: &std::path::Path) -> Result<()
 
 pub use uw_pipeline::PresetArg;
 
-fn sim(seed: u64, preset: PresetArg, duration: Option<f64>, out: &std::path::Path) -> Result<()> {
+fn sim(
+    seed: u64,
+    preset: PresetArg,
+    duration: Option<f64>,
+    stereo: Option<f64>,
+    out: &std::path::Path,
+) -> Result<()> {
     let mut config = uw_sim::SimConfig::preset(preset.into(), seed);
     if let Some(d) = duration {
         config.duration_s = d;
     }
+    config.stereo_baseline_m = stereo;
     let started = std::time::Instant::now();
     let sim = uw_sim::Simulation::new(config)?;
     uw_sim::write_sequence(&sim, out)?;

@@ -88,15 +88,41 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let mut config = config;
     config.loop_closure.enabled = !args.no_loop_closure;
     config.loop_closure.vocabulary.clone_from(&args.vocabulary);
-    if args.stereo.is_some() && args.sim.is_none() {
-        bail!("--stereo needs --sim (a rendered rectified pair)");
+    if args.stereo.is_some() && args.sim.is_none() && args.euroc.is_none() {
+        bail!("--stereo needs --sim or --euroc (a rectified pair)");
     }
     let mut right: Option<RightSource> = None;
     // Frames, detections and the reference camera trajectory, per source.
-    let (frames, reference, intrinsics, data): (FrameSource, Trajectory, _, String) =
+    let (frames, count, reference, intrinsics, data): (FrameSource, usize, Trajectory, _, String) =
         match (&args.kitti, &args.euroc, args.sim) {
             (None, Some(dir), None) => {
                 let camera = uw_slam::euroc::EurocCamera::open(dir, "cam0")?;
+                if let Some(baseline) = args.stereo {
+                    let cam1 = uw_slam::euroc::EurocCamera::open(dir, "cam1")?;
+                    let left_from_right = camera.body_from_camera.inverse() * cam1.body_from_camera;
+                    let offset = left_from_right.translation.vector;
+                    let rectified = camera
+                        .distortion
+                        .iter()
+                        .chain(&cam1.distortion)
+                        .all(|&d| d == 0.0)
+                        && left_from_right.rotation.angle() < 1e-6
+                        && offset.y.abs() < 1e-6
+                        && offset.z.abs() < 1e-6
+                        && (offset.x - baseline).abs() < 1e-3;
+                    if !rectified {
+                        bail!(
+                            "{}: cam0/cam1 are not a rectified pair with a {baseline} m baseline \
+                             (cam1 at ({:.3}, {:.3}, {:.3}) m in cam0); stereo initialisation \
+                             needs one",
+                            dir.display(),
+                            offset.x,
+                            offset.y,
+                            offset.z
+                        );
+                    }
+                    right = Some(Box::new(move |i| Ok(cam1.frame(i)?)));
+                }
                 let gt = ["state_groundtruth_estimate0/data.csv", "gt0/data.csv"]
                     .iter()
                     .map(|p| dir.join("mav0").join(p))
@@ -122,8 +148,10 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     dir.display(),
                     camera.frames.len()
                 );
+                let count = camera.frames.len();
                 (
                     Box::new(move |i| Ok((camera.frame(i)?, Vec::new()))),
+                    count,
                     reference,
                     intrinsics,
                     data,
@@ -138,6 +166,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 let data = format!("KITTI odometry {} ({n} frames)", dir.display());
                 (
                     Box::new(move |i| Ok((seq.frame(i)?, Vec::new()))),
+                    n,
                     reference,
                     intrinsics,
                     data,
@@ -175,12 +204,14 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     sim.frame_count()
                 );
                 let width = intrinsics.width_px;
+                let count = sim.frame_count();
                 (
                     Box::new(move |i| {
                         let r = sim.render(i)?;
                         let detections = uw_pipeline::sim::truth_boxes(&sim, &r.object_ids, width);
                         Ok((r.image, detections))
                     }),
+                    count,
                     reference,
                     intrinsics,
                     data,
@@ -188,7 +219,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             }
             _ => bail!("give exactly one of --kitti <dir>, --euroc <dir> or --sim <seed>"),
         };
-    let n = args.limit.unwrap_or(usize::MAX).min(reference.len());
+    let n = args.limit.unwrap_or(usize::MAX).min(count);
     let mut tracker = MonoTracker::new(intrinsics, config)?;
     let mut estimate = Trajectory::default();
     let (mut tracked, mut lost, mut initialising) = (0usize, 0usize, 0usize);
