@@ -37,6 +37,12 @@ pub(crate) struct MonotoneQueue {
     top: f64,
 }
 
+/// The ring slot of bucket `b` (buckets are never negative: keys are).
+fn slot_of(b: i64) -> usize {
+    // Cast: the remainder is below RING.
+    b.rem_euclid(RING as i64) as usize
+}
+
 fn bucket_of(key: f64) -> i64 {
     // Cast: keys are finite path costs, far below i64's range in buckets.
     (key / BUCKET_WIDTH).floor() as i64
@@ -67,11 +73,15 @@ impl MonotoneQueue {
         if self.base == i64::MIN {
             self.base = b;
         }
+        self.place(b, entry);
+    }
+
+    /// Files an entry of bucket `b >= base`: the current heap, its ring slot, or the overflow.
+    fn place(&mut self, b: i64, entry: Entry) {
         if b <= self.base {
             self.current.push(entry);
         } else if b - self.base < RING as i64 {
-            // Cast: a non-negative ring offset.
-            self.ring[(b as u64 % RING as u64) as usize].push(entry);
+            self.ring[slot_of(b)].push(entry);
             self.in_ring += 1;
         } else {
             self.overflow_min = self.overflow_min.min(b);
@@ -90,13 +100,13 @@ impl MonotoneQueue {
                 .then(|| {
                     (1..RING as i64)
                         .map(|d| self.base + d)
-                        .find(|&b| !self.ring[(b as u64 % RING as u64) as usize].is_empty())
+                        .find(|&b| !self.ring[slot_of(b)].is_empty())
                 })
                 .flatten();
             match next_in_ring {
                 Some(b) if b < self.overflow_min => {
                     self.base = b;
-                    let slot = (b as u64 % RING as u64) as usize;
+                    let slot = slot_of(b);
                     let bucket = std::mem::take(&mut self.ring[slot]);
                     self.in_ring -= bucket.len();
                     // Reuse the heap's buffer for the ring slot, and the slot's for the heap.
@@ -111,20 +121,11 @@ impl MonotoneQueue {
                     // and take in what now fits.
                     self.base = self.overflow_min;
                     self.overflow_min = i64::MAX;
-                    let slot = (self.base as u64 % RING as u64) as usize;
+                    let slot = slot_of(self.base);
                     self.in_ring -= self.ring[slot].len();
                     self.current.extend(self.ring[slot].drain(..));
-                    let waiting = std::mem::take(&mut self.overflow);
-                    for (b, entry) in waiting {
-                        if b == self.base {
-                            self.current.push(entry);
-                        } else if b - self.base < RING as i64 {
-                            self.ring[(b as u64 % RING as u64) as usize].push(entry);
-                            self.in_ring += 1;
-                        } else {
-                            self.overflow_min = self.overflow_min.min(b);
-                            self.overflow.push((b, entry));
-                        }
+                    for (b, entry) in std::mem::take(&mut self.overflow) {
+                        self.place(b, entry);
                     }
                 }
             }

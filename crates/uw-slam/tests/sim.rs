@@ -4,7 +4,9 @@
 use uw_core::{ImageFrame, StampedPose, Tracker, TrackingState};
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
-use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
+use uw_traj::{Alignment, Trajectory};
+
+mod common;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
@@ -44,15 +46,7 @@ fn run(
             });
         }
     }
-    let config = EvalConfig {
-        alignment: Alignment::Sim3,
-        association: Some(Association {
-            max_diff_s: 0.01,
-            offset_s: 0.0,
-        }),
-        ..EvalConfig::default()
-    };
-    let (report, _) = uw_traj::evaluate(&reference, &estimate, &config)?;
+    let report = common::report(&reference, &estimate, Alignment::Sim3)?;
     Ok(Run {
         states,
         ape_rmse_m: report.ape.rmse,

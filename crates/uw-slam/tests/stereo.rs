@@ -4,7 +4,9 @@
 use uw_core::{StampedPose, Tracker, TrackingState};
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
-use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
+use uw_traj::{Alignment, Trajectory};
+
+mod common;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
@@ -39,17 +41,6 @@ fn stereo_pair_gives_a_metric_map() -> TestResult {
             });
         }
     }
-    let evaluate = |alignment| {
-        let config = EvalConfig {
-            alignment,
-            association: Some(Association {
-                max_diff_s: 0.01,
-                offset_s: 0.0,
-            }),
-            ..EvalConfig::default()
-        };
-        uw_traj::evaluate(&reference, &estimate, &config)
-    };
     // The initial map's scale: the distance travelled over the first half second (about
     // 25 cm), estimated against true, before monocular scale drift sets in.
     let moved = |t: &Trajectory, k: usize| {
@@ -58,8 +49,8 @@ fn stereo_pair_gives_a_metric_map() -> TestResult {
             .norm()
     };
     let initial_scale = moved(&reference, 5) / moved(&estimate, 5);
-    let (se3, _) = evaluate(Alignment::Se3)?;
-    let (sim3, _) = evaluate(Alignment::Sim3)?;
+    let se3 = common::report(&reference, &estimate, Alignment::Se3)?;
+    let sim3 = common::report(&reference, &estimate, Alignment::Sim3)?;
     eprintln!(
         "stereo init, 30 s: {tracked}/{} tracked; true/estimated distance {:.4} over the first \
          0.5 s, Sim(3) scale {:.4} over the run; APE {:.3} m with SE(3) alignment (metric), \
