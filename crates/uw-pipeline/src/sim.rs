@@ -1,7 +1,7 @@
 //! A `uw-sim` mission through the pipeline: the renderer on its own thread feeding frames,
 //! the sensor stream interleaved by timestamp, the simulator's ground truth for the metrics.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -9,8 +9,8 @@ use std::time::Instant;
 use nalgebra::{Matrix6, Point2};
 use serde::Serialize;
 use uw_core::{
-    BoundingBox, ClassId, Detection, Detector, ImageFrame, Measurement, PoseWithCovariance,
-    StageError, StageErrorKind, StampedPose, Timestamp,
+    ClassId, Detection, Detector, ImageFrame, Measurement, PoseWithCovariance, StageError,
+    StageErrorKind, StampedPose, Timestamp,
 };
 use uw_ekf::UwEkf;
 use uw_grid::{GridConfig, SemanticGrid};
@@ -22,40 +22,6 @@ use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
 use crate::{
     DetectorChoice, EstimatorChoice, Pipeline, PipelineConfig, PipelineError, RunRecord, Stages,
 };
-
-/// Boxes of the objects visible in a rendered frame, from its object-id buffer, with their
-/// true class and priority.
-pub fn truth_boxes(sim: &Simulation, object_ids: &[u16], width_px: u32) -> Vec<Detection> {
-    let mut boxes: HashMap<u16, (u32, u32, u32, u32)> = HashMap::new();
-    for (i, &id) in object_ids.iter().enumerate() {
-        if id == 0 {
-            continue;
-        }
-        let (x, y) = (i as u32 % width_px, i as u32 / width_px);
-        let b = boxes.entry(id).or_insert((x, y, x, y));
-        *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
-    }
-    let mut detections: Vec<Detection> = boxes
-        .into_iter()
-        .filter_map(|(id, (x0, y0, x1, y1))| {
-            let object = sim.world.objects.iter().find(|o| o.id == id)?;
-            Some(Detection {
-                bbox: BoundingBox {
-                    x_min: x0 as f32,
-                    y_min: y0 as f32,
-                    x_max: (x1 + 1) as f32,
-                    y_max: (y1 + 1) as f32,
-                },
-                class_id: object.class_id,
-                score: 1.0,
-                cleaning_priority: object.cleaning_priority,
-            })
-        })
-        .collect();
-    // HashMap order is random: keep runs reproducible.
-    detections.sort_by(|a, b| a.bbox.x_min.total_cmp(&b.bbox.x_min));
-    detections
-}
 
 /// Boxes the renderer computed, by frame stamp, for [`SimDetector`].
 pub type SimBoxes = Arc<Mutex<VecDeque<(Timestamp, Vec<Detection>)>>>;
@@ -288,7 +254,7 @@ pub fn run_mission(
             .spawn(move || {
                 for i in 0..n {
                     let msg = sim.render(i).map_err(|e| e.to_string()).map(|r| {
-                        let d = truth_boxes(&sim, &r.object_ids, r.image.width_px);
+                        let d = sim.truth_boxes(&r);
                         if let Ok(mut b) = boxes.lock() {
                             b.push_back((r.image.stamp, d));
                         }

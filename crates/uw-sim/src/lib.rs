@@ -135,6 +135,42 @@ impl Simulation {
         self.render_from(index, Isometry3::identity())
     }
 
+    /// Boxes of the objects visible in a rendered frame, from its object-id buffer, with their
+    /// true class and priority: a perfect detector, sorted by left edge.
+    pub fn truth_boxes(&self, frame: &RenderedFrame) -> Vec<uw_core::Detection> {
+        let width = frame.image.width_px as usize;
+        let mut boxes: std::collections::BTreeMap<u16, (usize, usize, usize, usize)> =
+            std::collections::BTreeMap::new();
+        for (i, &id) in frame.object_ids.iter().enumerate() {
+            if id == 0 {
+                continue;
+            }
+            let (x, y) = (i % width, i / width);
+            let b = boxes.entry(id).or_insert((x, y, x, y));
+            *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
+        }
+        let mut detections: Vec<uw_core::Detection> = boxes
+            .into_iter()
+            .filter_map(|(id, (x0, y0, x1, y1))| {
+                let object = self.world.objects.iter().find(|o| o.id == id)?;
+                // Casts: pixel coordinates.
+                Some(uw_core::Detection {
+                    bbox: uw_core::BoundingBox {
+                        x_min: x0 as f32,
+                        y_min: y0 as f32,
+                        x_max: (x1 + 1) as f32,
+                        y_max: (y1 + 1) as f32,
+                    },
+                    class_id: object.class_id,
+                    score: 1.0,
+                    cleaning_priority: object.cleaning_priority,
+                })
+            })
+            .collect();
+        detections.sort_by(|a, b| a.bbox.x_min.total_cmp(&b.bbox.x_min));
+        detections
+    }
+
     /// Renders the right camera of the stereo pair (`stereo_baseline_m` to the right, same
     /// orientation: a rectified pair with the left camera's intrinsics).
     pub fn render_right(&self, index: usize) -> Result<RenderedFrame, SimError> {

@@ -33,6 +33,9 @@ pub struct SlamArgs {
     /// the start): `10,6` revisits the start after about 50 s.
     #[arg(long, value_parser = parse_area)]
     pub area: Option<[f64; 2]>,
+    /// Simulated fish (moving, class bio) instead of the preset's count.
+    #[arg(long)]
+    pub fish: Option<usize>,
     /// Simulated stereo: initialise from the rectified pair with this baseline, metres.
     #[arg(long)]
     pub stereo: Option<f64>,
@@ -178,6 +181,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 if let Some(area) = args.area {
                     sim_config.area_m = area;
                 }
+                if let Some(fish) = args.fish {
+                    sim_config.fish = fish;
+                }
                 sim_config.stereo_baseline_m = args.stereo;
                 let sim = std::sync::Arc::new(uw_sim::Simulation::new(sim_config)?);
                 if args.stereo.is_some() {
@@ -203,12 +209,11 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     args.duration,
                     sim.frame_count()
                 );
-                let width = intrinsics.width_px;
                 let count = sim.frame_count();
                 (
                     Box::new(move |i| {
                         let r = sim.render(i)?;
-                        let detections = uw_pipeline::sim::truth_boxes(&sim, &r.object_ids, width);
+                        let detections = sim.truth_boxes(&r);
                         Ok((r.image, detections))
                     }),
                     count,

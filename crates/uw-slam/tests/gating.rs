@@ -1,0 +1,69 @@
+//! Semantic feature gating among moving fish: keeping features off the boxes of the dynamic
+//! class lowers the trajectory error against tracking on everything. Both runs start from the
+//! same stereo pair, so the comparison is not at the mercy of a monocular initialisation.
+
+use uw_core::{StampedPose, Tracker, TrackingState};
+use uw_sim::{Preset, SimConfig, Simulation};
+use uw_slam::{MonoTracker, SlamConfig};
+use uw_traj::{Alignment, Trajectory};
+
+mod common;
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn run(sim: &Simulation, gating: bool) -> Result<(f64, f64, usize), Box<dyn std::error::Error>> {
+    let mut config = SlamConfig::default();
+    if !gating {
+        config.dynamic_classes.clear();
+    }
+    let mut tracker = MonoTracker::new(*sim.intrinsics(), config)?;
+    let first = sim.render(0)?;
+    let boxes = sim.truth_boxes(&first);
+    let right = sim.render_right(0)?.image;
+    assert!(tracker.initialise_stereo(&first.image, &right, 0.3, &boxes)?);
+    let (mut estimate, mut reference) = (Trajectory::default(), Trajectory::default());
+    let mut tracked = 0;
+    for i in 1..sim.frame_count() {
+        let frame = sim.render(i)?;
+        let out = tracker.track(&frame.image, &sim.truth_boxes(&frame))?;
+        if let Some(gt) = sim.frame_ground_truth(i) {
+            reference.poses.push(StampedPose {
+                stamp: gt.stamp,
+                world_from_body: gt.world_from_body * sim.body_from_camera(),
+            });
+        }
+        if out.state == TrackingState::Ok {
+            tracked += 1;
+            estimate.poses.push(StampedPose {
+                stamp: out.stamp,
+                world_from_body: out.world_from_camera,
+            });
+        }
+    }
+    let sim3 = common::report(&reference, &estimate, Alignment::Sim3)?;
+    let se3 = common::report(&reference, &estimate, Alignment::Se3)?;
+    Ok((sim3.ape.rmse, se3.ape.rmse, tracked))
+}
+
+#[test]
+fn gating_features_off_fish_lowers_ape() -> TestResult {
+    // Calm water with 80 fish (the preset has 2): about one in every view.
+    let mut config = SimConfig::preset(Preset::Calm, 3);
+    config.duration_s = 40.0;
+    config.fish = 80;
+    config.stereo_baseline_m = Some(0.3);
+    let sim = Simulation::new(config)?;
+    let (gated, gated_se3, tracked_gated) = run(&sim, true)?;
+    let (open, open_se3, tracked_open) = run(&sim, false)?;
+    eprintln!(
+        "80 fish, 40 s: APE {gated:.3} m (SE(3) {gated_se3:.3} m) with gating, {open:.3} m \
+         (SE(3) {open_se3:.3} m) without; tracked {tracked_gated} and {tracked_open} of {}",
+        sim.frame_count() - 1
+    );
+    assert!(gated < open, "gating {gated} m, none {open} m");
+    assert!(
+        gated_se3 < open_se3,
+        "gating {gated_se3} m, none {open_se3} m"
+    );
+    Ok(())
+}
