@@ -1,11 +1,14 @@
 //! Mapping: keyframe-based monocular visual SLAM whose features are steered by detections.
 //!
-//! Status, honestly: [`MonoTracker`] (a [`uw_core::Tracker`]) initialises from two views,
-//! tracks every frame by projection search and PnP against a local map of triangulated ORB
-//! points, adds keyframes and new points, relocalises after a loss, keeps features off boxes of
-//! dynamic classes, labels map points with the classes of the boxes they were seen in, runs
-//! a local bundle adjustment at every keyframe and closes loops (bag of words, Sim(3)
-//! verification, pose graph, point fusion).
+//! Status, honestly: [`MonoTracker`] (a [`uw_core::Tracker`]) initialises from two views (or,
+//! metric, from a rectified stereo pair), tracks every frame by projection search and PnP
+//! against a local map of triangulated ORB points, adds keyframes and new points, relocalises
+//! after a loss, keeps features off boxes of dynamic classes, labels map points with the
+//! classes of the boxes they were seen in, runs a local bundle adjustment at every keyframe and
+//! closes loops (bag of words, PnP verification, Sim(3) pose graph, point fusion). Not here:
+//! stereo after initialisation (later points are monocular), and a monocular initialisation
+//! that never starts from a wrong geometry (about one start in five on the simulated seabed
+//! does; `docs/results.md`).
 //!
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`tracker`]: the tracker.
