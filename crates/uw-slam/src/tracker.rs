@@ -1121,7 +1121,7 @@ impl MonoTracker {
                 (depth_old > 0.0 && depth_ours > 0.0).then(|| depth_old / depth_ours)
             })
             .collect();
-        if ratios.len() < config.min_inliers {
+        if ratios.is_empty() || ratios.len() < config.min_inliers {
             return Ok(None);
         }
         ratios.sort_by(f64::total_cmp);
