@@ -2,10 +2,9 @@
 //! class lowers the trajectory error against tracking on everything. Both runs start from the
 //! same stereo pair, so the comparison is not at the mercy of a monocular initialisation.
 
-use uw_core::{StampedPose, Tracker, TrackingState};
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
-use uw_traj::{Alignment, Trajectory};
+use uw_traj::Alignment;
 
 mod common;
 
@@ -21,28 +20,10 @@ fn run(sim: &Simulation, gating: bool) -> Result<(f64, f64, usize), Box<dyn std:
     let boxes = sim.truth_boxes(&first);
     let right = sim.render_right(0)?.image;
     assert!(tracker.initialise_stereo(&first.image, &right, 0.3, &boxes)?);
-    let (mut estimate, mut reference) = (Trajectory::default(), Trajectory::default());
-    let mut tracked = 0;
-    for i in 1..sim.frame_count() {
-        let frame = sim.render(i)?;
-        let out = tracker.track(&frame.image, &sim.truth_boxes(&frame))?;
-        if let Some(gt) = sim.frame_ground_truth(i) {
-            reference.poses.push(StampedPose {
-                stamp: gt.stamp,
-                world_from_body: gt.world_from_body * sim.body_from_camera(),
-            });
-        }
-        if out.state == TrackingState::Ok {
-            tracked += 1;
-            estimate.poses.push(StampedPose {
-                stamp: out.stamp,
-                world_from_body: out.world_from_camera,
-            });
-        }
-    }
-    let sim3 = common::report(&reference, &estimate, Alignment::Sim3)?;
-    let se3 = common::report(&reference, &estimate, Alignment::Se3)?;
-    Ok((sim3.ape.rmse, se3.ape.rmse, tracked))
+    let run = common::track(sim, &mut tracker, 1, true, None)?;
+    let sim3 = common::report(&run.reference, &run.estimate, Alignment::Sim3)?;
+    let se3 = common::report(&run.reference, &run.estimate, Alignment::Se3)?;
+    Ok((sim3.ape.rmse, se3.ape.rmse, run.ok_frames()))
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! detected and closed, and the keyframe trajectory ends closer to the truth than the same run
 //! without loop closure.
 
-use uw_core::{StampedPose, Timestamp, Tracker, TrackingState};
+use uw_core::{StampedPose, Timestamp};
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::{Alignment, Trajectory};
@@ -40,21 +40,10 @@ fn survey(sim: &Simulation, loop_closure: bool) -> Result<Outcome, Box<dyn std::
     let mut config = SlamConfig::default();
     config.loop_closure.enabled = loop_closure;
     let mut tracker = MonoTracker::new(*sim.intrinsics(), config)?;
-    let mut reference = Trajectory::default();
-    let mut tracked = 0;
-    for i in 0..sim.frame_count() {
-        let out = tracker.track(&sim.render(i)?.image, &[])?;
-        tracked += usize::from(out.state == TrackingState::Ok);
-        if let Some(gt) = sim.frame_ground_truth(i) {
-            reference.poses.push(StampedPose {
-                stamp: gt.stamp,
-                world_from_body: gt.world_from_body * sim.body_from_camera(),
-            });
-        }
-    }
-    let (keyframe_ape_m, length_m) = ape(&reference, &tracker.keyframe_poses())?;
+    let run = common::track(sim, &mut tracker, 0, false, None)?;
+    let (keyframe_ape_m, length_m) = ape(&run.reference, &tracker.keyframe_poses())?;
     Ok(Outcome {
-        tracked,
+        tracked: run.ok_frames(),
         frames: sim.frame_count(),
         closures: tracker.loop_closures().to_vec(),
         keyframe_ape_m,

@@ -1,10 +1,10 @@
 //! uw-slam on rendered uw-sim missions: tracking rate and accuracy on the calm preset, and
 //! recovery by relocalisation after the camera goes blank for a second.
 
-use uw_core::{ImageFrame, StampedPose, Tracker, TrackingState};
+use uw_core::TrackingState;
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
-use uw_traj::{Alignment, Trajectory};
+use uw_traj::Alignment;
 
 mod common;
 
@@ -12,6 +12,7 @@ type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 struct Run {
     states: Vec<TrackingState>,
+    ok_frames: usize,
     ape_rmse_m: f64,
     length_m: f64,
 }
@@ -24,31 +25,11 @@ fn run(
     config.duration_s = seconds;
     let sim = Simulation::new(config)?;
     let mut tracker = MonoTracker::new(*sim.intrinsics(), SlamConfig::default())?;
-    let (mut estimate, mut reference) = (Trajectory::default(), Trajectory::default());
-    let mut states = Vec::new();
-    for i in 0..sim.frame_count() {
-        let mut frame: ImageFrame = sim.render(i)?.image;
-        if blank.as_ref().is_some_and(|b| b.contains(&i)) {
-            frame.data.iter_mut().for_each(|v| *v = 0);
-        }
-        let out = tracker.track(&frame, &[])?;
-        states.push(out.state);
-        if let Some(gt) = sim.frame_ground_truth(i) {
-            reference.poses.push(StampedPose {
-                stamp: gt.stamp,
-                world_from_body: gt.world_from_body * sim.body_from_camera(),
-            });
-        }
-        if out.state == TrackingState::Ok {
-            estimate.poses.push(StampedPose {
-                stamp: out.stamp,
-                world_from_body: out.world_from_camera,
-            });
-        }
-    }
-    let report = common::report(&reference, &estimate, Alignment::Sim3)?;
+    let run = common::track(&sim, &mut tracker, 0, false, blank)?;
+    let report = common::report(&run.reference, &run.estimate, Alignment::Sim3)?;
     Ok(Run {
-        states,
+        ok_frames: run.ok_frames(),
+        states: run.states,
         ape_rmse_m: report.ape.rmse,
         length_m: report.length_m,
     })
@@ -57,7 +38,7 @@ fn run(
 #[test]
 fn calm_mission_is_tracked_accurately() -> TestResult {
     let r = run(60.0, None)?;
-    let ok = r.states.iter().filter(|s| **s == TrackingState::Ok).count();
+    let ok = r.ok_frames;
     let rate = ok as f64 / r.states.len() as f64;
     eprintln!(
         "calm 60 s: {ok}/{} frames tracked, APE {:.3} m over {:.1} m",

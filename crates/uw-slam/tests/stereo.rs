@@ -1,7 +1,6 @@
 //! Stereo initialisation on a rendered rectified pair: the map starts in metres, so the
 //! monocular tracking that follows needs no external scale.
 
-use uw_core::{StampedPose, Tracker, TrackingState};
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::{Alignment, Trajectory};
@@ -23,24 +22,8 @@ fn stereo_pair_gives_a_metric_map() -> TestResult {
         !tracker.initialise_stereo(&left, &right, 0.3, &[])?,
         "initialised twice"
     );
-    let (mut estimate, mut reference) = (Trajectory::default(), Trajectory::default());
-    let mut tracked = 0;
-    for i in 1..sim.frame_count() {
-        let out = tracker.track(&sim.render(i)?.image, &[])?;
-        if let Some(gt) = sim.frame_ground_truth(i) {
-            reference.poses.push(StampedPose {
-                stamp: gt.stamp,
-                world_from_body: gt.world_from_body * sim.body_from_camera(),
-            });
-        }
-        if out.state == TrackingState::Ok {
-            tracked += 1;
-            estimate.poses.push(StampedPose {
-                stamp: out.stamp,
-                world_from_body: out.world_from_camera,
-            });
-        }
-    }
+    let run = common::track(&sim, &mut tracker, 1, false, None)?;
+    let (reference, estimate, tracked) = (&run.reference, &run.estimate, run.ok_frames());
     // The initial map's scale: the distance travelled over the first half second (about
     // 25 cm), estimated against true, before monocular scale drift sets in.
     let moved = |t: &Trajectory, k: usize| {
@@ -48,9 +31,9 @@ fn stereo_pair_gives_a_metric_map() -> TestResult {
             - t.poses[0].world_from_body.translation.vector)
             .norm()
     };
-    let initial_scale = moved(&reference, 5) / moved(&estimate, 5);
-    let se3 = common::report(&reference, &estimate, Alignment::Se3)?;
-    let sim3 = common::report(&reference, &estimate, Alignment::Sim3)?;
+    let initial_scale = moved(reference, 5) / moved(estimate, 5);
+    let se3 = common::report(reference, estimate, Alignment::Se3)?;
+    let sim3 = common::report(reference, estimate, Alignment::Sim3)?;
     eprintln!(
         "stereo init, 30 s: {tracked}/{} tracked; true/estimated distance {:.4} over the first \
          0.5 s, Sim(3) scale {:.4} over the run; APE {:.3} m with SE(3) alignment (metric), \

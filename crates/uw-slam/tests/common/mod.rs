@@ -1,5 +1,11 @@
-//! Shared by the data-driven tests: uw-traj's error of a trajectory against the truth.
+//! Shared by the data-driven tests: tracking a rendered mission, and uw-traj's error of a
+//! trajectory against the truth.
 
+use std::ops::Range;
+
+use uw_core::{StampedPose, Tracker, TrackingState};
+use uw_sim::Simulation;
+use uw_slam::MonoTracker;
 use uw_traj::{Alignment, Association, EvalConfig, TrajError, TrajReport, Trajectory};
 
 /// The report of `estimate` against `reference`, poses matched by stamp (within 10 ms).
@@ -17,4 +23,62 @@ pub fn report(
         ..EvalConfig::default()
     };
     Ok(uw_traj::evaluate(reference, estimate, &config)?.0)
+}
+
+/// What tracking a run gave: the true camera poses, the tracked ones, the state per frame.
+pub struct Tracked {
+    pub reference: Trajectory,
+    pub estimate: Trajectory,
+    pub states: Vec<TrackingState>,
+}
+
+impl Tracked {
+    pub fn ok_frames(&self) -> usize {
+        self.states
+            .iter()
+            .filter(|s| **s == TrackingState::Ok)
+            .count()
+    }
+}
+
+/// Tracks frames `from..` of `sim`, gated by the simulator's boxes when `gated`, with the
+/// frames in `blank` blacked out.
+pub fn track(
+    sim: &Simulation,
+    tracker: &mut MonoTracker,
+    from: usize,
+    gated: bool,
+    blank: Option<Range<usize>>,
+) -> Result<Tracked, Box<dyn std::error::Error>> {
+    let mut run = Tracked {
+        reference: Trajectory::default(),
+        estimate: Trajectory::default(),
+        states: Vec::new(),
+    };
+    for i in from..sim.frame_count() {
+        let mut frame = sim.render(i)?;
+        let boxes = if gated {
+            sim.truth_boxes(&frame)
+        } else {
+            Vec::new()
+        };
+        if blank.as_ref().is_some_and(|b| b.contains(&i)) {
+            frame.image.data.iter_mut().for_each(|v| *v = 0);
+        }
+        let out = tracker.track(&frame.image, &boxes)?;
+        run.states.push(out.state);
+        if let Some(gt) = sim.frame_ground_truth(i) {
+            run.reference.poses.push(StampedPose {
+                stamp: gt.stamp,
+                world_from_body: gt.world_from_body * sim.body_from_camera(),
+            });
+        }
+        if out.state == TrackingState::Ok {
+            run.estimate.poses.push(StampedPose {
+                stamp: out.stamp,
+                world_from_body: out.world_from_camera,
+            });
+        }
+    }
+    Ok(run)
 }
