@@ -60,6 +60,13 @@ def main() -> None:
         default=None,
         help="box-loss weight per class, e.g. 1,1.5,1.5 (default: 1,1.5,1.5 for uw-yolov8n, none for yolov8n)",
     )
+    p.add_argument(
+        "--occlusion-weight",
+        type=float,
+        default=None,
+        help="box-loss factor for occluded boxes (VOC truncated flag; default 1.5 for uw-yolov8n, 1 for yolov8n)",
+    )
+    p.add_argument("--boxes", type=Path, help="per-image boxes with occlusion flags (uwnav-eval list --boxes)")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
 
@@ -70,14 +77,19 @@ def main() -> None:
     name = a.name or f"{a.arch}-{a.imgsz}-e{a.epochs}"
     data = dataset_yaml(a.data.resolve(), a.train_list, a.out)
     model = YOLO(model_config(a.arch))
-    weights = a.class_weights or ("1,1.5,1.5" if a.arch == "uw-yolov8n" else None)
+    improved = a.arch == "uw-yolov8n"
+    weights = a.class_weights or ("1,1.5,1.5" if improved else None)
+    occlusion = a.occlusion_weight if a.occlusion_weight is not None else (1.5 if improved else 1.0)
+    if occlusion != 1.0 and not a.boxes:
+        raise SystemExit("--occlusion-weight needs --boxes (cargo xtask train writes them)")
     extra = {}
-    if weights:
+    if weights or occlusion != 1.0:
         sys.path.insert(0, str(Path(__file__).parent))
         from ultralytics.models.yolo.detect import DetectionTrainer
-        from uw_loss import use_class_weighted_loss
+        from uw_loss import use_uw_loss
 
-        extra["trainer"] = use_class_weighted_loss(DetectionTrainer, [float(w) for w in weights.split(",")])
+        class_weights = [float(w) for w in (weights or "1,1,1").split(",")]
+        extra["trainer"] = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None)
     start = time.time()
     model.train(
         **extra,
@@ -118,6 +130,7 @@ def main() -> None:
         f"{os.cpu_count()} cores, torch {torch.__version__}",
         "trainer": "ultralytics (AGPL-3.0), from scratch, no pretrained weights",
         "box_loss_class_weights": weights,
+        "box_loss_occlusion_weight": occlusion,
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

@@ -99,3 +99,71 @@ def test_class_weighted_box_loss_scales_by_assigned_class():
     heavier = WeightedBboxLoss(16, torch.tensor([1.0, 1.0, 3.0]))(*args)[0]
     assert torch.allclose(plain, same)
     assert heavier > plain
+
+
+def test_occlusion_weight_scales_only_occluded_anchors():
+    from uw_loss import WeightedBboxLoss
+
+    torch.manual_seed(0)
+    b, a, nc = 1, 6, 3
+    pred_bboxes = torch.rand(b, a, 4) * 10
+    pred_bboxes[..., 2:] += pred_bboxes[..., :2] + 1
+    target = pred_bboxes + torch.rand(b, a, 4)
+    scores = torch.zeros(b, a, nc)
+    scores[0, :, 0] = 0.5
+    fg = torch.ones(b, a, dtype=torch.bool)
+    args = (torch.zeros(b, a, 64), pred_bboxes, torch.rand(a, 2), target, scores, scores.sum(), fg, torch.tensor([32.0, 32.0]), torch.ones(a, 1))
+    loss = WeightedBboxLoss(16, torch.ones(3), occlusion_weight=2.0)
+    plain = loss(*args)[0]
+    loss.anchor_occlusion = torch.ones(b, a)
+    assert torch.allclose(loss(*args)[0], 2 * plain)  # every anchor occluded: twice the loss
+    loss.anchor_occlusion = torch.tensor([[1.0, 0, 0, 0, 0, 0]])
+    partly = loss(*args)[0]
+    assert plain < partly < 2 * plain
+
+
+def test_occlusion_flags_ride_in_the_class_column():
+    import numpy as np
+    from uw_loss import split_occlusion, tag_occluded
+
+    labels = [
+        {
+            "im_file": "/data/a.jpg",
+            "cls": np.array([[2.0], [0.0], [0.0]], dtype=np.float32),
+            "bboxes": np.array([[0.5, 0.5, 0.2, 0.2], [0.1, 0.1, 0.05, 0.05], [0.9, 0.9, 0.1, 0.1]], dtype=np.float32),
+        }
+    ]
+    boxes = {
+        "/data/a.jpg": [
+            {"class": 0, "xywh": [0.9, 0.9, 0.1, 0.1], "occluded": True},  # listed in another order
+            {"class": 0, "xywh": [0.1, 0.1, 0.05, 0.05], "occluded": False},
+            {"class": 2, "xywh": [0.5, 0.5, 0.2, 0.2], "occluded": True},
+        ]
+    }
+    assert tag_occluded(labels, boxes) == (2, 0)
+    cls, occ = split_occlusion(torch.from_numpy(labels[0]["cls"]))
+    assert cls.flatten().tolist() == [2.0, 0.0, 0.0]
+    assert occ.flatten().tolist() == [1.0, 0.0, 1.0]
+
+
+def test_uw_loss_reads_occlusion_through_the_assigner():
+    from uw_loss import UWDetectionModel
+
+    torch.manual_seed(0)
+    model = build("uw-yolov8n")
+    model.__class__ = UWDetectionModel
+    model.box_class_weights, model.occlusion_weight = (1.0, 1.0, 1.0), 3.0
+    from ultralytics.cfg import get_cfg
+
+    model.args = get_cfg()
+    model.train()
+    preds = model(torch.rand(2, 3, 128, 128))
+    batch = {
+        "batch_idx": torch.tensor([0.0, 1.0]),
+        "bboxes": torch.tensor([[0.5, 0.5, 0.4, 0.4], [0.3, 0.6, 0.3, 0.5]]),
+    }
+    criterion = model.init_criterion()
+    box_plain = criterion(preds, {**batch, "cls": torch.tensor([[1.0], [2.0]])})[1]["box_loss"]
+    box_occluded = criterion(preds, {**batch, "cls": torch.tensor([[1.5], [2.5]])})[1]["box_loss"]
+    assert box_plain > 0
+    assert torch.allclose(box_occluded, 3 * box_plain, rtol=1e-4)  # same assignment, three times the box loss

@@ -122,39 +122,46 @@ pub fn pytest(root: &Path, env: &[(String, String)]) -> Result<()> {
     Ok(())
 }
 
-/// `cargo xtask train ARGS`: `training/train.py ARGS` in the environment. `--split seq-train`
-/// first has `uwnav-eval` list the images of that split, so Rust and Python use one definition.
+/// `cargo xtask train ARGS`: `training/train.py ARGS` in the environment. First `uwnav-eval`
+/// lists the images of the split (`--split`, default `train`) and their boxes with the VOC
+/// `truncated` flags, so Rust and Python share one definition of the splits and one VOC reader.
 pub fn train(root: &Path, args: &[String], env: &[(String, String)]) -> Result<()> {
     let python = ensure_venv(root)?;
     let mut args = args.to_vec();
-    if let Some(i) = args.iter().position(|a| a == "--split") {
-        let split = args.get(i + 1).cloned().context("--split needs a value")?;
-        let data = args
-            .iter()
-            .position(|a| a == "--data")
-            .and_then(|j| args.get(j + 1))
-            .cloned()
-            .context("--split needs --data")?;
-        let list = root.join("target").join(format!("train-list-{split}.txt"));
-        let list_arg = list.display().to_string();
-        crate::uwnav_eval(
-            root,
-            env,
-            &[
-                "list", "--data", &data, "--split", &split, "--out", &list_arg,
-            ]
-            .map(String::from),
-        )?;
-        args.splice(
-            i..i + 2,
-            [
-                "--train-list".to_string(),
-                list.display().to_string(),
-                "--split-name".into(),
-                split,
-            ],
-        );
-    }
+    let split = match args.iter().position(|a| a == "--split") {
+        Some(i) => {
+            let split = args.get(i + 1).cloned().context("--split needs a value")?;
+            args.drain(i..i + 2);
+            split
+        }
+        None => "train".to_string(),
+    };
+    let data = args
+        .iter()
+        .position(|a| a == "--data")
+        .and_then(|j| args.get(j + 1))
+        .cloned()
+        .context("cargo xtask train needs --data <Trash-ICRA19 root>")?;
+    let target = root.join("target");
+    let list = target.join(format!("train-list-{split}.txt"));
+    let boxes = target.join(format!("train-boxes-{split}.json"));
+    let (list, boxes) = (list.display().to_string(), boxes.display().to_string());
+    crate::uwnav_eval(
+        root,
+        env,
+        &[
+            "list", "--data", &data, "--split", &split, "--out", &list, "--boxes", &boxes,
+        ]
+        .map(String::from),
+    )?;
+    args.extend([
+        "--train-list".to_string(),
+        list,
+        "--boxes".into(),
+        boxes,
+        "--split-name".into(),
+        split,
+    ]);
     let status = Command::new(&python)
         .arg(root.join("training/train.py"))
         .args(&args)

@@ -4,7 +4,6 @@
 //! (k ≤ 10), so it is solved densely with nalgebra's Cholesky; each point contributes a 3x3
 //! block. Poses are perturbed on the left, `camera_from_world ← exp(δ) · camera_from_world`.
 
-use std::collections::HashMap;
 
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix2x3, Matrix3, Matrix3x6, Matrix6x3, Point3, Translation3,
@@ -125,6 +124,7 @@ fn cost(
 }
 
 /// Optimises `poses[i]` for `i` not in `fixed` and every point; returns the final cost.
+/// Every observation must index into `poses` and `points`.
 pub fn adjust(
     k: &CameraIntrinsics,
     poses: &mut [Isometry3<f64>],
@@ -142,9 +142,11 @@ pub fn adjust(
             n_free += 1;
         }
     }
-    let mut by_point: HashMap<usize, Vec<usize>> = HashMap::new();
+    // Indexed by point, not hashed: the normal equations are summed in the same order every
+    // run, so a run is reproducible to the bit.
+    let mut by_point: Vec<Vec<usize>> = vec![Vec::new(); points.len()];
     for (n, o) in obs.iter().enumerate() {
-        by_point.entry(o.point).or_default().push(n);
+        by_point[o.point].push(n);
     }
     let mut lambda = 1e-3;
     let mut current = cost(k, poses, points, obs, config.huber_px);
@@ -154,7 +156,7 @@ pub fn adjust(
         let mut rhs = DVector::<f64>::zeros(dim);
         // Per point: H_pp, b_p and its H_cp blocks, kept for back-substitution.
         let mut point_terms: Vec<PointTerms> = Vec::new();
-        for (&p, list) in &by_point {
+        for (p, list) in by_point.iter().enumerate().filter(|(_, l)| !l.is_empty()) {
             let mut hpp = Matrix3::zeros();
             let mut bp = Vector3::zeros();
             let mut hcp: Vec<(usize, Matrix6x3<f64>)> = Vec::new();

@@ -55,10 +55,16 @@ pub struct SlamConfig {
     pub max_descriptor_distance: u32,
     pub min_inliers: usize,
     pub keyframe_interval: usize,
+    /// A frame also becomes a keyframe when it tracks fewer than this fraction of the points
+    /// the newest keyframe holds (the view has moved on).
+    pub keyframe_tracked_ratio: f64,
     /// Points not seen for this many frames leave the local map.
     pub local_map_frames: usize,
-    /// Keyframes in the local bundle adjustment (the oldest two fixed).
+    /// Keyframes in the local bundle adjustment.
     pub ba_window: usize,
+    /// Older keyframes observing the window's points that join the bundle adjustment, fixed
+    /// (the nearest ones first).
+    pub ba_fixed_neighbours: usize,
     /// Classes whose boxes get no features (moving things: bio by default).
     pub dynamic_classes: Vec<ClassId>,
     /// A dynamic box covering more than this fraction of the image does not mask features:
@@ -86,8 +92,10 @@ impl Default for SlamConfig {
             max_descriptor_distance: 64,
             min_inliers: 20,
             keyframe_interval: 3,
+            keyframe_tracked_ratio: 0.6,
             local_map_frames: 15,
             ba_window: 8,
+            ba_fixed_neighbours: 8,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,
             loop_closure: LoopConfig::default(),
@@ -156,6 +164,10 @@ pub struct MonoTracker {
     /// Every accepted loop edge, kept for later pose-graph optimisations.
     loop_edges: Vec<GraphEdge>,
     loop_closures: Vec<LoopClosure>,
+    /// Frames after the initialisation reference, waiting for a map to be posed in.
+    pending_initialisation: Vec<(Features, Timestamp)>,
+    /// `world_from_camera` of frames reported `Initializing`, posed once the map existed.
+    late_poses: Vec<(Timestamp, Isometry3<f64>)>,
 }
 
 fn camera_matrix(k: &CameraIntrinsics) -> opencv::Result<Mat> {
@@ -249,6 +261,8 @@ impl MonoTracker {
             vocabulary,
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
+            pending_initialisation: Vec::new(),
+            late_poses: Vec::new(),
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -273,6 +287,31 @@ impl MonoTracker {
     /// The loops closed so far, in order.
     pub fn loop_closures(&self) -> &[LoopClosure] {
         &self.loop_closures
+    }
+
+    /// Poses (`world_from_camera`) of frames that [`Tracker::track`] reported
+    /// `Initializing`, found once the monocular initialisation succeeded: the reference frame
+    /// (the map origin, identity) and each frame between it and the initialising one that PnP
+    /// places in the first map. Drained by the call; a trajectory export merges them by stamp.
+    pub fn take_late_poses(&mut self) -> Vec<(Timestamp, Isometry3<f64>)> {
+        std::mem::take(&mut self.late_poses)
+    }
+
+    fn is_initialisation_reference(&self, stamp: Timestamp) -> bool {
+        matches!(&self.state, State::Initializing { reference: Some((_, t)) } if *t == stamp)
+    }
+
+    /// After a monocular initialisation: poses for the frames that waited for it.
+    fn pose_initialisation_frames(&mut self) -> Result<(), SlamError> {
+        if let Some(origin) = self.keyframes.first() {
+            self.late_poses.push((origin.stamp, origin.camera_from_world.inverse()));
+        }
+        for (features, stamp) in std::mem::take(&mut self.pending_initialisation) {
+            if let Some((camera_from_world, _)) = self.relocalise(&features)? {
+                self.late_poses.push((stamp, camera_from_world.inverse()));
+            }
+        }
+        Ok(())
     }
 
     fn bow_of(&self, features: &Features) -> BowVector {
@@ -1226,8 +1265,9 @@ impl MonoTracker {
         });
     }
 
-    /// Bundle adjustment of the last `ba_window` keyframes and their points; the oldest two of
-    /// the window stay fixed (gauge and scale). Observations that end far off are dropped.
+    /// Bundle adjustment of the last `ba_window` keyframes and their points, with up to
+    /// `ba_fixed_neighbours` older keyframes that see those points held fixed. Observations
+    /// that end far off are dropped.
     fn local_bundle_adjustment(&mut self) {
         let n = self.keyframes.len();
         let window = self.config.ba_window.min(n);
@@ -1257,7 +1297,38 @@ impl MonoTracker {
             .iter()
             .map(|k| k.camera_from_world)
             .collect();
-        let fixed: Vec<bool> = (0..window).map(|w| w < 2).collect();
+        // Older keyframes that see the window's points join, fixed, as in ORB-SLAM's local BA:
+        // their observations tie the window to the map behind it, which holds the scale (on
+        // KITTI 07 0.34 -> 0.24 m APE, on the calm preset 0.061 -> 0.015 m). Then the oldest
+        // window keyframe alone is fixed; a young map, with no older keyframes, fixes two
+        // (gauge and scale).
+        let mut outside = 0;
+        for older in (0..first).rev() {
+            if outside >= self.config.ba_fixed_neighbours {
+                break;
+            }
+            let kf = &self.keyframes[older];
+            let pose = window + outside;
+            let seen = kf.point_of.iter().enumerate().filter_map(|(f, p)| {
+                let slot = *point_slot.get(&(*p)?)?;
+                let (x, y) = kf.features.points[f];
+                Some(Observation {
+                    pose,
+                    point: slot,
+                    pixel: (f64::from(x), f64::from(y)),
+                })
+            });
+            let before = obs.len();
+            obs.extend(seen);
+            if obs.len() > before {
+                poses.push(kf.camera_from_world);
+                outside += 1;
+            }
+        }
+        let fixed_in_window = if outside > 0 { 1 } else { 2 };
+        let fixed: Vec<bool> = (0..window + outside)
+            .map(|w| w < fixed_in_window || w >= window)
+            .collect();
         crate::bundle::adjust(
             &self.intrinsics,
             &mut poses,
@@ -1416,6 +1487,19 @@ impl MonoTracker {
         self.frame_index += 1;
         if matches!(self.state, State::Initializing { .. }) {
             let initialised = self.try_initialise(&features, frame.stamp, detections)?;
+            // Frames between the reference and the initialising one are posed afterwards
+            // (a bounded wait: a long initialisation keeps only the latest).
+            const MAX_PENDING: usize = 30;
+            if initialised {
+                self.pose_initialisation_frames()?;
+            } else if self.is_initialisation_reference(frame.stamp) {
+                self.pending_initialisation.clear();
+            } else {
+                if self.pending_initialisation.len() == MAX_PENDING {
+                    self.pending_initialisation.remove(0);
+                }
+                self.pending_initialisation.push((features.clone(), frame.stamp));
+            }
             let state = if initialised {
                 TrackingState::Ok
             } else {
@@ -1463,7 +1547,7 @@ impl MonoTracker {
             .last()
             .map_or(0, |k| k.point_of.iter().filter(|p| p.is_some()).count());
         let is_keyframe = self.frames_since_keyframe >= self.config.keyframe_interval
-            || (inliers.len() as f64) < 0.6 * reference as f64;
+            || (inliers.len() as f64) < self.config.keyframe_tracked_ratio * reference as f64;
         if is_keyframe {
             self.make_keyframe(frame.stamp, &features, pose, &inliers, detections)?;
         }

@@ -45,6 +45,10 @@ enum Command {
         split: String,
         #[arg(long)]
         out: PathBuf,
+        /// Also write every image's boxes as JSON (normalised centre and size, class, VOC
+        /// `truncated` flag): the occlusion coefficient of the training loss reads it.
+        #[arg(long)]
+        boxes: Option<PathBuf>,
     },
     /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
     Sim {
@@ -72,7 +76,12 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
-        Command::List { data, split, out } => list(&data, &split, &out),
+        Command::List {
+            data,
+            split,
+            out,
+            boxes,
+        } => list(&data, &split, &out, boxes.as_deref()),
         Command::Sim {
             seed,
             preset,
@@ -83,7 +92,12 @@ fn main() -> Result<()> {
     }
 }
 
-fn list(data: &std::path::Path, split: &str, out: &std::path::Path) -> Result<()> {
+fn list(
+    data: &std::path::Path,
+    split: &str,
+    out: &std::path::Path,
+    boxes_out: Option<&std::path::Path>,
+) -> Result<()> {
     let split = uw_detect::dataset::Split::parse(split)
         .with_context(|| format!("unknown split {split:?}"))?;
     let options = uw_detect::dataset::ReadOptions {
@@ -92,6 +106,7 @@ fn list(data: &std::path::Path, split: &str, out: &std::path::Path) -> Result<()
     };
     let set = uw_detect::dataset::read(data, split, &options)?;
     let mut text = String::new();
+    let mut boxes = serde_json::Map::new();
     for image in &set.images {
         let path = image
             .path
@@ -99,8 +114,27 @@ fn list(data: &std::path::Path, split: &str, out: &std::path::Path) -> Result<()
             .unwrap_or_else(|_| image.path.clone());
         text.push_str(&path.to_string_lossy());
         text.push('\n');
+        let (w, h) = (f64::from(image.width), f64::from(image.height));
+        let rows: Vec<_> = image
+            .boxes
+            .iter()
+            .map(|b| {
+                let (x0, y0) = (f64::from(b.bbox.x_min), f64::from(b.bbox.y_min));
+                let (x1, y1) = (f64::from(b.bbox.x_max), f64::from(b.bbox.y_max));
+                serde_json::json!({
+                    "class": b.class_id.0,
+                    "xywh": [(x0 + x1) / (2.0 * w), (y0 + y1) / (2.0 * h), (x1 - x0) / w, (y1 - y0) / h],
+                    "occluded": b.truncated,
+                })
+            })
+            .collect();
+        boxes.insert(path.to_string_lossy().into_owned(), rows.into());
     }
     std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
+    if let Some(path) = boxes_out {
+        let json = serde_json::to_string(&boxes)?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
     let sequences: std::collections::BTreeSet<&str> =
         set.images.iter().map(|i| i.sequence.as_str()).collect();
     println!(

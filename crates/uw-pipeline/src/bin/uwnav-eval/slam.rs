@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use uw_core::{Detection, ImageFrame, StampedPose, Tracker, TrackingState};
@@ -42,6 +42,10 @@ pub struct SlamArgs {
     /// Turn loop closure off (the comparison for it).
     #[arg(long)]
     pub no_loop_closure: bool,
+    /// A TOML file of `uw_slam::SlamConfig` fields (the rest keep their defaults); the flags
+    /// above override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// A place-recognition vocabulary file instead of the embedded one.
     #[arg(long)]
     pub vocabulary: Option<PathBuf>,
@@ -80,15 +84,18 @@ pub struct SlamResult {
 }
 
 pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
-    let config = SlamConfig {
-        dynamic_classes: if args.no_gating {
-            Vec::new()
-        } else {
-            SlamConfig::default().dynamic_classes
-        },
-        ..SlamConfig::default()
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            toml::from_str::<SlamConfig>(&text)
+                .with_context(|| format!("{}: not a uw-slam configuration", path.display()))?
+        }
+        None => SlamConfig::default(),
     };
-    let mut config = config;
+    if args.no_gating {
+        config.dynamic_classes.clear();
+    }
     config.loop_closure.enabled = !args.no_loop_closure;
     config.loop_closure.vocabulary.clone_from(&args.vocabulary);
     if args.stereo.is_some() && args.sim.is_none() && args.euroc.is_none() {
@@ -227,7 +234,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let n = args.limit.unwrap_or(usize::MAX).min(count);
     let mut tracker = MonoTracker::new(intrinsics, config)?;
     let mut estimate = Trajectory::default();
-    let (mut tracked, mut lost, mut initialising) = (0usize, 0usize, 0usize);
+    let (mut tracked, mut lost, mut initialising, mut posed_late) = (0usize, 0usize, 0usize, 0usize);
     let bar = ProgressBar::new(n as u64).with_style(
         ProgressStyle::with_template("slam {bar:40} {pos}/{len} {per_sec} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -262,8 +269,19 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             TrackingState::Lost => lost += 1,
             TrackingState::Initializing => initialising += 1,
         }
+        // Frames reported initialising, posed in the first map once it exists.
+        for (stamp, world_from_body) in tracker.take_late_poses() {
+            posed_late += 1;
+            estimate.poses.push(StampedPose {
+                stamp,
+                world_from_body,
+            });
+        }
     }
     bar.finish_and_clear();
+    estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+    let initialising = initialising - posed_late;
+    let tracked = tracked + posed_late;
     let eval = EvalConfig {
         alignment: Alignment::Sim3,
         association: Some(uw_traj::Association {
@@ -324,6 +342,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "data": data,
         "frames": n,
         "tracked_frames": tracked,
+        "posed_after_initialisation": posed_late,
         "initialising_frames": initialising,
         "lost_frames": lost,
         "keyframes": tracker.keyframe_count(),
