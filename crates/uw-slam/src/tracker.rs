@@ -95,7 +95,7 @@ impl Default for SlamConfig {
             keyframe_tracked_ratio: 0.6,
             local_map_frames: 15,
             ba_window: 8,
-            ba_fixed_neighbours: 8,
+            ba_fixed_neighbours: 4,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,
             loop_closure: LoopConfig::default(),
@@ -1298,10 +1298,10 @@ impl MonoTracker {
             .map(|k| k.camera_from_world)
             .collect();
         // Older keyframes that see the window's points join, fixed, as in ORB-SLAM's local BA:
-        // their observations tie the window to the map behind it, which holds the scale (on
-        // KITTI 07 0.34 -> 0.24 m APE, on the calm preset 0.061 -> 0.015 m). Then the oldest
-        // window keyframe alone is fixed; a young map, with no older keyframes, fixes two
-        // (gauge and scale).
+        // their observations tie the window to the map behind it, which holds the scale (4 of
+        // them: KITTI 07 0.31 -> 0.23 m APE, calm preset seed 3 0.061 -> 0.017 m). Then the
+        // oldest window keyframe alone is fixed; a young map, with no older keyframes, fixes
+        // two (gauge and scale).
         let mut outside = 0;
         for older in (0..first).rev() {
             if outside >= self.config.ba_fixed_neighbours {

@@ -1,6 +1,6 @@
-//! Monocular tracking on the 160 real KITTI 07 frames in `../shared`: every frame after
-//! initialisation tracked, and the Sim(3)-aligned APE against the ground truth (uw-traj, as
-//! evo computes it).
+//! Monocular tracking on the 160 real KITTI 07 frames in `../shared`: every frame posed (the
+//! few the initialisation waits for once its map exists, the rest online), none lost, and the
+//! Sim(3)-aligned APE against the ground truth (uw-traj, as evo computes it).
 
 use uw_core::{StampedPose, Tracker, TrackingState};
 use uw_slam::kitti::KittiSequence;
@@ -18,6 +18,7 @@ fn kitti_07_monocular() -> TestResult {
     let mut tracker = MonoTracker::new(sequence.intrinsics, SlamConfig::default())?;
     let mut estimate = Trajectory::default();
     let mut states = Vec::new();
+    let mut late = 0;
     let started = std::time::Instant::now();
     for i in 0..sequence.images.len() {
         let frame = sequence.frame(i)?;
@@ -36,7 +37,15 @@ fn kitti_07_monocular() -> TestResult {
                 world_from_body: out.world_from_camera,
             });
         }
+        for (stamp, world_from_body) in tracker.take_late_poses() {
+            late += 1;
+            estimate.poses.push(StampedPose {
+                stamp,
+                world_from_body,
+            });
+        }
     }
+    estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     let seconds = started.elapsed().as_secs_f64();
     let reference = uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
     let config = EvalConfig {
@@ -50,7 +59,7 @@ fn kitti_07_monocular() -> TestResult {
         .count();
     let lost = states.iter().filter(|s| **s == TrackingState::Lost).count();
     eprintln!(
-        "KITTI 07: {} frames, {initialising} initialising, {lost} lost, {} tracked; {} keyframes, {} map points; \
+        "KITTI 07: {} frames, {initialising} initialising ({late} posed after it), {lost} lost, {} posed; {} keyframes, {} map points; \
          Sim(3) APE rmse {:.3} m over {:.1} m; {:.1} frames/s",
         states.len(),
         estimate.len(),
@@ -62,6 +71,8 @@ fn kitti_07_monocular() -> TestResult {
     );
     assert_eq!(lost, 0, "frames lost");
     assert!(initialising <= 5, "{initialising} frames to initialise");
+    assert_eq!(late, initialising, "every initialising frame posed afterwards");
+    assert_eq!(estimate.len(), states.len(), "every frame posed");
     assert!(report.ape.rmse <= 0.5, "APE rmse {} m", report.ape.rmse);
     Ok(())
 }
