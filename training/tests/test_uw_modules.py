@@ -80,20 +80,25 @@ def test_uw_yolov8n_exports_and_runs_through_uw_detect(tmp_path, monkeypatch):
     assert 2_000_000 < report["params"] < 2_200_000
 
 
-def test_class_weighted_box_loss_scales_by_assigned_class():
-    from uw_loss import WeightedBboxLoss
-    from ultralytics.utils.loss import BboxLoss
-
+def box_loss_args(classes):
+    """BboxLoss arguments for six foreground anchors, anchor i assigned to classes[i]."""
     torch.manual_seed(0)
-    b, a, nc = 1, 6, 3
+    b, a, nc = 1, len(classes), 3
     pred_bboxes = torch.rand(b, a, 4) * 10
     pred_bboxes[..., 2:] += pred_bboxes[..., :2] + 1
     target = pred_bboxes + torch.rand(b, a, 4)
     scores = torch.zeros(b, a, nc)
-    scores[0, :3, 0] = 0.5  # three anchors of class 0
-    scores[0, 3:, 2] = 0.5  # three of class 2
+    for i, c in enumerate(classes):
+        scores[0, i, c] = 0.5
     fg = torch.ones(b, a, dtype=torch.bool)
-    args = (torch.zeros(b, a, 64), pred_bboxes, torch.rand(a, 2), target, scores, scores.sum(), fg, torch.tensor([32.0, 32.0]), torch.ones(a, 1))
+    return (torch.zeros(b, a, 64), pred_bboxes, torch.rand(a, 2), target, scores, scores.sum(), fg, torch.tensor([32.0, 32.0]), torch.ones(a, 1))
+
+
+def test_class_weighted_box_loss_scales_by_assigned_class():
+    from uw_loss import WeightedBboxLoss
+    from ultralytics.utils.loss import BboxLoss
+
+    args = box_loss_args([0, 0, 0, 2, 2, 2])
     plain = BboxLoss(16)(*args)[0]
     same = WeightedBboxLoss(16, torch.tensor([1.0, 1.0, 1.0]))(*args)[0]
     heavier = WeightedBboxLoss(16, torch.tensor([1.0, 1.0, 3.0]))(*args)[0]
@@ -104,18 +109,10 @@ def test_class_weighted_box_loss_scales_by_assigned_class():
 def test_occlusion_weight_scales_only_occluded_anchors():
     from uw_loss import WeightedBboxLoss
 
-    torch.manual_seed(0)
-    b, a, nc = 1, 6, 3
-    pred_bboxes = torch.rand(b, a, 4) * 10
-    pred_bboxes[..., 2:] += pred_bboxes[..., :2] + 1
-    target = pred_bboxes + torch.rand(b, a, 4)
-    scores = torch.zeros(b, a, nc)
-    scores[0, :, 0] = 0.5
-    fg = torch.ones(b, a, dtype=torch.bool)
-    args = (torch.zeros(b, a, 64), pred_bboxes, torch.rand(a, 2), target, scores, scores.sum(), fg, torch.tensor([32.0, 32.0]), torch.ones(a, 1))
+    args = box_loss_args([0] * 6)
     loss = WeightedBboxLoss(16, torch.ones(3), occlusion_weight=2.0)
     plain = loss(*args)[0]
-    loss.anchor_occlusion = torch.ones(b, a)
+    loss.anchor_occlusion = torch.ones(1, 6)
     assert torch.allclose(loss(*args)[0], 2 * plain)  # every anchor occluded: twice the loss
     loss.anchor_occlusion = torch.tensor([[1.0, 0, 0, 0, 0, 0]])
     partly = loss(*args)[0]

@@ -7,8 +7,9 @@
 //! classes of the boxes they were seen in, runs a local bundle adjustment at every keyframe and
 //! closes loops (bag of words, PnP verification, Sim(3) pose graph, point fusion). Not here:
 //! stereo after initialisation (later points are monocular), and a monocular initialisation
-//! that never starts from a wrong geometry (about one start in five on the simulated seabed
-//! does; `docs/results.md`).
+//! that never starts from a wrong geometry: over a flat seabed the homography's two solutions
+//! explain a straight start equally, and about one start in five picks the wrong one
+//! (`docs/results.md`).
 //!
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`tracker`]: the tracker.
