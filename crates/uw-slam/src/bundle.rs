@@ -4,7 +4,6 @@
 //! (k ≤ 10), so it is solved densely with nalgebra's Cholesky; each point contributes a 3x3
 //! block. Poses are perturbed on the left, `camera_from_world ← exp(δ) · camera_from_world`.
 
-
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix2x3, Matrix3, Matrix3x6, Matrix6x3, Point3, Translation3,
     UnitQuaternion, Vector2, Vector3, Vector6,

@@ -304,7 +304,8 @@ impl MonoTracker {
     /// After a monocular initialisation: poses for the frames that waited for it.
     fn pose_initialisation_frames(&mut self) -> Result<(), SlamError> {
         if let Some(origin) = self.keyframes.first() {
-            self.late_poses.push((origin.stamp, origin.camera_from_world.inverse()));
+            self.late_poses
+                .push((origin.stamp, origin.camera_from_world.inverse()));
         }
         for (features, stamp) in std::mem::take(&mut self.pending_initialisation) {
             if let Some((camera_from_world, _)) = self.relocalise(&features)? {
@@ -1498,7 +1499,8 @@ impl MonoTracker {
                 if self.pending_initialisation.len() == MAX_PENDING {
                     self.pending_initialisation.remove(0);
                 }
-                self.pending_initialisation.push((features.clone(), frame.stamp));
+                self.pending_initialisation
+                    .push((features.clone(), frame.stamp));
             }
             let state = if initialised {
                 TrackingState::Ok

@@ -71,7 +71,10 @@ fn kitti_07_monocular() -> TestResult {
     );
     assert_eq!(lost, 0, "frames lost");
     assert!(initialising <= 5, "{initialising} frames to initialise");
-    assert_eq!(late, initialising, "every initialising frame posed afterwards");
+    assert_eq!(
+        late, initialising,
+        "every initialising frame posed afterwards"
+    );
     assert_eq!(estimate.len(), states.len(), "every frame posed");
     assert!(report.ape.rmse <= 0.5, "APE rmse {} m", report.ape.rmse);
     Ok(())

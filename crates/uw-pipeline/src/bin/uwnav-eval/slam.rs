@@ -234,7 +234,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let n = args.limit.unwrap_or(usize::MAX).min(count);
     let mut tracker = MonoTracker::new(intrinsics, config)?;
     let mut estimate = Trajectory::default();
-    let (mut tracked, mut lost, mut initialising, mut posed_late) = (0usize, 0usize, 0usize, 0usize);
+    let (mut tracked, mut lost, mut initialising, mut posed_late) =
+        (0usize, 0usize, 0usize, 0usize);
     let bar = ProgressBar::new(n as u64).with_style(
         ProgressStyle::with_template("slam {bar:40} {pos}/{len} {per_sec} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
