@@ -111,8 +111,9 @@ class UWDetectionLoss(v8DetectionLoss):
 
 
 class UWDetectionModel(DetectionModel):
-    """A DetectionModel whose criterion is the class- and occlusion-weighted box loss (weights
-    picklable, so saved checkpoints load without this module)."""
+    """A DetectionModel whose criterion is the class- and occlusion-weighted box loss. The
+    weights are plain class attributes, so the model pickles; loading a checkpoint needs this
+    module importable (train.py puts it on the path)."""
 
     box_class_weights = (1.0, 1.0, 1.0)
     occlusion_weight = 1.0
