@@ -143,6 +143,27 @@ fn run_bin(
     Ok(())
 }
 
+/// A clean test build needs a few GB; say so up front rather than fail on a linker error later.
+fn warn_if_disk_low(root: &std::path::Path) {
+    const NEEDED_KIB: u64 = 6 * 1024 * 1024;
+    let Ok(out) = Command::new("df").args(["-Pk"]).arg(root).output() else {
+        return;
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    let available_kib = text
+        .lines()
+        .nth(1)
+        .and_then(|line| line.split_whitespace().nth(3))
+        .and_then(|field| field.parse::<u64>().ok());
+    if let Some(kib) = available_kib {
+        let gib = kib as f64 / (1024.0 * 1024.0);
+        eprintln!("disk: {gib:.1} GiB free under {}", root.display());
+        if kib < NEEDED_KIB {
+            eprintln!("warning: a clean test build needs about 6 GiB; this may run out of disk");
+        }
+    }
+}
+
 fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     let tools = if no_provision {
         provision::Tools::existing(root)
@@ -150,12 +171,16 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
         provision::all(root)?
     };
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    warn_if_disk_low(root);
+    // A CI clone builds once: incremental caches would only take disk.
+    let incremental = std::env::var_os("CI").map(|_| ("CARGO_INCREMENTAL", "0"));
     let run = |what: &str, args: &[&str]| -> Result<()> {
         eprintln!("\n==> {what}: cargo {}", args.join(" "));
         let status = Command::new(&cargo)
             .args(args)
             .current_dir(root)
             .envs(tools.env())
+            .envs(incremental)
             .status()
             .with_context(|| format!("could not start cargo for {what}"))?;
         if !status.success() {
