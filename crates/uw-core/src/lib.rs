@@ -31,7 +31,8 @@ pub use error::{CoreError, StageError, StageErrorKind};
 pub use geometry::{PoseWithCovariance, StampedPose, compose, relative, umeyama};
 pub use grid::{CostMap, GridGeometry, NEIGHBOURS_8, Route, Target, Waypoint};
 pub use sensors::{
-    DepthSample, DvlSample, ImageFrame, ImuSample, Measurement, PixelFormat, ThrustSample,
+    DepthSample, DvlSample, ImageFrame, ImuGravity, ImuSample, Measurement, PixelFormat,
+    ThrustSample,
 };
 pub use time::Timestamp;
 pub use traits::{

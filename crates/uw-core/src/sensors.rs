@@ -1,4 +1,4 @@
-use nalgebra::Vector3;
+use nalgebra::{UnitVector3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::{CoreError, PoseWithCovariance, Timestamp};
@@ -85,6 +85,54 @@ impl ImuSample {
             self.angular_velocity_radps.as_slice(),
         )?;
         check_finite("IMU acceleration", self.linear_acceleration_mps2.as_slice())
+    }
+}
+
+/// Gravity ("down") in the body frame from an IMU log, at any instant: the negated mean
+/// specific force over the `window_s` before it (causal, as on the vehicle).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImuGravity {
+    samples: Vec<ImuSample>,
+    pub window_s: f64,
+    /// The mean's magnitude may be this far off standard gravity; further off, the vehicle is
+    /// accelerating and the mean is not gravity alone.
+    pub tolerance_mps2: f64,
+}
+
+impl ImuGravity {
+    /// Standard gravity, m/s^2.
+    pub const G_MPS2: f64 = 9.806_65;
+
+    /// From samples in any order; a quarter-second window and 0.5 m/s^2 tolerance (a
+    /// cruising vehicle accelerates far less).
+    pub fn new(mut samples: Vec<ImuSample>) -> Self {
+        samples.sort_by(|a, b| a.stamp.as_secs().total_cmp(&b.stamp.as_secs()));
+        Self {
+            samples,
+            window_s: 0.25,
+            tolerance_mps2: 0.5,
+        }
+    }
+
+    /// `None` without samples in the window or when the vehicle is accelerating.
+    pub fn down_in_body(&self, at: Timestamp) -> Option<UnitVector3<f64>> {
+        let t = at.as_secs();
+        let end = self.samples.partition_point(|s| s.stamp.as_secs() <= t);
+        let begin = self
+            .samples
+            .partition_point(|s| s.stamp.as_secs() <= t - self.window_s);
+        let window = &self.samples[begin..end];
+        if window.is_empty() {
+            return None;
+        }
+        let mean = window
+            .iter()
+            .map(|s| s.linear_acceleration_mps2)
+            .sum::<Vector3<f64>>()
+            / window.len() as f64;
+        ((mean.norm() - Self::G_MPS2).abs() <= self.tolerance_mps2)
+            .then(|| UnitVector3::try_new(-mean, 1e-9))
+            .flatten()
     }
 }
 
@@ -206,6 +254,35 @@ mod tests {
         assert_eq!(back, m);
         imu.linear_acceleration_mps2.y = f64::NAN;
         assert!(Measurement::Imu(imu).validate().is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn gravity_is_the_negated_mean_specific_force() -> Result<(), CoreError> {
+        let g = ImuGravity::G_MPS2;
+        let tilted = Vector3::new(0.0, g * 0.6, g * 0.8);
+        let mut samples = Vec::new();
+        for k in 0..100 {
+            let jitter = if k % 2 == 0 { 0.1 } else { -0.1 };
+            samples.push(ImuSample {
+                stamp: Timestamp::new(f64::from(k) * 0.005)?,
+                angular_velocity_radps: Vector3::zeros(),
+                linear_acceleration_mps2: tilted + Vector3::x() * jitter,
+            });
+        }
+        // Accelerating upward at 2 m/s^2 from 0.3 s on.
+        for s in &mut samples[60..] {
+            s.linear_acceleration_mps2 *= (g + 2.0) / g;
+        }
+        samples.reverse();
+        let gravity = ImuGravity::new(samples);
+        let down = gravity.down_in_body(Timestamp::new(0.2)?);
+        assert!(
+            down.is_some_and(|d| (d.into_inner() - Vector3::new(0.0, -0.6, -0.8)).norm() < 1e-3)
+        );
+        assert_eq!(gravity.down_in_body(Timestamp::new(-1.0)?), None);
+        assert_eq!(gravity.down_in_body(Timestamp::new(0.49)?), None);
+        assert!(gravity.down_in_body(Timestamp::new(0.29)?).is_some());
         Ok(())
     }
 }

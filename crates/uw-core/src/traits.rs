@@ -1,7 +1,7 @@
 //! The stage traits. Each is object-safe and `Send`, so the pipeline can hold any
 //! implementation as `Box<dyn Trait>` and move it to its own thread.
 
-use nalgebra::{Isometry3, Matrix6, Point2, Point3};
+use nalgebra::{Isometry3, Matrix6, Point2, Point3, UnitVector3};
 use serde::{Deserialize, Serialize};
 
 use crate::{
@@ -67,6 +67,10 @@ pub trait Tracker: Send {
         detections: &[Detection],
     ) -> Result<TrackedFrame, StageError>;
     fn intrinsics(&self) -> &CameraIntrinsics;
+    /// Gravity ("down") in the camera frame of the next frame to be tracked, for example from
+    /// the accelerometer averaged over a short window. Optional: a monocular tracker uses it
+    /// to tell a level seabed from the false solution of a planar initialisation.
+    fn observe_gravity(&mut self, _down_in_camera: UnitVector3<f64>) {}
     /// The current map, labelled.
     fn map_points(&self) -> Vec<SemanticMapPoint>;
     /// Stamp of the frame whose camera is the map frame's origin, once there is a map. A

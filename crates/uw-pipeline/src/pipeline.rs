@@ -3,7 +3,7 @@
 use std::any::Any;
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Point2};
+use nalgebra::{Isometry3, Point2, Vector3};
 use serde::Serialize;
 use uw_core::{
     CameraIntrinsics, Detection, Detector, GridMapper, ImageFrame, MapObservation, Measurement,
@@ -386,6 +386,14 @@ impl Pipeline {
             }
             None => (Vec::new(), None),
         };
+        // Gravity in the camera from the estimator's attitude: a monocular initialisation
+        // uses it to pick the level seabed.
+        if let Some(estimate) = self.estimator.estimate() {
+            let world_from_camera =
+                estimate.world_from_body.rotation * self.body_from_camera.rotation;
+            let down_in_camera = world_from_camera.inverse() * -Vector3::z_axis();
+            self.tracker.observe_gravity(down_in_camera);
+        }
         let t = Instant::now();
         let tracked = match self.tracker.track(frame, &detections) {
             Ok(tracked) => tracked,

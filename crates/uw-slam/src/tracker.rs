@@ -17,7 +17,8 @@
 //! reprojection errors (1 px noise), in the `[δt_world, δθ_world]` convention of uw-core.
 
 use nalgebra::{
-    Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+    Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, UnitVector3,
+    Vector3,
 };
 use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Point3f, TermCriteria, Vector};
@@ -138,11 +139,18 @@ struct Keyframe {
     bow: BowVector,
 }
 
+/// The first view of a monocular initialisation.
+#[derive(Debug, Clone)]
+struct InitReference {
+    features: Features,
+    stamp: Timestamp,
+    /// Gravity in its camera frame, when the caller gave it ([`Tracker::observe_gravity`]).
+    down_in_camera: Option<UnitVector3<f64>>,
+}
+
 #[derive(Debug)]
 enum State {
-    Initializing {
-        reference: Option<(Features, Timestamp)>,
-    },
+    Initializing { reference: Option<InitReference> },
     Tracking,
     Lost,
 }
@@ -168,6 +176,8 @@ pub struct MonoTracker {
     pending_initialisation: Vec<(Features, Timestamp)>,
     /// `world_from_camera` of frames reported `Initializing`, posed once the map existed.
     late_poses: Vec<(Timestamp, Isometry3<f64>)>,
+    /// The latest gravity hint, for the next frame.
+    down_in_camera: Option<UnitVector3<f64>>,
 }
 
 fn camera_matrix(k: &CameraIntrinsics) -> opencv::Result<Mat> {
@@ -198,6 +208,38 @@ fn same_motion(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
             .normalize()
             .dot(&b.translation.vector.normalize())
             > 5f64.to_radians().cos()
+}
+
+/// A candidate motion of a monocular initialisation: the second camera's `camera_from_world`
+/// (unit baseline), what supports it (RANSAC inliers, then the triangulated points), and for
+/// a homography's solutions the plane normal in the reference camera.
+#[derive(Debug, Clone)]
+struct InitCandidate<T> {
+    motion: Isometry3<f64>,
+    support: T,
+    normal: Option<Vector3<f64>>,
+}
+
+/// Of a homography's two physical solutions, the one whose plane is level (normal along
+/// gravity), when exactly one is: straight motion over a flat seabed leaves the two
+/// indistinguishable by their points, and the false one's normal lies along the motion,
+/// nearly horizontal. `None` when neither or both are near level (a wall, a slope seen while
+/// descending): the caller falls back to the essential matrix.
+fn level_plane_choice<'a, T>(
+    two: &'a [InitCandidate<T>],
+    down: &UnitVector3<f64>,
+) -> Option<&'a InitCandidate<T>> {
+    // Within 25 degrees of level, and the other at least 20 degrees further off.
+    const LEVEL_DEG: f64 = 25.0;
+    const MARGIN_DEG: f64 = 20.0;
+    let tilt_deg = |n: &Vector3<f64>| {
+        let cos = (n.dot(down) / n.norm().max(1e-12)).abs().min(1.0);
+        cos.acos().to_degrees()
+    };
+    let [a, b] = two else { return None };
+    let (ta, tb) = (tilt_deg(a.normal.as_ref()?), tilt_deg(b.normal.as_ref()?));
+    let (level, t_level, t_other) = if ta <= tb { (a, ta, tb) } else { (b, tb, ta) };
+    (t_level <= LEVEL_DEG && t_other - t_level >= MARGIN_DEG).then_some(level)
 }
 
 fn isometry_from_cv(rvec: &Mat, tvec: &Mat) -> opencv::Result<Isometry3<f64>> {
@@ -263,6 +305,7 @@ impl MonoTracker {
             loop_closures: Vec::new(),
             pending_initialisation: Vec::new(),
             late_poses: Vec::new(),
+            down_in_camera: None,
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -298,7 +341,7 @@ impl MonoTracker {
     }
 
     fn is_initialisation_reference(&self, stamp: Timestamp) -> bool {
-        matches!(&self.state, State::Initializing { reference: Some((_, t)) } if *t == stamp)
+        matches!(&self.state, State::Initializing { reference: Some(r) } if r.stamp == stamp)
     }
 
     /// After a monocular initialisation: poses for the frames that waited for it.
@@ -382,17 +425,20 @@ impl MonoTracker {
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<bool, SlamError> {
-        let (reference_features, reference_stamp) = match &mut self.state {
-            State::Initializing {
-                reference: Some((f, t)),
-            } => (f.clone(), *t),
+        let here = InitReference {
+            features: features.clone(),
+            stamp,
+            down_in_camera: self.down_in_camera,
+        };
+        let reference = match &mut self.state {
+            State::Initializing { reference: Some(r) } => r.clone(),
             State::Initializing { reference } => {
-                *reference = Some((features.clone(), stamp));
+                *reference = Some(here);
                 return Ok(false);
             }
             _ => return Ok(false),
         };
-        let reference_features = &reference_features;
+        let (reference_features, reference_stamp) = (&reference.features, reference.stamp);
         let matches = match_mutual(
             &reference_features.descriptors,
             &features.descriptors,
@@ -403,7 +449,7 @@ impl MonoTracker {
             // Too far from the reference to ever initialise with it: start again from here.
             if matches.len() < self.config.init_min_matches / 2 {
                 self.state = State::Initializing {
-                    reference: Some((features.clone(), stamp)),
+                    reference: Some(here),
                 };
             }
             return Ok(false);
@@ -476,7 +522,8 @@ impl MonoTracker {
         } else {
             None
         };
-        let mut candidates: Vec<(Isometry3<f64>, &Mat)> = Vec::new();
+        // Candidate motions, with the plane normal (reference camera) of a homography's.
+        let mut candidates: Vec<InitCandidate<&Mat>> = Vec::new();
         if use_homography {
             let (mut rs, mut ts, mut ns) = (
                 Vector::<Mat>::new(),
@@ -484,7 +531,12 @@ impl MonoTracker {
                 Vector::<Mat>::new(),
             );
             calib3d::decompose_homography_mat(&h, &k, &mut rs, &mut ts, &mut ns)?;
-            for (r, t) in rs.iter().zip(ts.iter()) {
+            for ((r, t), n) in rs.iter().zip(ts.iter()).zip(ns.iter()) {
+                let normal = Vector3::new(
+                    *n.at_2d::<f64>(0, 0)?,
+                    *n.at_2d::<f64>(1, 0)?,
+                    *n.at_2d::<f64>(2, 0)?,
+                );
                 let mut rvec = Mat::default();
                 calib3d::rodrigues(&r, &mut rvec, &mut core::no_array())?;
                 let mut pose = isometry_from_cv(&rvec, &t)?;
@@ -493,36 +545,61 @@ impl MonoTracker {
                 if norm > 1e-9 {
                     pose.translation.vector /= norm;
                 }
-                candidates.push((pose, &h_mask));
+                candidates.push(InitCandidate {
+                    motion: pose,
+                    support: &h_mask,
+                    normal: Some(normal),
+                });
             }
         } else if let Some(motion) = essential_motion {
-            candidates.push((motion, &e_mask));
+            candidates.push(InitCandidate {
+                motion,
+                support: &e_mask,
+                normal: None,
+            });
         }
+        // Each candidate with the points it triangulates.
         let mut scored = Vec::new();
-        for (pose, mask) in &candidates {
+        for c in &candidates {
             let kept = self.triangulate(
                 &reference_pose,
                 reference_features,
-                pose,
+                &c.motion,
                 features,
                 &matches,
-                Some(mask),
+                Some(c.support),
             )?;
-            scored.push((*pose, kept));
+            scored.push(InitCandidate {
+                motion: c.motion,
+                support: kept,
+                normal: c.normal,
+            });
         }
-        scored.sort_by_key(|s| std::cmp::Reverse(s.1.len()));
+        scored.sort_by_key(|s| std::cmp::Reverse(s.support.len()));
         let Some(best) = scored.first() else {
             return Ok(false);
         };
-        let runner_up = scored.get(1).map_or(0, |s| s.1.len());
-        let chosen = if best.1.len() as f64 >= 1.3 * runner_up as f64 {
+        let runner_up = scored.get(1).map_or(0, |s| s.support.len());
+        let chosen = if best.support.len() as f64 >= 1.3 * runner_up as f64 {
             Some(best)
         } else {
-            // A planar scene explains both homography solutions equally well; keep the one
-            // the essential matrix agrees with, or wait for more parallax.
-            essential_motion.and_then(|m| scored.iter().take(2).find(|s| same_motion(&s.0, &m)))
+            // A planar scene explains both homography solutions equally well. Gravity tells
+            // the seabed's normal from the false one; without it, keep the solution the
+            // essential matrix agrees with, or wait for more parallax.
+            reference
+                .down_in_camera
+                .and_then(|down| level_plane_choice(&scored[..scored.len().min(2)], &down))
+                .or_else(|| {
+                    essential_motion
+                        .and_then(|m| scored.iter().take(2).find(|s| same_motion(&s.motion, &m)))
+                })
         };
-        let Some((second, kept)) = chosen.cloned() else {
+        let Some(InitCandidate {
+            motion: second,
+            support: kept,
+            ..
+        }) = chosen.cloned()
+        else {
             return Ok(false);
         };
         if kept.len() < self.config.init_min_points {
@@ -1574,6 +1651,10 @@ impl Tracker for MonoTracker {
         })
     }
 
+    fn observe_gravity(&mut self, down_in_camera: UnitVector3<f64>) {
+        self.down_in_camera = Some(down_in_camera);
+    }
+
     fn intrinsics(&self) -> &CameraIntrinsics {
         &self.intrinsics
     }
@@ -1603,5 +1684,35 @@ impl Tracker for MonoTracker {
     fn map_origin_stamp(&self) -> Option<Timestamp> {
         // The first keyframe is the map frame and stays fixed in bundle adjustment.
         self.keyframes.first().map(|k| k.stamp)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn level_plane_choice_needs_exactly_one_level_normal() {
+        let c = |support: char, normal: Option<Vector3<f64>>| InitCandidate {
+            motion: Isometry3::identity(),
+            support,
+            normal,
+        };
+        let down = UnitVector3::new_normalize(Vector3::new(0.0, 0.7, 0.7));
+        let seabed = Some(Vector3::new(0.0, 0.72, 0.69));
+        let along_motion = Some(Vector3::new(0.0, -0.7, 0.7));
+        let wall = Some(Vector3::new(1.0, 0.0, 0.0));
+        let pick = |two: &[InitCandidate<char>]| level_plane_choice(two, &down).map(|c| c.support);
+        let two = [c('f', along_motion), c('s', seabed)];
+        assert_eq!(pick(&two), Some('s'));
+        // A normal pointing up, not down, is just as level.
+        assert_eq!(
+            pick(&[c('s', seabed.map(|n| -n)), c('f', along_motion)]),
+            Some('s')
+        );
+        // Neither is level (a wall), one candidate only, or one without a normal: no choice.
+        assert_eq!(pick(&[c('w', wall), c('f', along_motion)]), None);
+        assert_eq!(pick(&two[..1]), None);
+        assert_eq!(pick(&[c('e', None), c('s', seabed)]), None);
     }
 }

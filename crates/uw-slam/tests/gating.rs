@@ -20,7 +20,15 @@ fn run(sim: &Simulation, gating: bool) -> Result<(f64, f64, usize), Box<dyn std:
     let boxes = sim.truth_boxes(&first);
     let right = sim.render_right(0)?.image;
     assert!(tracker.initialise_stereo(&first.image, &right, 0.3, &boxes)?);
-    let run = common::track(sim, &mut tracker, 1, true, None)?;
+    let run = common::track(
+        sim,
+        &mut tracker,
+        common::Feed {
+            from: 1,
+            gated: true,
+            ..Default::default()
+        },
+    )?;
     let sim3 = common::report(&run.reference, &run.estimate, Alignment::Sim3)?;
     let se3 = common::report(&run.reference, &run.estimate, Alignment::Se3)?;
     Ok((sim3.ape.rmse, se3.ape.rmse, run.ok_frames()))

@@ -25,7 +25,14 @@ fn run(
     config.duration_s = seconds;
     let sim = Simulation::new(config)?;
     let mut tracker = MonoTracker::new(*sim.intrinsics(), SlamConfig::default())?;
-    let run = common::track(&sim, &mut tracker, 0, false, blank)?;
+    let run = common::track(
+        &sim,
+        &mut tracker,
+        common::Feed {
+            blank,
+            ..Default::default()
+        },
+    )?;
     let report = common::report(&run.reference, &run.estimate, Alignment::Sim3)?;
     Ok(Run {
         ok_frames: run.ok_frames(),
@@ -86,5 +93,42 @@ fn blank_second_is_recovered_by_relocalisation() -> TestResult {
         r.ape_rmse_m,
         r.length_m
     );
+    Ok(())
+}
+
+/// Current preset, seed 2: a straight start over flat seabed, where a homography's two
+/// solutions triangulate nearly as many points each (355 and 321) and the essential matrix
+/// picks the false one. Gravity from the accelerometer picks the level plane.
+#[test]
+fn gravity_resolves_a_planar_start() -> TestResult {
+    let mut config = SimConfig::preset(Preset::Current, 2);
+    config.duration_s = 60.0;
+    let sim = Simulation::new(config)?;
+    let mut ape = Vec::new();
+    for gravity in [true, false] {
+        let mut tracker = MonoTracker::new(*sim.intrinsics(), SlamConfig::default())?;
+        let feed = common::Feed {
+            gravity,
+            until: Some(100),
+            ..Default::default()
+        };
+        let run = common::track(&sim, &mut tracker, feed)?;
+        let report = common::report(&run.reference, &run.estimate, Alignment::Sim3)?;
+        eprintln!(
+            "current seed 2, 10 s, gravity {gravity}: {}/100 tracked, APE {:.3} m over {:.1} m",
+            run.ok_frames(),
+            report.ape.rmse,
+            report.length_m
+        );
+        ape.push(report.ape.rmse / report.length_m);
+    }
+    assert!(
+        ape[0] <= 0.01,
+        "APE {:.2} % of the path with gravity",
+        100.0 * ape[0]
+    );
+    // Without gravity this start still goes wrong (the limitation the hint removes); if that
+    // is fixed, this bound is what to update.
+    assert!(ape[1] > 0.05, "APE {:.2} % without gravity", 100.0 * ape[1]);
     Ok(())
 }

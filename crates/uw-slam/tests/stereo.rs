@@ -22,7 +22,14 @@ fn stereo_pair_gives_a_metric_map() -> TestResult {
         !tracker.initialise_stereo(&left, &right, 0.3, &[])?,
         "initialised twice"
     );
-    let run = common::track(&sim, &mut tracker, 1, false, None)?;
+    let run = common::track(
+        &sim,
+        &mut tracker,
+        common::Feed {
+            from: 1,
+            ..Default::default()
+        },
+    )?;
     let (reference, estimate, tracked) = (&run.reference, &run.estimate, run.ok_frames());
     // The initial map's scale: the distance travelled over the first half second (about
     // 25 cm), estimated against true, before monocular scale drift sets in.

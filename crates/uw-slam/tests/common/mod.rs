@@ -3,7 +3,7 @@
 
 use std::ops::Range;
 
-use uw_core::{StampedPose, Tracker, TrackingState};
+use uw_core::{ImuGravity, Measurement, StampedPose, Tracker, TrackingState};
 use uw_sim::Simulation;
 use uw_slam::MonoTracker;
 use uw_traj::{Alignment, Association, EvalConfig, TrajError, TrajReport, Trajectory};
@@ -41,29 +41,56 @@ impl Tracked {
     }
 }
 
-/// Tracks frames `from..` of `sim`, gated by the simulator's boxes when `gated`, with the
-/// frames in `blank` blacked out.
+/// How [`track`] feeds the tracker.
+#[derive(Default)]
+pub struct Feed {
+    /// The first frame (a stereo start has already used frame 0).
+    pub from: usize,
+    /// Gate features with the simulator's boxes.
+    pub gated: bool,
+    /// Give the tracker gravity from the simulated accelerometer.
+    pub gravity: bool,
+    /// Frames blacked out.
+    pub blank: Option<Range<usize>>,
+    /// Stop before this frame.
+    pub until: Option<usize>,
+}
+
+/// Tracks the frames of `sim` as `feed` says.
 pub fn track(
     sim: &Simulation,
     tracker: &mut MonoTracker,
-    from: usize,
-    gated: bool,
-    blank: Option<Range<usize>>,
+    feed: Feed,
 ) -> Result<Tracked, Box<dyn std::error::Error>> {
     let mut run = Tracked {
         reference: Trajectory::default(),
         estimate: Trajectory::default(),
         states: Vec::new(),
     };
-    for i in from..sim.frame_count() {
+    let gravity = feed.gravity.then(|| {
+        let imu = sim.measurements().iter().filter_map(|m| match m {
+            Measurement::Imu(s) => Some(*s),
+            _ => None,
+        });
+        ImuGravity::new(imu.collect())
+    });
+    let camera_from_body = sim.body_from_camera().rotation.inverse();
+    let until = feed.until.unwrap_or(usize::MAX).min(sim.frame_count());
+    for i in feed.from..until {
         let mut frame = sim.render(i)?;
-        let boxes = if gated {
+        let boxes = if feed.gated {
             sim.truth_boxes(&frame)
         } else {
             Vec::new()
         };
-        if blank.as_ref().is_some_and(|b| b.contains(&i)) {
+        if feed.blank.as_ref().is_some_and(|b| b.contains(&i)) {
             frame.image.data.iter_mut().for_each(|v| *v = 0);
+        }
+        if let Some(down_in_body) = gravity
+            .as_ref()
+            .and_then(|g| g.down_in_body(frame.image.stamp))
+        {
+            tracker.observe_gravity(camera_from_body * down_in_body);
         }
         let out = tracker.track(&frame.image, &boxes)?;
         run.states.push(out.state);

@@ -11,7 +11,10 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
-use uw_core::{Detection, ImageFrame, StampedPose, Tracker, TrackingState};
+use uw_core::nalgebra::UnitQuaternion;
+use uw_core::{
+    Detection, ImageFrame, ImuGravity, ImuSample, Measurement, StampedPose, Tracker, TrackingState,
+};
 use uw_slam::kitti::KittiSequence;
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::plot::{self, Series};
@@ -57,6 +60,10 @@ pub struct SlamArgs {
     /// Keep features on moving objects too (the comparison for semantic gating).
     #[arg(long)]
     pub no_gating: bool,
+    /// Do not give the tracker gravity from the simulated accelerometer (the comparison for
+    /// the level-seabed choice at a monocular initialisation).
+    #[arg(long)]
+    pub no_gravity: bool,
     /// Process the first N frames only.
     #[arg(long)]
     pub limit: Option<usize>,
@@ -66,7 +73,6 @@ pub struct SlamArgs {
 type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
 /// The right image of frame `i` (simulated stereo).
 type RightSource = Box<dyn Fn(usize) -> Result<ImageFrame>>;
-
 fn parse_area(text: &str) -> Result<[f64; 2], String> {
     let v: Vec<f64> = text
         .split(',')
@@ -102,6 +108,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         bail!("--stereo needs --sim or --euroc (a rectified pair)");
     }
     let mut right: Option<RightSource> = None;
+    // Gravity in the camera frame, from the simulated accelerometer.
+    let mut gravity: Option<(ImuGravity, UnitQuaternion<f64>)> = None;
     // Frames, detections and the reference camera trajectory, per source.
     let (frames, count, reference, intrinsics, data): (FrameSource, usize, Trajectory, _, String) =
         match (&args.kitti, &args.euroc, args.sim) {
@@ -198,6 +206,17 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     right = Some(Box::new(move |i| Ok(sim.render_right(i)?.image)));
                 }
                 let body_from_camera = sim.body_from_camera();
+                if !args.no_gravity {
+                    let imu: Vec<ImuSample> = sim
+                        .measurements()
+                        .iter()
+                        .filter_map(|m| match m {
+                            Measurement::Imu(s) => Some(*s),
+                            _ => None,
+                        })
+                        .collect();
+                    gravity = Some((ImuGravity::new(imu), body_from_camera.rotation.inverse()));
+                }
                 let reference = Trajectory {
                     poses: (0..sim.frame_count())
                         .filter_map(|i| {
@@ -256,6 +275,11 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 world_from_body: nalgebra::Isometry3::identity(),
             });
             continue;
+        }
+        if let Some((imu, camera_from_body)) = &gravity
+            && let Some(down_in_body) = imu.down_in_body(frame.stamp)
+        {
+            tracker.observe_gravity(camera_from_body * down_in_body);
         }
         let result = tracker.track(&frame, &detections)?;
         tracking_s += started.elapsed().as_secs_f64();
@@ -357,6 +381,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "endpoint_drift_pct": report.endpoint_drift_pct,
         "fps": n as f64 / tracking_s.max(1e-9),
         "semantic_gating": !args.no_gating,
+        "gravity_hint": gravity.is_some(),
         "keyframe_ape_rmse_m": keyframe_report.ape.rmse,
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
