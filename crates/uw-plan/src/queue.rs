@@ -44,8 +44,9 @@ fn slot_of(b: i64) -> usize {
 }
 
 fn bucket_of(key: f64) -> i64 {
-    // Cast: keys are finite path costs, far below i64's range in buckets.
-    (key / BUCKET_WIDTH).floor() as i64
+    // Cast: keys are finite, non-negative path costs, far below i64's range in buckets, so the
+    // truncating cast is the floor (`f64::floor` is a library call here, in the hot path).
+    (key * (1.0 / BUCKET_WIDTH)) as i64
 }
 
 impl MonotoneQueue {

@@ -59,7 +59,7 @@ impl Default for LoopConfig {
             min_score: 0.03,
             min_score_ratio: 0.5,
             candidates: 3,
-            min_inliers: 40,
+            min_inliers: 50,
             graph_iterations: 20,
             cooldown_keyframes: 10,
             correct_scale: false,

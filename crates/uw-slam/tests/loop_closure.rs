@@ -40,7 +40,12 @@ fn survey(sim: &Simulation, loop_closure: bool) -> Result<Outcome, Box<dyn std::
     let mut config = SlamConfig::default();
     config.loop_closure.enabled = loop_closure;
     let mut tracker = MonoTracker::new(*sim.intrinsics(), config)?;
-    let run = common::track(sim, &mut tracker, common::Feed::default())?;
+    // Gravity from the accelerometer, as `eval slam` gives it.
+    let feed = common::Feed {
+        gravity: true,
+        ..Default::default()
+    };
+    let run = common::track(sim, &mut tracker, feed)?;
     let (keyframe_ape_m, length_m) = ape(&run.reference, &tracker.keyframe_poses())?;
     Ok(Outcome {
         tracked: run.ok_frames(),
