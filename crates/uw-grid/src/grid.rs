@@ -319,8 +319,8 @@ impl SemanticGrid {
     }
 
     /// Places detections seen from `world_from_camera`: at the median depth of map points
-    /// inside the box when enough are there, else at `range_m`; the footprint is the box's
-    /// width at that depth.
+    /// inside the box when enough are there (for a biological box at most `range_m`: its points
+    /// are the background), else at `range_m`; the footprint is the box's width at that depth.
     pub fn integrate_detections(
         &mut self,
         world_from_camera: &nalgebra::Isometry3<f64>,
@@ -351,7 +351,15 @@ impl SemanticGrid {
                 .collect();
             let depth = if depths.len() >= self.config.min_points_in_box {
                 depths.sort_by(f64::total_cmp);
-                depths[depths.len() / 2]
+                let median = depths[depths.len() / 2];
+                // SLAM keeps no features on biological (moving) things, so the points inside
+                // such a box are the seabed behind it: they bound its range, they do not give
+                // it. Placed at the seabed, a fish would land too far and too large.
+                if self.config.bio_classes.contains(&d.class_id) {
+                    median.min(range_m)
+                } else {
+                    median
+                }
             } else {
                 range_m
             };
