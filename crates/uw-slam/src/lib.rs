@@ -6,10 +6,11 @@
 //! after a loss, keeps features off boxes of dynamic classes, labels map points with the
 //! classes of the boxes they were seen in, runs a local bundle adjustment at every keyframe and
 //! closes loops (bag of words, PnP verification, Sim(3) pose graph, point fusion). Not here:
-//! stereo after initialisation (later points are monocular), and a monocular initialisation
-//! that never starts from a wrong geometry: over a flat seabed the homography's two solutions
-//! explain a straight start equally, and about one start in five picks the wrong one
-//! (`docs/results.md`).
+//! stereo after initialisation (later points are monocular), and, without an IMU, a monocular
+//! initialisation that never starts from a wrong geometry: over a flat seabed the homography's
+//! two solutions explain a straight start equally, and about one start in five picks the wrong
+//! one. Given gravity ([`uw_core::Tracker::observe_gravity`]) the tracker takes the level plane
+//! and these starts succeed (`docs/results.md`).
 //!
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`tracker`]: the tracker.

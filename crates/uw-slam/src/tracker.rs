@@ -1,9 +1,12 @@
 //! [`MonoTracker`]: monocular keyframe tracking against a local map.
 //!
-//! - Initialisation from two views: mutual ORB matches, essential matrix with RANSAC, the
-//!   cheirality-checked pose (`recoverPose`), triangulation; points kept when they lie in front
-//!   of both cameras, reproject within `max_reprojection_px` and see enough parallax. The first
-//!   camera is the map frame; the baseline sets the (arbitrary) monocular scale.
+//! - Initialisation from two views: mutual ORB matches, essential matrix and homography with
+//!   RANSAC (the homography when it explains a large share of the inliers), triangulation;
+//!   points kept when they lie in front of both cameras, reproject within
+//!   `max_reprojection_px` and see enough parallax. A homography's two solutions that explain
+//!   nearly as many points are told apart by gravity (the level plane) when the caller gives
+//!   it, else by the essential matrix's motion. The first camera is the map frame; the
+//!   baseline sets the (arbitrary) monocular scale.
 //! - Tracking: constant-velocity prediction, projection search of the local map (recently seen
 //!   points) in a window around each projection, PnP with RANSAC seeded by the prediction, then
 //!   Levenberg-Marquardt refinement on the inliers and a second, tighter projection search.
