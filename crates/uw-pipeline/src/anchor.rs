@@ -72,7 +72,8 @@ impl MapAnchor {
 
 /// A SLAM camera pose as the body pose in the map (map units) for an estimator that holds
 /// the anchor itself ([`uw_core::StateEstimator::anchor_map`]): the camera-to-body lever arm
-/// is divided by `scale`, and the position sigma floored at `min_sigma_m` (metres).
+/// is divided by `scale`, the position sigma floored at `min_sigma_m` (metres) and the
+/// orientation sigma at `min_sigma_rad`.
 pub fn map_measurement(
     stamp: uw_core::Timestamp,
     map_from_camera: &Isometry3<f64>,
@@ -80,13 +81,14 @@ pub fn map_measurement(
     body_from_camera: &Isometry3<f64>,
     scale: f64,
     min_sigma_m: f64,
+    min_sigma_rad: f64,
 ) -> Result<PoseWithCovariance, uw_core::CoreError> {
     let lever = scaled(&body_from_camera.inverse(), 1.0 / scale);
     let mut cov = *covariance_in_map;
     let floor = (min_sigma_m / scale).powi(2);
     for i in 0..3 {
         cov[(i, i)] += floor;
-        cov[(i + 3, i + 3)] += 1e-6;
+        cov[(i + 3, i + 3)] += min_sigma_rad * min_sigma_rad;
     }
     let cov = 0.5 * (cov + cov.transpose());
     PoseWithCovariance::new(stamp, map_from_camera * lever, cov)

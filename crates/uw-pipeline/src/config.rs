@@ -82,6 +82,10 @@ pub struct RunConfig {
     pub slam_scale_sigma: f64,
     /// Floor of the SLAM position sigma, metres.
     pub slam_min_sigma_m: f64,
+    /// Floor of the SLAM orientation sigma (per axis), radians, for an estimator that holds
+    /// the map. The tracker's own figure is its frame-to-map noise, a fraction of a
+    /// milliradian; the map's attitude in the world is only as good as the anchor and drifts.
+    pub slam_min_sigma_rad: f64,
     /// Sigma of the start fix (the surface position the mission starts from), metres.
     pub start_fix_sigma_m: f64,
     /// Send the SLAM map to the grid every this many keyframes.
@@ -115,6 +119,7 @@ impl Default for RunConfig {
             scale_prior_sigma: 0.05,
             slam_scale_sigma: 0.02,
             slam_min_sigma_m: 0.03,
+            slam_min_sigma_rad: 0.01,
             start_fix_sigma_m: 0.05,
             map_every_keyframes: 5,
             pose_every_frames: 5,

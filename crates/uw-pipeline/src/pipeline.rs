@@ -617,6 +617,7 @@ impl Pipeline {
                 &self.body_from_camera,
                 self.estimator.map_scale().unwrap_or(anchor.scale),
                 self.run.slam_min_sigma_m,
+                self.run.slam_min_sigma_rad,
             )
         } else {
             anchor.body_measurement(
