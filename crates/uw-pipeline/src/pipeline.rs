@@ -671,9 +671,7 @@ impl Pipeline {
             let Ok(detections) = r.detections else {
                 continue;
             };
-            if detections.is_empty() {
-                continue;
-            }
+            // A frame without boxes goes in too: it shows where moving things are not.
             match self.fused_at(r.stamp) {
                 Some(world_from_body) => self.integrate(&MapObservation::Detections {
                     world_from_camera: world_from_body * self.body_from_camera,

@@ -428,15 +428,16 @@ impl MonoTracker {
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<bool, SlamError> {
-        let here = InitReference {
+        let down_in_camera = self.down_in_camera;
+        let here = || InitReference {
             features: features.clone(),
             stamp,
-            down_in_camera: self.down_in_camera,
+            down_in_camera,
         };
         let reference = match &mut self.state {
             State::Initializing { reference: Some(r) } => r.clone(),
             State::Initializing { reference } => {
-                *reference = Some(here);
+                *reference = Some(here());
                 return Ok(false);
             }
             _ => return Ok(false),
@@ -452,7 +453,7 @@ impl MonoTracker {
             // Too far from the reference to ever initialise with it: start again from here.
             if matches.len() < self.config.init_min_matches / 2 {
                 self.state = State::Initializing {
-                    reference: Some(here),
+                    reference: Some(here()),
                 };
             }
             return Ok(false);
