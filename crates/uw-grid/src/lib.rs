@@ -12,6 +12,10 @@
 //!   cells are inflated by the larger `bio_clearance_m` instead.
 //! - **bio_weight**: 1 inside the biological clearance, falling linearly to 0 at
 //!   `bio_clearance_m + bio_soft_margin_m`.
+//! - **moving things**: a detection frame clears the biological votes of the seabed cells it
+//!   sees outside its biological boxes (within `bio_clear_range_m`): a fish that has swum on
+//!   leaves no trail. Biological boxes give no obstacle evidence; their clearance keeps the
+//!   vehicle off.
 //! - **err_loc_m**: `min over poses (σ_i + err_growth_per_m · d(cell, p_i))`, capped at
 //!   `err_loc_max_m`, where `σ_i` is the horizontal 1-σ position error of the fused pose `i`:
 //!   small along the trajectory, growing away from it. Cells never near the trajectory hold the
