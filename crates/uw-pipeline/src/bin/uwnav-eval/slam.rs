@@ -60,8 +60,8 @@ pub struct SlamArgs {
     /// Keep features on moving objects too (the comparison for semantic gating).
     #[arg(long)]
     pub no_gating: bool,
-    /// Do not give the tracker gravity from the simulated accelerometer (the comparison for
-    /// the level-seabed choice at a monocular initialisation).
+    /// Do not give the tracker gravity from the accelerometer (simulated, or EuRoC's `imu0`;
+    /// the comparison for the level-seabed choice at a monocular initialisation).
     #[arg(long)]
     pub no_gravity: bool,
     /// Process the first N frames only.
@@ -73,6 +73,16 @@ pub struct SlamArgs {
 type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
 /// The right image of frame `i` (simulated stereo).
 type RightSource = Box<dyn Fn(usize) -> Result<ImageFrame>>;
+fn imu_samples(measurements: &[Measurement]) -> Vec<ImuSample> {
+    measurements
+        .iter()
+        .filter_map(|m| match m {
+            Measurement::Imu(s) => Some(*s),
+            _ => None,
+        })
+        .collect()
+}
+
 fn parse_area(text: &str) -> Result<[f64; 2], String> {
     let v: Vec<f64> = text
         .split(',')
@@ -114,7 +124,14 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let (frames, count, reference, intrinsics, data): (FrameSource, usize, Trajectory, _, String) =
         match (&args.kitti, &args.euroc, args.sim) {
             (None, Some(dir), None) => {
-                let camera = uw_slam::euroc::EurocCamera::open(dir, "cam0")?;
+                let sequence = uw_pipeline::euroc::EurocSequence::open(dir)?;
+                let camera = sequence.camera;
+                if !args.no_gravity {
+                    gravity = Some((
+                        ImuGravity::new(imu_samples(&sequence.measurements)),
+                        camera.body_from_camera.rotation.inverse(),
+                    ));
+                }
                 if let Some(baseline) = args.stereo {
                     let cam1 = uw_slam::euroc::EurocCamera::open(dir, "cam1")?;
                     let left_from_right = camera.body_from_camera.inverse() * cam1.body_from_camera;
@@ -207,15 +224,10 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 }
                 let body_from_camera = sim.body_from_camera();
                 if !args.no_gravity {
-                    let imu: Vec<ImuSample> = sim
-                        .measurements()
-                        .iter()
-                        .filter_map(|m| match m {
-                            Measurement::Imu(s) => Some(*s),
-                            _ => None,
-                        })
-                        .collect();
-                    gravity = Some((ImuGravity::new(imu), body_from_camera.rotation.inverse()));
+                    gravity = Some((
+                        ImuGravity::new(imu_samples(sim.measurements())),
+                        body_from_camera.rotation.inverse(),
+                    ));
                 }
                 let reference = Trajectory {
                     poses: (0..sim.frame_count())
