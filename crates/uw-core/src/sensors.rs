@@ -114,6 +114,19 @@ impl ImuGravity {
         }
     }
 
+    /// From the IMU samples of a measurement stream (the other kinds are skipped).
+    pub fn from_measurements(measurements: &[Measurement]) -> Self {
+        Self::new(
+            measurements
+                .iter()
+                .filter_map(|m| match m {
+                    Measurement::Imu(s) => Some(*s),
+                    _ => None,
+                })
+                .collect(),
+        )
+    }
+
     /// `None` without samples in the window or when the vehicle is accelerating.
     pub fn down_in_body(&self, at: Timestamp) -> Option<UnitVector3<f64>> {
         let t = at.as_secs();

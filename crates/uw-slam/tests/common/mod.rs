@@ -3,7 +3,7 @@
 
 use std::ops::Range;
 
-use uw_core::{ImuGravity, Measurement, StampedPose, Tracker, TrackingState};
+use uw_core::{ImuGravity, StampedPose, Tracker, TrackingState};
 use uw_sim::Simulation;
 use uw_slam::MonoTracker;
 use uw_traj::{Alignment, Association, EvalConfig, TrajError, TrajReport, Trajectory};
@@ -67,13 +67,9 @@ pub fn track(
         estimate: Trajectory::default(),
         states: Vec::new(),
     };
-    let gravity = feed.gravity.then(|| {
-        let imu = sim.measurements().iter().filter_map(|m| match m {
-            Measurement::Imu(s) => Some(*s),
-            _ => None,
-        });
-        ImuGravity::new(imu.collect())
-    });
+    let gravity = feed
+        .gravity
+        .then(|| ImuGravity::from_measurements(sim.measurements()));
     let camera_from_body = sim.body_from_camera().rotation.inverse();
     let until = feed.until.unwrap_or(usize::MAX).min(sim.frame_count());
     for i in feed.from..until {

@@ -12,9 +12,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use uw_core::nalgebra::UnitQuaternion;
-use uw_core::{
-    Detection, ImageFrame, ImuGravity, ImuSample, Measurement, StampedPose, Tracker, TrackingState,
-};
+use uw_core::{Detection, ImageFrame, ImuGravity, StampedPose, Tracker, TrackingState};
 use uw_slam::kitti::KittiSequence;
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::plot::{self, Series};
@@ -73,15 +71,6 @@ pub struct SlamArgs {
 type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
 /// The right image of frame `i` (simulated stereo).
 type RightSource = Box<dyn Fn(usize) -> Result<ImageFrame>>;
-fn imu_samples(measurements: &[Measurement]) -> Vec<ImuSample> {
-    measurements
-        .iter()
-        .filter_map(|m| match m {
-            Measurement::Imu(s) => Some(*s),
-            _ => None,
-        })
-        .collect()
-}
 
 fn parse_area(text: &str) -> Result<[f64; 2], String> {
     let v: Vec<f64> = text
@@ -118,7 +107,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         bail!("--stereo needs --sim or --euroc (a rectified pair)");
     }
     let mut right: Option<RightSource> = None;
-    // Gravity in the camera frame, from the simulated accelerometer.
+    // The accelerometer's gravity and `camera_from_body`, where the data has an IMU.
     let mut gravity: Option<(ImuGravity, UnitQuaternion<f64>)> = None;
     // Frames, detections and the reference camera trajectory, per source.
     let (frames, count, reference, intrinsics, data): (FrameSource, usize, Trajectory, _, String) =
@@ -128,7 +117,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 let camera = sequence.camera;
                 if !args.no_gravity {
                     gravity = Some((
-                        ImuGravity::new(imu_samples(&sequence.measurements)),
+                        ImuGravity::from_measurements(&sequence.measurements),
                         camera.body_from_camera.rotation.inverse(),
                     ));
                 }
@@ -225,7 +214,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 let body_from_camera = sim.body_from_camera();
                 if !args.no_gravity {
                     gravity = Some((
-                        ImuGravity::new(imu_samples(sim.measurements())),
+                        ImuGravity::from_measurements(sim.measurements()),
                         body_from_camera.rotation.inverse(),
                     ));
                 }
