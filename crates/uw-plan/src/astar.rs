@@ -2,7 +2,7 @@ use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 use uw_core::{CostMap, GridGeometry, Planner, Route, StageError, StageErrorKind};
 
-use crate::queue::MonotoneQueue;
+use crate::queue::BucketQueue;
 use crate::smooth::smooth_path;
 
 /// Errors of the planner.
@@ -111,9 +111,6 @@ const NO_LINK: u8 = u8::MAX;
 /// one place so that reaching a cell touches one or two cache lines.
 #[derive(Debug, Clone, Copy)]
 struct CellRecord<const N: usize> {
-    /// The search these masks belong to; older means "nothing seen", so a new search needs no
-    /// clearing.
-    generation: u32,
     /// Bit `k`: state `k` was pushed (in semantic mode bit 8 is the start's "no heading").
     reached: u16,
     /// Bit `k`: state `k` was expanded, or dropped as dominated.
@@ -127,7 +124,6 @@ struct CellRecord<const N: usize> {
 
 impl<const N: usize> CellRecord<N> {
     const UNSEEN: Self = Self {
-        generation: 0,
         reached: 0,
         closed: 0,
         link: [NO_LINK; N],
@@ -146,18 +142,24 @@ fn bits(mut mask: u16) -> impl Iterator<Item = usize> {
     })
 }
 
-/// A* over a cost map; keeps its search buffers between calls (generation-tagged, so a new
-/// search does not clear them).
+/// A* over a cost map; keeps its search buffers between calls (only the `touched` bits are
+/// cleared for a new search).
 #[derive(Debug, Default)]
 pub struct AStarPlanner {
     pub config: PlannerConfig,
     plain_cells: Vec<CellRecord<1>>,
     heading_cells: Vec<CellRecord<HEADING_STATES>>,
-    /// Semantic mode: the cost of entering each cell without step and turn, infinite where
-    /// blocked, so that one 8-byte read per neighbour answers both questions.
-    entry_cost: Vec<f64>,
-    generation: u32,
-    open: MonotoneQueue,
+    /// Per cell, bit `k`: the move `NEIGHBOURS_8[k]` stays inside, enters a free cell and cuts
+    /// no corner. One byte read per expansion replaces eight unpredictable branches.
+    moves: Vec<u8>,
+    /// Scratch for [`allowed_moves`]: the free mask with a blocked border.
+    padded: Vec<u8>,
+    /// Bit per cell: its record belongs to this search. Records are only valid where set, so a
+    /// cell's first touch writes its record without reading it: a store that misses the cache
+    /// does not stall the search the way a load does, and these bits (1/8 byte per cell) stay
+    /// in cache.
+    touched: Vec<u64>,
+    open: BucketQueue,
 }
 
 /// The search's lower bound on the cost from a cell to the goal.
@@ -185,6 +187,23 @@ impl LowerBound {
     }
 }
 
+/// The semantic cost of entering a cell, without the step length and the turn. Read from the
+/// map where the search needs it: as fast as a table filled per search, without its 8 bytes
+/// per cell.
+#[derive(Debug, Clone, Copy)]
+struct EntryCost<'m> {
+    err_loc_m: &'m [f32],
+    bio_weight: &'m [f32],
+    w_err_loc: f64,
+    w_bio: f64,
+}
+
+impl EntryCost<'_> {
+    fn at(&self, i: usize) -> f64 {
+        self.w_err_loc * f64::from(self.err_loc_m[i]) + self.w_bio * f64::from(self.bio_weight[i])
+    }
+}
+
 /// What one search needs besides its buffers.
 #[derive(Debug, Clone, Copy)]
 struct Problem {
@@ -193,7 +212,6 @@ struct Problem {
     goal: (usize, usize),
     bound: LowerBound,
     w_smooth: f64,
-    generation: u32,
 }
 
 impl AStarPlanner {
@@ -237,15 +255,26 @@ impl AStarPlanner {
         Ok((col, row))
     }
 
-    /// The semantic cost of entering cell `i`, without the step length and the turn; infinite
-    /// where blocked.
-    fn entry_cost_of(&self, map: &CostMap, i: usize) -> f64 {
-        if map.blocked[i] {
-            f64::INFINITY
-        } else {
-            self.config.w_err_loc * f64::from(map.err_loc_m[i])
-                + self.config.w_bio * f64::from(map.bio_weight[i])
+    fn entry_cost<'m>(&self, map: &'m CostMap) -> EntryCost<'m> {
+        EntryCost {
+            err_loc_m: &map.err_loc_m,
+            bio_weight: &map.bio_weight,
+            w_err_loc: self.config.w_err_loc,
+            w_bio: self.config.w_bio,
         }
+    }
+
+    /// The least semantic cost of entering a free cell (0 in plain mode).
+    fn least_entry_cost(&self, map: &CostMap) -> f64 {
+        if self.config.mode != Mode::Semantic {
+            return 0.0;
+        }
+        let entry = self.entry_cost(map);
+        map.blocked
+            .iter()
+            .enumerate()
+            .map(|(i, &b)| if b { f64::INFINITY } else { entry.at(i) })
+            .fold(f64::INFINITY, f64::min)
     }
 
     fn lower_bound(&self, goal: (usize, usize), least_entry_cost: f64) -> LowerBound {
@@ -265,14 +294,8 @@ impl AStarPlanner {
     /// (Chebyshev distance). Both parts are lower bounds and change by at most one move's
     /// cost per move, so the sum stays consistent (except with Manhattan).
     pub fn heuristic_cost(&self, map: &CostMap, from: (usize, usize), goal: (usize, usize)) -> f64 {
-        let least = if self.config.mode == Mode::Semantic {
-            (0..map.blocked.len())
-                .map(|i| self.entry_cost_of(map, i))
-                .fold(f64::INFINITY, f64::min)
-        } else {
-            0.0
-        };
-        self.lower_bound(goal, least).at(from.0, from.1)
+        self.lower_bound(goal, self.least_entry_cost(map))
+            .at(from.0, from.1)
     }
 
     /// Searches from `start` to `goal` cells.
@@ -309,44 +332,42 @@ impl AStarPlanner {
                     geometry.len()
                 ))
             })?;
-        self.generation += 1;
-        if self.generation == u32::MAX {
-            // Generations would wrap: clear once every 4 billion searches.
-            self.plain_cells.iter_mut().for_each(|c| c.generation = 0);
-            self.heading_cells.iter_mut().for_each(|c| c.generation = 0);
-            self.generation = 1;
-        }
-        let mut problem = Problem {
+        self.touched.clear();
+        self.touched.resize(geometry.len().div_ceil(64), 0);
+        allowed_moves(map, &mut self.padded, &mut self.moves);
+        let problem = Problem {
             geometry,
             start,
             goal,
-            bound: self.lower_bound(goal, 0.0),
+            bound: self.lower_bound(goal, self.least_entry_cost(map)),
             w_smooth: self.config.w_smooth,
-            generation: self.generation,
         };
+        let entry_cost = self.entry_cost(map);
         if semantic {
-            let mut entry_cost = std::mem::take(&mut self.entry_cost);
-            entry_cost.clear();
-            entry_cost.extend((0..geometry.len()).map(|i| self.entry_cost_of(map, i)));
-            let least = entry_cost.iter().copied().fold(f64::INFINITY, f64::min);
-            problem.bound = self.lower_bound(goal, least);
             if self.heading_cells.len() < geometry.len() {
                 self.heading_cells
                     .resize(geometry.len(), CellRecord::UNSEEN);
             }
-            let result = run(&mut self.heading_cells, &mut self.open, &problem, |i| {
-                Some(entry_cost[i]).filter(|c| c.is_finite())
-            });
-            self.entry_cost = entry_cost;
-            result
+            run(
+                &mut self.heading_cells,
+                &mut self.touched,
+                &mut self.open,
+                &self.moves,
+                &problem,
+                &entry_cost,
+            )
         } else {
             if self.plain_cells.len() < geometry.len() {
                 self.plain_cells.resize(geometry.len(), CellRecord::UNSEEN);
             }
-            let blocked = &map.blocked;
-            run(&mut self.plain_cells, &mut self.open, &problem, |i| {
-                (!blocked[i]).then_some(0.0)
-            })
+            run(
+                &mut self.plain_cells,
+                &mut self.touched,
+                &mut self.open,
+                &self.moves,
+                &problem,
+                &entry_cost,
+            )
         }
     }
 
@@ -375,12 +396,14 @@ impl AStarPlanner {
 }
 
 /// The search proper, compiled once per state layout: `N` is 1 (plain) or 9 (semantic).
-/// `entry(i)` is the semantic cost of entering cell `i`, `None` where it is blocked.
+/// `entry_cost` is read in semantic mode only; `moves` is [`allowed_moves`]'s mask.
 fn run<const N: usize>(
     cells: &mut [CellRecord<N>],
-    open: &mut MonotoneQueue,
+    touched: &mut [u64],
+    open: &mut BucketQueue,
+    moves: &[u8],
     problem: &Problem,
-    entry: impl Fn(usize) -> Option<f64>,
+    entry_cost: &EntryCost<'_>,
 ) -> Result<GridPath, PlanError> {
     let semantic = N > 1;
     let Problem {
@@ -389,9 +412,8 @@ fn run<const N: usize>(
         goal,
         bound,
         w_smooth,
-        generation,
     } = *problem;
-    let (w, h) = (geometry.width as i64, geometry.height as i64);
+    let w = geometry.width as i64;
     // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
     // Dominance: heading states of one cell differ only in the turn cost of their next move. A
     // state at heading b is matched, continuation by continuation, by a state at heading a of
@@ -412,32 +434,37 @@ fn run<const N: usize>(
     let start_cell = geometry.index(start.0, start.1);
     let start_heading = if semantic { NO_HEADING } else { 0 };
     let record = &mut cells[start_cell];
-    record.generation = generation;
+    touched[start_cell / 64] |= 1 << (start_cell % 64);
     record.reached = 1 << start_heading;
     record.closed = 0;
     record.g[start_heading] = 0.0;
     record.link[start_heading] = NO_LINK;
     open.clear();
     // Casts: states < u32::MAX, checked by the caller.
-    open.push(
-        bound.at(start.0, start.1),
-        (start_cell * N + start_heading) as u32,
-    );
+    let start_state = (start_cell * N + start_heading) as u32;
+    open.push(bound.at(start.0, start.1), 0.0, start_state);
     let mut expanded = 0usize;
     let goal_index = geometry.index(goal.0, goal.1);
-    while let Some((_, state)) = open.pop() {
-        let s = state as usize;
+    // The least cost of a goal state reached so far, and that state. The queue pops in bucket
+    // order only, so the search ends once the current bucket's lower edge reaches this cost
+    // (every state left has f at least that), not when a goal state is first popped.
+    let mut best_goal = (start_cell == goal_index).then_some((0.0, start_state as usize));
+    while let Some(popped) = open.pop() {
+        if best_goal.is_some_and(|(cost, _)| popped.floor >= cost) {
+            break;
+        }
+        let s = popped.value as usize;
         let (cell, heading_in) = (s / N, s % N);
         let bit = 1u16 << heading_in;
         let record = &mut cells[cell];
-        // A state pushed again with a lower g pops before its older entry (same h): the older
-        // one finds it closed.
-        if record.closed & bit != 0 {
+        let g = record.g[heading_in];
+        // Stale: pushed again since with a lower g, that entry expands it. Closed: expanded
+        // with this g already (a lower g reopens it).
+        if popped.g > g || record.closed & bit != 0 {
             continue;
         }
         let closed_before = record.closed;
         record.closed |= bit;
-        let g = record.g[heading_in];
         // Dominated by an expanded heading state of its cell (see below): its every
         // continuation is already matched.
         if semantic
@@ -449,35 +476,21 @@ fn run<const N: usize>(
         }
         expanded += 1;
         if cell == goal_index {
-            return Ok(reconstruct(cells, s, geometry.width, g, expanded));
+            // Paths on from the goal come back to it dearer.
+            continue;
         }
-        // Casts: cells index a grid of fewer than u32::MAX states.
-        let (col, row) = (
-            (cell % geometry.width) as i64,
-            (cell / geometry.width) as i64,
-        );
-        for (dir, &(dx, dy)) in uw_core::NEIGHBOURS_8.iter().enumerate() {
-            let (nc, nr) = (col + dx, row + dy);
-            if nc < 0 || nr < 0 || nc >= w || nr >= h {
-                continue;
-            }
-            // Casts: inside the grid.
-            let next = (nr * w + nc) as usize;
-            let Some(cost) = entry(next) else { continue };
+        for dir in bits(u16::from(moves[cell])) {
+            let (dx, dy) = uw_core::NEIGHBOURS_8[dir];
+            // Casts: the mask keeps the move inside the grid.
+            let next = (cell as i64 + dy * w + dx) as usize;
             let diagonal = dx != 0 && dy != 0;
-            if diagonal
-                && (entry((row * w + nc) as usize).is_none()
-                    || entry((nr * w + col) as usize).is_none())
-            {
-                continue;
-            }
             let mut step = if diagonal {
                 std::f64::consts::SQRT_2
             } else {
                 1.0
             };
             let heading = if semantic {
-                step += cost;
+                step += entry_cost.at(next);
                 if heading_in != NO_HEADING {
                     step += w_smooth * turn_cost[angle(dir, heading_in)];
                 }
@@ -488,12 +501,12 @@ fn run<const N: usize>(
             let ng = g + step;
             let next_bit = 1u16 << heading;
             let record = &mut cells[next];
-            if record.generation != generation {
-                record.generation = generation;
+            let (word, touch) = (next / 64, 1u64 << (next % 64));
+            if touched[word] & touch == 0 {
+                touched[word] |= touch;
                 record.reached = 0;
                 record.closed = 0;
-            } else if record.closed & next_bit != 0
-                || (record.reached & next_bit != 0 && ng >= record.g[heading])
+            } else if (record.reached & next_bit != 0 && ng >= record.g[heading])
                 // Skip a state that a reached heading state of the same cell dominates. Only
                 // pushed states dominate, and pushed states are never dropped, so the chain of
                 // dominating states always ends at one that is expanded: exact.
@@ -504,16 +517,61 @@ fn run<const N: usize>(
                 continue;
             }
             record.reached |= next_bit;
+            // Reopened if it was expanded with a higher g.
+            record.closed &= !next_bit;
             record.g[heading] = ng;
             // Casts: dir < 8 and heading_in <= 8 fit the link's bit fields.
             record.link[heading] = dir as u8 | (heading_in as u8) << 3;
+            let state = next * N + heading;
+            if next == goal_index && best_goal.is_none_or(|(cost, _)| ng < cost) {
+                best_goal = Some((ng, state));
+            }
             open.push(
-                ng + bound.at(nc as usize, nr as usize),
-                (next * N + heading) as u32,
+                ng + bound.at(next % geometry.width, next / geometry.width),
+                ng,
+                state as u32,
             );
         }
     }
+    if let Some((cost, state)) = best_goal {
+        return Ok(reconstruct(cells, state, geometry.width, cost, expanded));
+    }
     Err(PlanError::NoPath { expanded })
+}
+
+/// Fills `moves` with each cell's allowed moves (bit `k` for `NEIGHBOURS_8[k]`): inside the
+/// grid, into a free cell, and for a diagonal both cells it passes between free. Row slices of a
+/// padded copy keep it branch-free, so it costs about a millisecond per million cells.
+fn allowed_moves(map: &CostMap, padded: &mut Vec<u8>, moves: &mut Vec<u8>) {
+    let (w, h) = (map.geometry.width, map.geometry.height);
+    let pw = w + 2;
+    padded.clear();
+    padded.resize(pw * (h + 2), 0);
+    for (row, free) in map.blocked.chunks_exact(w).enumerate() {
+        let line = &mut padded[(row + 1) * pw + 1..(row + 1) * pw + 1 + w];
+        for (p, b) in line.iter_mut().zip(free) {
+            *p = u8::from(!*b);
+        }
+    }
+    moves.clear();
+    moves.resize(w * h, 0);
+    for (row, out) in moves.chunks_exact_mut(w).enumerate() {
+        // Rows row - 1, row, row + 1 of the grid, each starting one column left of column 0.
+        let below = &padded[row * pw..row * pw + pw];
+        let here = &padded[(row + 1) * pw..(row + 1) * pw + pw];
+        let above = &padded[(row + 2) * pw..(row + 2) * pw + pw];
+        for (c, m) in out.iter_mut().enumerate() {
+            let (e, n, west, s) = (here[c + 2], above[c + 1], here[c], below[c + 1]);
+            *m = e
+                | (above[c + 2] & e & n) << 1
+                | n << 2
+                | (above[c] & n & west) << 3
+                | west << 4
+                | (below[c] & west & s) << 5
+                | s << 6
+                | (below[c + 2] & s & e) << 7;
+        }
+    }
 }
 
 fn reconstruct<const N: usize>(
@@ -565,5 +623,64 @@ impl Planner for AStarPlanner {
         goal_m: Point2<f64>,
     ) -> Result<Route, StageError> {
         Ok(self.plan_route(map, start_m, goal_m)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn random_map() -> impl Strategy<Value = CostMap> {
+        (
+            prop::collection::vec(0.0f64..1.0, 40 * 40),
+            prop::collection::vec(0.0f32..2.0, 40 * 40),
+            prop::collection::vec(0.0f32..1.0, 40 * 40),
+        )
+            .prop_map(|(blocked, err, bio)| {
+                let geometry = GridGeometry {
+                    origin_m: Point2::origin(),
+                    resolution_m: 0.1,
+                    width: 40,
+                    height: 40,
+                };
+                let mut m = CostMap::free(geometry);
+                m.blocked = blocked.iter().map(|&u| u < 0.25).collect();
+                m.err_loc_m = err;
+                m.bio_weight = bio;
+                let last = m.blocked.len() - 1;
+                m.blocked[0] = false;
+                m.blocked[last] = false;
+                m
+            })
+    }
+
+    proptest! {
+        /// Buckets 8 cells wide pop most states out of order, so states are expanded before
+        /// their best `g` is known and reopened later; the result must still be the optimum
+        /// that the fine buckets give (which `tests/planning.rs` checks against Dijkstra).
+        #[test]
+        fn out_of_order_pops_still_give_the_optimum(
+            m in random_map(),
+            mode in prop_oneof![Just(Mode::Plain), Just(Mode::Semantic)],
+            w_smooth in 0.0f64..1.0,
+        ) {
+            let config = PlannerConfig { mode, w_smooth, smoothing: false, ..PlannerConfig::default() };
+            let mut fine = AStarPlanner::new(config);
+            let mut coarse = AStarPlanner { open: BucketQueue::with_width(8.0), ..AStarPlanner::new(config) };
+            match (fine.search(&m, (0, 0), (39, 39)), coarse.search(&m, (0, 0), (39, 39))) {
+                (Ok(a), Ok(b)) => {
+                    prop_assert!((a.cost - b.cost).abs() < 1e-9, "{} against {}", a.cost, b.cost);
+                    prop_assert_eq!(b.cells.first(), Some(&(0, 0)));
+                    prop_assert_eq!(b.cells.last(), Some(&(39, 39)));
+                    prop_assert!(b.cells.iter().all(|&(c, r)| !m.blocked[r * 40 + c]));
+                    if mode == Mode::Plain {
+                        prop_assert!((b.length_cells - b.cost).abs() < 1e-9);
+                    }
+                }
+                (Err(PlanError::NoPath { .. }), Err(PlanError::NoPath { .. })) => {}
+                (a, b) => prop_assert!(false, "{a:?} against {b:?}"),
+            }
+        }
     }
 }

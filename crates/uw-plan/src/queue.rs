@@ -1,31 +1,43 @@
-//! The open list: an exact priority queue for keys that never fall below the last one popped.
+//! The open list: buckets of keys, popped bucket by bucket in key order and last in, first out
+//! within a bucket.
 //!
 //! A* with a consistent heuristic pops `f` in non-decreasing order. Keys are spread into
-//! buckets of width [`BUCKET_WIDTH`] on a ring; only the current bucket is kept as a binary
-//! heap, so a push is a `Vec` push and a pop sifts a heap of a few dozen entries that stays in
-//! L1. Order is exact: within a bucket the heap orders by the key itself. Keys beyond the ring
-//! wait in an overflow list until the ring reaches them. It replaced the `radix-heap` crate,
-//! whose buckets by leading bit of an `f64` key are redistributed many times per entry when keys
-//! are irrational (Euclidean): on the 1000 x 1000 bench the semantic search went from 98 to
-//! 80 ms. The radix heap was faster on octile's many equal keys (plain octile 29 against 38 ms),
-//! not on the default Euclidean (70 against 60 ms).
+//! buckets of width [`BUCKET_WIDTH`] on a ring, so a push and a pop are each a `Vec` push or
+//! pop. Order inside a bucket is not kept: the search (`astar.rs`) stays exact because it
+//! reopens a state when it finds a better `g` and stops only once the current bucket's lower
+//! edge reaches the best goal cost, not when it first pops the goal. This replaced a version
+//! that kept each bucket as a binary heap (exact order; 30 % of the semantic search's time went
+//! to heap pops and heapify), which had itself replaced the `radix-heap` crate (its buckets by
+//! leading bit of an `f64` key are redistributed many times per entry when keys are irrational,
+//! as Euclidean ones are). Keys beyond the ring wait in an overflow list until the ring reaches
+//! them.
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
-/// Bucket width in key units (cells): a few dozen entries per bucket on a 20 % obstacle grid.
+/// Bucket width in key units (cells): a few dozen entries per bucket on a 20 % obstacle grid,
+/// and out-of-order pops within a bucket are rare enough that reopening costs little.
 const BUCKET_WIDTH: f64 = 1.0 / 256.0;
 /// Ring length: keys up to 64 cells above the current bucket go straight to their bucket.
 const RING: usize = 16384;
 
-/// An entry: the key's bits (non-negative floats order like their bits) and the value.
-type Entry = Reverse<(u64, u32)>;
+/// An entry: the `g` it was pushed with (so the search can tell a stale entry) and the state.
+type Entry = (f64, u32);
 
-#[derive(Debug, Default)]
-pub(crate) struct MonotoneQueue {
+/// What [`BucketQueue::pop`] returns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Popped {
+    /// The lower edge of the entry's bucket: no key left in the queue is below it.
+    pub floor: f64,
+    pub g: f64,
+    pub value: u32,
+}
+
+#[derive(Debug)]
+pub(crate) struct BucketQueue {
+    /// 1 / bucket width: [`BUCKET_WIDTH`] but in tests, which widen buckets to scramble the
+    /// order and so exercise the search's reopening.
+    inverse_width: f64,
     /// Bucket index (key / width) of the current bucket.
     base: i64,
-    current: BinaryHeap<Entry>,
+    current: Vec<Entry>,
     /// `ring[b % RING]` holds keys of bucket `b`, for `base < b < base + RING`.
     ring: Vec<Vec<Entry>>,
     /// In-ring entries, current bucket excluded.
@@ -33,8 +45,6 @@ pub(crate) struct MonotoneQueue {
     overflow: Vec<(i64, Entry)>,
     /// The least bucket in `overflow`.
     overflow_min: i64,
-    /// The last key popped; later keys are raised to it.
-    top: f64,
 }
 
 /// The ring slot of bucket `b` (buckets are never negative: keys are).
@@ -43,13 +53,32 @@ fn slot_of(b: i64) -> usize {
     b.rem_euclid(RING as i64) as usize
 }
 
-fn bucket_of(key: f64) -> i64 {
-    // Cast: keys are finite, non-negative path costs, far below i64's range in buckets, so the
-    // truncating cast is the floor (`f64::floor` is a library call here, in the hot path).
-    (key * (1.0 / BUCKET_WIDTH)) as i64
+impl Default for BucketQueue {
+    fn default() -> Self {
+        Self::with_width(BUCKET_WIDTH)
+    }
 }
 
-impl MonotoneQueue {
+impl BucketQueue {
+    pub(crate) fn with_width(width: f64) -> Self {
+        Self {
+            inverse_width: 1.0 / width,
+            base: i64::MIN,
+            current: Vec::new(),
+            ring: Vec::new(),
+            in_ring: 0,
+            overflow: Vec::new(),
+            overflow_min: i64::MAX,
+        }
+    }
+
+    fn bucket_of(&self, key: f64) -> i64 {
+        // Cast: keys are finite, non-negative path costs, far below i64's range in buckets, so
+        // the truncating cast is the floor (`f64::floor` is a library call here, in the hot
+        // path).
+        (key * self.inverse_width) as i64
+    }
+
     pub(crate) fn clear(&mut self) {
         self.current.clear();
         if self.ring.len() != RING {
@@ -62,22 +91,20 @@ impl MonotoneQueue {
         self.overflow.clear();
         self.overflow_min = i64::MAX;
         self.base = i64::MIN;
-        self.top = 0.0;
     }
 
-    /// Pushes `value` with `key >= 0`; a key below the last one popped is raised to it (that
-    /// absorbs the last-ulp rounding of `g + h`, and keeps an inconsistent heuristic usable).
-    pub(crate) fn push(&mut self, key: f64, value: u32) {
-        let key = key.max(self.top);
-        let entry = Reverse((key.to_bits(), value));
-        let b = bucket_of(key);
+    /// Pushes `value` (reached with cost `g`) under `key >= 0`. A key below the current bucket
+    /// joins the current bucket: that absorbs the last-ulp rounding of `g + h`, and keeps the
+    /// queue usable under the inconsistent Manhattan heuristic.
+    pub(crate) fn push(&mut self, key: f64, g: f64, value: u32) {
+        let b = self.bucket_of(key);
         if self.base == i64::MIN {
             self.base = b;
         }
-        self.place(b, entry);
+        self.place(b, (g, value));
     }
 
-    /// Files an entry of bucket `b >= base`: the current heap, its ring slot, or the overflow.
+    /// Files an entry of bucket `b`: the current bucket, its ring slot, or the overflow.
     fn place(&mut self, b: i64, entry: Entry) {
         if b <= self.base {
             self.current.push(entry);
@@ -90,12 +117,16 @@ impl MonotoneQueue {
         }
     }
 
-    /// The entry of least key, with its key.
-    pub(crate) fn pop(&mut self) -> Option<(f64, u32)> {
+    /// The last entry pushed into the least non-empty bucket.
+    pub(crate) fn pop(&mut self) -> Option<Popped> {
         loop {
-            if let Some(Reverse((bits, value))) = self.current.pop() {
-                self.top = f64::from_bits(bits);
-                return Some((self.top, value));
+            if let Some((g, value)) = self.current.pop() {
+                return Some(Popped {
+                    // Cast: bucket indices are far below 2^53.
+                    floor: self.base as f64 / self.inverse_width,
+                    g,
+                    value,
+                });
             }
             let next_in_ring = (self.in_ring > 0)
                 .then(|| {
@@ -108,13 +139,9 @@ impl MonotoneQueue {
                 Some(b) if b < self.overflow_min => {
                     self.base = b;
                     let slot = slot_of(b);
-                    let bucket = std::mem::take(&mut self.ring[slot]);
-                    self.in_ring -= bucket.len();
-                    // Reuse the heap's buffer for the ring slot, and the slot's for the heap.
-                    let mut spare = std::mem::take(&mut self.current).into_vec();
-                    spare.clear();
-                    self.ring[slot] = spare;
-                    self.current = BinaryHeap::from(bucket);
+                    self.in_ring -= self.ring[slot].len();
+                    // The emptied current buffer becomes the slot's, so no buffer is freed.
+                    std::mem::swap(&mut self.current, &mut self.ring[slot]);
                 }
                 _ if self.overflow.is_empty() => return None,
                 _ => {
@@ -124,7 +151,7 @@ impl MonotoneQueue {
                     self.overflow_min = i64::MAX;
                     let slot = slot_of(self.base);
                     self.in_ring -= self.ring[slot].len();
-                    self.current.extend(self.ring[slot].drain(..));
+                    std::mem::swap(&mut self.current, &mut self.ring[slot]);
                     for (b, entry) in std::mem::take(&mut self.overflow) {
                         self.place(b, entry);
                     }
@@ -140,31 +167,43 @@ mod tests {
     use proptest::prelude::*;
 
     proptest! {
-        /// Interleaved pushes (each at least the last key popped) and pops come out exactly in
-        /// key order, across buckets, the ring's wrap and the overflow.
+        /// Interleaved pushes (each at least the last floor popped) and pops: every entry comes
+        /// out once, each pop's floor is at most its key and at least every earlier floor, and
+        /// no key left in the queue is below it; across buckets, the ring's wrap and the
+        /// overflow.
         #[test]
-        fn pops_in_key_order(ops in prop::collection::vec((0.0f64..200.0, any::<bool>()), 1..400)) {
-            let mut q = MonotoneQueue::default();
+        fn pops_bucket_by_bucket(ops in prop::collection::vec((0.0f64..200.0, any::<bool>()), 1..400)) {
+            let mut q = BucketQueue::default();
             q.clear();
-            let mut reference: Vec<f64> = Vec::new();
-            let mut top = 0.0f64;
+            // The first key sets the first bucket; the search's first key (the start's) is its
+            // least.
+            q.push(0.0, 0.0, u32::MAX);
+            let mut left: Vec<(f64, u32)> = vec![(0.0, u32::MAX)];
+            let mut floor = 0.0f64;
+            let check = |q: &mut BucketQueue, left: &mut Vec<(f64, u32)>, floor: &mut f64| {
+                let p = q.pop().ok_or_else(|| TestCaseError::fail("queue empty"))?;
+                let i = left.iter().position(|&(_, v)| v == p.value)
+                    .ok_or_else(|| TestCaseError::fail("unknown value"))?;
+                let (key, _) = left.swap_remove(i);
+                prop_assert!(p.floor <= key && key - p.floor < BUCKET_WIDTH * 1.000_001);
+                prop_assert_eq!(p.g, key / 2.0);
+                prop_assert!(p.floor >= *floor);
+                prop_assert!(left.iter().all(|&(k, _)| k >= p.floor));
+                *floor = p.floor;
+                Ok(())
+            };
             for (i, &(delta, pop)) in ops.iter().enumerate() {
-                if pop && !reference.is_empty() {
-                    reference.sort_by(|a, b| b.total_cmp(a));
-                    let want = reference.pop().unwrap_or_default();
-                    let (got, _) = q.pop().ok_or_else(|| TestCaseError::fail("queue empty"))?;
-                    prop_assert_eq!(got, want);
-                    top = got;
+                if pop && !left.is_empty() {
+                    check(&mut q, &mut left, &mut floor)?;
                 } else {
-                    // Mostly near the top, sometimes far beyond the ring.
-                    let key = top + if i % 7 == 0 { delta * 10.0 } else { delta / 50.0 };
-                    q.push(key, i as u32);
-                    reference.push(key);
+                    // Mostly near the floor, sometimes far beyond the ring.
+                    let key = floor + if i % 7 == 0 { delta * 10.0 } else { delta / 50.0 };
+                    q.push(key, key / 2.0, i as u32);
+                    left.push((key, i as u32));
                 }
             }
-            reference.sort_by(|a, b| b.total_cmp(a));
-            while let Some(want) = reference.pop() {
-                prop_assert_eq!(q.pop().map(|(k, _)| k), Some(want));
+            while !left.is_empty() {
+                check(&mut q, &mut left, &mut floor)?;
             }
             prop_assert_eq!(q.pop(), None);
         }
