@@ -99,24 +99,25 @@ pub struct GridPath {
     pub expanded: usize,
 }
 
+/// States per cell in semantic mode: the 8 headings a cell is entered with.
+const HEADING_STATES: usize = 8;
+/// The start's heading: it was entered by no move, so its first move turns by nothing. The
+/// start is not a state in the records (a 9th state per cell would cost 9 bytes each); the
+/// queue carries it as [`START_STATE`].
 const NO_HEADING: usize = 8;
-/// States per cell in semantic mode: 8 headings and the start's "no heading".
-const HEADING_STATES: usize = NO_HEADING + 1;
-/// Bits of the 8 headings in a state mask.
-const HEADINGS: u16 = (1 << NO_HEADING) - 1;
-/// Link of the start state: it has no parent.
-const NO_LINK: u8 = u8::MAX;
+/// The queue's value for the start.
+const START_STATE: u32 = u32::MAX;
 
-/// The search record of one cell and its `N` states (1 in plain mode, 9 in semantic mode), in
+/// The search record of one cell and its `N` states (1 in plain mode, 8 in semantic mode), in
 /// one place so that reaching a cell touches one or two cache lines.
 #[derive(Debug, Clone, Copy)]
 struct CellRecord<const N: usize> {
-    /// Bit `k`: state `k` was pushed (in semantic mode bit 8 is the start's "no heading").
-    reached: u16,
+    /// Bit `k`: state `k` was pushed.
+    reached: u8,
     /// Bit `k`: state `k` was expanded, or dropped as dominated.
-    closed: u16,
+    closed: u8,
     /// Per state: the move that entered it (bits 0..3, an index into `NEIGHBOURS_8`) and the
-    /// parent's state (bits 3..7); [`NO_LINK`] for the start.
+    /// parent's state (bits 3..7), [`NO_HEADING`] where the parent is the start.
     link: [u8; N],
     /// Cost so far, per state; valid where `reached`.
     g: [f64; N],
@@ -126,13 +127,14 @@ impl<const N: usize> CellRecord<N> {
     const UNSEEN: Self = Self {
         reached: 0,
         closed: 0,
-        link: [NO_LINK; N],
+        link: [0; N],
         g: [f64::INFINITY; N],
     };
 }
 
 /// Iterates the set bits of `mask`.
-fn bits(mut mask: u16) -> impl Iterator<Item = usize> {
+fn bits(mask: u8) -> impl Iterator<Item = usize> {
+    let mut mask = u32::from(mask);
     std::iter::from_fn(move || {
         (mask != 0).then(|| {
             let k = mask.trailing_zeros() as usize;
@@ -432,54 +434,61 @@ fn run<const N: usize>(
             .fold(0.0, f64::max)
     });
     let start_cell = geometry.index(start.0, start.1);
-    let start_heading = if semantic { NO_HEADING } else { 0 };
+    let goal_index = geometry.index(goal.0, goal.1);
+    if start_cell == goal_index {
+        return Ok(GridPath {
+            cells: vec![start],
+            cost: 0.0,
+            length_cells: 0.0,
+            expanded: 0,
+        });
+    }
+    // The start cell as if reached at no cost in every state, and closed: nothing re-enters it.
     let record = &mut cells[start_cell];
     touched[start_cell / 64] |= 1 << (start_cell % 64);
-    record.reached = 1 << start_heading;
-    record.closed = 0;
-    record.g[start_heading] = 0.0;
-    record.link[start_heading] = NO_LINK;
+    (record.reached, record.closed, record.g) = (u8::MAX, u8::MAX, [0.0; N]);
     open.clear();
-    // Casts: states < u32::MAX, checked by the caller.
-    let start_state = (start_cell * N + start_heading) as u32;
-    open.push(bound.at(start.0, start.1), 0.0, start_state);
+    open.push(bound.at(start.0, start.1), 0.0, START_STATE);
     let mut expanded = 0usize;
-    let goal_index = geometry.index(goal.0, goal.1);
     // The least cost of a goal state reached so far, and that state. The queue pops in bucket
     // order only, so the search ends once the current bucket's lower edge reaches this cost
     // (every state left has f at least that), not when a goal state is first popped.
-    let mut best_goal = (start_cell == goal_index).then_some((0.0, start_state as usize));
+    let mut best_goal: Option<(f64, usize)> = None;
     while let Some(popped) = open.pop() {
         if best_goal.is_some_and(|(cost, _)| popped.floor >= cost) {
             break;
         }
-        let s = popped.value as usize;
-        let (cell, heading_in) = (s / N, s % N);
-        let bit = 1u16 << heading_in;
-        let record = &mut cells[cell];
-        let g = record.g[heading_in];
-        // Stale: pushed again since with a lower g, that entry expands it. Closed: expanded
-        // with this g already (a lower g reopens it).
-        if popped.g > g || record.closed & bit != 0 {
-            continue;
-        }
-        let closed_before = record.closed;
-        record.closed |= bit;
-        // Dominated by an expanded heading state of its cell (see below): its every
-        // continuation is already matched.
-        if semantic
-            && heading_in != NO_HEADING
-            && bits(closed_before & HEADINGS)
-                .any(|other| g - record.g[other] >= dominance[angle(other, heading_in)])
-        {
-            continue;
-        }
+        let (cell, heading_in, g) = if popped.value == START_STATE {
+            (start_cell, NO_HEADING, 0.0)
+        } else {
+            let s = popped.value as usize;
+            let (cell, heading_in) = (s / N, s % N);
+            let bit = 1u8 << heading_in;
+            let record = &mut cells[cell];
+            let g = record.g[heading_in];
+            // Stale: pushed again since with a lower g, that entry expands it. Closed: expanded
+            // with this g already (a lower g reopens it).
+            if popped.g > g || record.closed & bit != 0 {
+                continue;
+            }
+            let closed_before = record.closed;
+            record.closed |= bit;
+            // Dominated by an expanded heading state of its cell (see below): its every
+            // continuation is already matched.
+            if semantic
+                && bits(closed_before)
+                    .any(|other| g - record.g[other] >= dominance[angle(other, heading_in)])
+            {
+                continue;
+            }
+            (cell, heading_in, g)
+        };
         expanded += 1;
         if cell == goal_index {
             // Paths on from the goal come back to it dearer.
             continue;
         }
-        for dir in bits(u16::from(moves[cell])) {
+        for dir in bits(moves[cell]) {
             let (dx, dy) = uw_core::NEIGHBOURS_8[dir];
             // Casts: the mask keeps the move inside the grid.
             let next = (cell as i64 + dy * w + dx) as usize;
@@ -499,7 +508,7 @@ fn run<const N: usize>(
                 0
             };
             let ng = g + step;
-            let next_bit = 1u16 << heading;
+            let next_bit = 1u8 << heading;
             let record = &mut cells[next];
             let (word, touch) = (next / 64, 1u64 << (next % 64));
             if touched[word] & touch == 0 {
@@ -511,7 +520,7 @@ fn run<const N: usize>(
                 // pushed states dominate, and pushed states are never dropped, so the chain of
                 // dominating states always ends at one that is expanded: exact.
                 || (semantic
-                    && bits(record.reached & HEADINGS & !next_bit)
+                    && bits(record.reached & !next_bit)
                         .any(|other| ng - record.g[other] >= dominance[angle(other, dir)]))
             {
                 continue;
@@ -526,6 +535,7 @@ fn run<const N: usize>(
             if next == goal_index && best_goal.is_none_or(|(cost, _)| ng < cost) {
                 best_goal = Some((ng, state));
             }
+            // Cast: states < u32::MAX, checked by the caller.
             open.push(
                 ng + bound.at(next % geometry.width, next / geometry.width),
                 ng,
@@ -587,14 +597,15 @@ fn reconstruct<const N: usize>(
         let (cell, heading) = (s / N, s % N);
         path.push((cell % width, cell / width));
         let link = cells[cell].link[heading];
-        if link == NO_LINK {
-            break;
-        }
         let (dx, dy) = uw_core::NEIGHBOURS_8[usize::from(link & 7)];
         // Cast: the parent cell is inside the grid, it was expanded.
         let parent = (cell as i64 - dy * width as i64 - dx) as usize;
-        let parent_heading = if N == 1 { 0 } else { usize::from(link >> 3) };
-        s = parent * N + parent_heading;
+        let parent_heading = usize::from(link >> 3);
+        if parent_heading == NO_HEADING {
+            path.push((parent % width, parent / width));
+            break;
+        }
+        s = parent * N + if N == 1 { 0 } else { parent_heading };
     }
     path.reverse();
     let length_cells = path
@@ -653,6 +664,29 @@ mod tests {
                 m.blocked[last] = false;
                 m
             })
+    }
+
+    #[test]
+    fn start_at_the_goal_is_a_one_cell_path() -> Result<(), PlanError> {
+        let geometry = GridGeometry {
+            origin_m: Point2::origin(),
+            resolution_m: 0.1,
+            width: 5,
+            height: 5,
+        };
+        let m = CostMap::free(geometry);
+        for mode in [Mode::Plain, Mode::Semantic] {
+            let mut p = AStarPlanner::new(PlannerConfig {
+                mode,
+                ..PlannerConfig::default()
+            });
+            let path = p.search(&m, (2, 3), (2, 3))?;
+            assert_eq!((path.cells, path.cost), (vec![(2, 3)], 0.0));
+            // The next search from there is a fresh one: the start's record is not left behind.
+            let path = p.search(&m, (2, 2), (2, 3))?;
+            assert_eq!(path.cells, vec![(2, 2), (2, 3)]);
+        }
+        Ok(())
     }
 
     proptest! {
