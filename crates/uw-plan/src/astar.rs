@@ -266,17 +266,26 @@ impl AStarPlanner {
         }
     }
 
-    /// The least semantic cost of entering a free cell (0 in plain mode).
+    /// A lower bound on the semantic cost of entering a free cell (0 in plain mode): the
+    /// weighted least `err_loc` plus the weighted least `bio_weight` over free cells. Two
+    /// `f32` minima, exact and quick to take, where the least sum would cost a pass in `f64`.
     fn least_entry_cost(&self, map: &CostMap) -> f64 {
         if self.config.mode != Mode::Semantic {
             return 0.0;
         }
-        let entry = self.entry_cost(map);
-        map.blocked
-            .iter()
-            .enumerate()
-            .map(|(i, &b)| if b { f64::INFINITY } else { entry.at(i) })
-            .fold(f64::INFINITY, f64::min)
+        let least = |values: &[f32]| {
+            let least = values
+                .iter()
+                .zip(&map.blocked)
+                .map(|(&v, &b)| if b { f32::INFINITY } else { v })
+                .fold(f32::INFINITY, f32::min);
+            if least.is_finite() {
+                f64::from(least)
+            } else {
+                0.0
+            }
+        };
+        self.config.w_err_loc * least(&map.err_loc_m) + self.config.w_bio * least(&map.bio_weight)
     }
 
     fn lower_bound(&self, goal: (usize, usize), least_entry_cost: f64) -> LowerBound {
@@ -397,7 +406,66 @@ impl AStarPlanner {
     }
 }
 
-/// The search proper, compiled once per state layout: `N` is 1 (plain) or 9 (semantic).
+/// What the search reads per move, tabled once per search.
+struct MoveTables {
+    /// Index offset of each move in `NEIGHBOURS_8`.
+    offset: [i64; 8],
+    /// 1 or √2 cells.
+    step_length: [f64; 8],
+    /// Per (heading in, move): `w_smooth (1 − cos turn)`; the row [`NO_HEADING`] (the start)
+    /// is 0.
+    turn: [[f64; 8]; NO_HEADING + 1],
+    /// Per pair of headings `(a, b)`: how much lower `g` at heading `a` must be than at `b`
+    /// in the same cell for `a` to dominate `b`. Heading states of one cell differ only in the
+    /// turn cost of their next move, so `b` is matched, continuation by continuation, by `a`
+    /// when `g(b) − g(a) ≥ max_d w_smooth (turn(a, d) − turn(b, d))`: a bound that depends only
+    /// on the angle between `a` and `b`.
+    dominates: [[f64; 8]; 8],
+}
+
+impl MoveTables {
+    fn new(width: usize, w_smooth: f64) -> Self {
+        // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
+        let turn_cost: [f64; 5] =
+            std::array::from_fn(|k| 1.0 - (k as f64 * std::f64::consts::FRAC_PI_4).cos());
+        let angle = |a: usize, b: usize| {
+            let diff = (a + 8 - b) % 8;
+            diff.min(8 - diff)
+        };
+        let margin: [f64; 5] = std::array::from_fn(|k| {
+            (0..8)
+                .map(|d| w_smooth * (turn_cost[angle(0, d)] - turn_cost[angle(k, d)]))
+                .fold(0.0, f64::max)
+        });
+        Self {
+            // Casts: a grid's width is far below i64::MAX (the caller checks the state count).
+            offset: std::array::from_fn(|d| {
+                let (dx, dy) = uw_core::NEIGHBOURS_8[d];
+                dy * width as i64 + dx
+            }),
+            step_length: std::array::from_fn(|d| {
+                let (dx, dy) = uw_core::NEIGHBOURS_8[d];
+                if dx != 0 && dy != 0 {
+                    std::f64::consts::SQRT_2
+                } else {
+                    1.0
+                }
+            }),
+            turn: std::array::from_fn(|a| {
+                std::array::from_fn(|d| {
+                    if a == NO_HEADING {
+                        0.0
+                    } else {
+                        w_smooth * turn_cost[angle(d, a)]
+                    }
+                })
+            }),
+            dominates: std::array::from_fn(|a| std::array::from_fn(|b| margin[angle(a, b)])),
+        }
+    }
+}
+
+/// The search proper, compiled once per state layout: `N` is 1 (plain) or 8 (semantic).
 /// `entry_cost` is read in semantic mode only; `moves` is [`allowed_moves`]'s mask.
 fn run<const N: usize>(
     cells: &mut [CellRecord<N>],
@@ -415,24 +483,12 @@ fn run<const N: usize>(
         bound,
         w_smooth,
     } = *problem;
-    let w = geometry.width as i64;
-    // 1 - cos(turn) for heading differences 0..=4 (multiples of 45 degrees).
-    // Dominance: heading states of one cell differ only in the turn cost of their next move. A
-    // state at heading b is matched, continuation by continuation, by a state at heading a of
-    // the same cell whose g is lower by at least max over next moves d of
-    // w_smooth (turn(a, d) - turn(b, d)); that bound depends only on the angle between a and b
-    // (index: multiples of 45 degrees).
-    let turn_cost: [f64; 5] =
-        std::array::from_fn(|k| 1.0 - (k as f64 * std::f64::consts::FRAC_PI_4).cos());
-    let angle = |a: usize, b: usize| {
-        let diff = (a + 8 - b) % 8;
-        diff.min(8 - diff)
-    };
-    let dominance: [f64; 5] = std::array::from_fn(|k| {
-        (0..8)
-            .map(|d| w_smooth * (turn_cost[angle(0, d)] - turn_cost[angle(k, d)]))
-            .fold(0.0, f64::max)
-    });
+    let MoveTables {
+        offset,
+        step_length,
+        turn,
+        dominates,
+    } = MoveTables::new(geometry.width, w_smooth);
     let start_cell = geometry.index(start.0, start.1);
     let goal_index = geometry.index(goal.0, goal.1);
     if start_cell == goal_index {
@@ -477,7 +533,7 @@ fn run<const N: usize>(
             // continuation is already matched.
             if semantic
                 && bits(closed_before)
-                    .any(|other| g - record.g[other] >= dominance[angle(other, heading_in)])
+                    .any(|other| g - record.g[other] >= dominates[other][heading_in])
             {
                 continue;
             }
@@ -488,21 +544,16 @@ fn run<const N: usize>(
             // Paths on from the goal come back to it dearer.
             continue;
         }
+        // One division per expansion, for the heuristic's coordinates.
+        let (col, row) = (cell % geometry.width, cell / geometry.width);
         for dir in bits(moves[cell]) {
             let (dx, dy) = uw_core::NEIGHBOURS_8[dir];
             // Casts: the mask keeps the move inside the grid.
-            let next = (cell as i64 + dy * w + dx) as usize;
-            let diagonal = dx != 0 && dy != 0;
-            let mut step = if diagonal {
-                std::f64::consts::SQRT_2
-            } else {
-                1.0
-            };
+            let next = (cell as i64 + offset[dir]) as usize;
+            let mut step = step_length[dir];
             let heading = if semantic {
                 step += entry_cost.at(next);
-                if heading_in != NO_HEADING {
-                    step += w_smooth * turn_cost[angle(dir, heading_in)];
-                }
+                step += turn[heading_in][dir];
                 dir
             } else {
                 0
@@ -521,7 +572,7 @@ fn run<const N: usize>(
                 // dominating states always ends at one that is expanded: exact.
                 || (semantic
                     && bits(record.reached & !next_bit)
-                        .any(|other| ng - record.g[other] >= dominance[angle(other, dir)]))
+                        .any(|other| ng - record.g[other] >= dominates[other][dir]))
             {
                 continue;
             }
@@ -537,7 +588,8 @@ fn run<const N: usize>(
             }
             // Cast: states < u32::MAX, checked by the caller.
             open.push(
-                ng + bound.at(next % geometry.width, next / geometry.width),
+                // Casts: the mask keeps the move inside the grid.
+                ng + bound.at((col as i64 + dx) as usize, (row as i64 + dy) as usize),
                 ng,
                 state as u32,
             );
