@@ -16,7 +16,7 @@ pub enum PlanError {
         col: usize,
         row: usize,
     },
-    #[error("no path after expanding {expanded} nodes")]
+    #[error("no path after {expanded} expansions")]
     NoPath { expanded: usize },
     #[error("invalid cost map: {0}")]
     Map(String),
@@ -96,6 +96,7 @@ pub struct GridPath {
     pub cost: f64,
     /// Geometric length in cells.
     pub length_cells: f64,
+    /// Expansions, re-expansions of a state found again cheaper included.
     pub expanded: usize,
 }
 

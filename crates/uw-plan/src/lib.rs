@@ -28,7 +28,7 @@
 //!   expanded one does. A proptest checks the result against a brute-force Dijkstra over all
 //!   states.
 //!
-//! The open list (`queue.rs`) spreads keys over buckets 1/256 cell wide and pops bucket by
+//! The open list (`queue.rs`) spreads keys over buckets 1/32 cell wide and pops bucket by
 //! bucket, last in first out within one, so a push and a pop are each a `Vec` operation. The
 //! search stays exact without an exact order: a state found again with a lower `g` is reopened
 //! (even after its expansion), and the search ends when the current bucket's lower edge reaches
@@ -36,7 +36,7 @@
 //! `f` at least that cost, and with a consistent heuristic the first open state of an optimal
 //! path always has `f` at most the optimum, so the goal cost is the optimum. A proptest with
 //! buckets 8 cells wide, which scrambles the order, checks the same optimum; on the 1000 x 1000
-//! bench 2 expansions in 10,000 or fewer are re-expansions. Each cell's search record (which
+//! bench about 1 expansion in 1,000 is a re-expansion. Each cell's search record (which
 //! states are reached and closed, their `g` and parent links) sits in one place; a bit per
 //! cell marks records of the current search, so a cell's first touch writes its record without
 //! reading it, and a byte per cell, filled per search, holds its allowed moves.

@@ -12,10 +12,11 @@
 //! as Euclidean ones are). Keys beyond the ring wait in an overflow list until the ring reaches
 //! them.
 
-/// Bucket width in key units (cells): a few dozen entries per bucket on a 20 % obstacle grid,
-/// and out-of-order pops within a bucket are rare enough that reopening costs little.
-const BUCKET_WIDTH: f64 = 1.0 / 256.0;
-/// Ring length: keys up to 64 cells above the current bucket go straight to their bucket.
+/// Bucket width in key units (cells). On the 1000 x 1000 bench, widths from 1/4 to 1/64 were
+/// within noise of each other and about 7 % faster than 1/256 (fewer, fuller buckets); at 1/32
+/// re-expansions stay at 0.1 % (1/4: 2 %).
+const BUCKET_WIDTH: f64 = 1.0 / 32.0;
+/// Ring length: keys up to 512 cells above the current bucket go straight to their bucket.
 const RING: usize = 16384;
 
 /// An entry: the `g` it was pushed with (so the search can tell a stale entry) and the state.

@@ -62,7 +62,9 @@ fn errors_for_bad_start_goal_and_no_path() -> TestResult {
     });
     match plain.search(&m, (0, 0), (9, 9)) {
         Err(PlanError::NoPath { expanded }) => {
-            assert_eq!(expanded, 30, "every cell left of the wall")
+            // Every cell left of the wall, and a re-expansion or two: the open list pops a
+            // bucket's states out of key order, and a state found again cheaper is expanded again.
+            assert!((30..=33).contains(&expanded), "{expanded} expansions")
         }
         other => return Err(format!("expected NoPath, got {other:?}").into()),
     }
