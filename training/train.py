@@ -51,6 +51,20 @@ def main() -> None:
     p.add_argument("--split-name", default="train")
     p.add_argument("--imgsz", type=int, default=320)
     p.add_argument("--epochs", type=int, default=6)
+    p.add_argument(
+        "--hours",
+        type=float,
+        default=None,
+        help="train for this wall-clock budget instead (ultralytics `time`: the epoch count and "
+        "learning-rate schedule are fitted to it after the first epoch)",
+    )
+    p.add_argument(
+        "--close-mosaic",
+        type=int,
+        default=10,
+        help="epochs at the end trained without mosaic (ultralytics default 10; a run shorter "
+        "than that keeps mosaic throughout)",
+    )
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
@@ -74,7 +88,7 @@ def main() -> None:
     import torch
 
     a.out.mkdir(parents=True, exist_ok=True)
-    name = a.name or f"{a.arch}-{a.imgsz}-e{a.epochs}"
+    name = a.name or (f"{a.arch}-{a.imgsz}-h{a.hours:g}" if a.hours else f"{a.arch}-{a.imgsz}-e{a.epochs}")
     data = dataset_yaml(a.data.resolve(), a.train_list, a.out)
     model = YOLO(model_config(a.arch))
     improved = a.arch == "uw-yolov8n"
@@ -96,6 +110,8 @@ def main() -> None:
         data=str(data),
         imgsz=a.imgsz,
         epochs=a.epochs,
+        **({"time": a.hours} if a.hours else {}),
+        close_mosaic=a.close_mosaic,
         batch=a.batch,
         seed=a.seed,
         deterministic=True,
@@ -117,10 +133,15 @@ def main() -> None:
     shutil.copy(onnx, a.out / f"{name}.onnx")
     shutil.copy(best, a.out / f"{name}.pt")
     params = sum(t.numel() for t in trained.model.parameters())
+    # With --hours the trainer picks the epoch count; results.csv has a row per finished epoch.
+    results = run / "results.csv"
+    epochs = len(results.read_text().splitlines()) - 1 if results.is_file() else a.epochs
     meta = {
         "architecture": a.arch,
         "imgsz": a.imgsz,
-        "epochs": a.epochs,
+        "epochs": epochs,
+        "time_budget_hours": a.hours,
+        "close_mosaic": a.close_mosaic,
         "batch": a.batch,
         "split": a.split_name,
         "seed": a.seed,
