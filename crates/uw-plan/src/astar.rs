@@ -110,7 +110,7 @@ const NO_HEADING: usize = 8;
 const START_STATE: u32 = u32::MAX;
 
 /// The search record of one cell and its `N` states (1 in plain mode, 8 in semantic mode), in
-/// one place so that reaching a cell touches one or two cache lines.
+/// one place so that reaching a cell touches at most two cache lines.
 #[derive(Debug, Clone, Copy)]
 struct CellRecord<const N: usize> {
     /// Bit `k`: state `k` was pushed.
@@ -160,7 +160,7 @@ pub struct AStarPlanner {
     /// Bit per cell: its record belongs to this search. Records are only valid where set, so a
     /// cell's first touch writes its record without reading it: a store that misses the cache
     /// does not stall the search the way a load does, and these bits (1/8 byte per cell) stay
-    /// in cache.
+    /// in L2.
     touched: Vec<u64>,
     open: BucketQueue,
 }
