@@ -170,8 +170,8 @@ pub struct AStarPlanner {
 struct LowerBound {
     heuristic: Heuristic,
     goal: (f64, f64),
-    /// The least semantic cost of entering any free cell: every move adds at least this, and a
-    /// path needs at least the Chebyshev distance in moves.
+    /// A lower bound on the semantic cost of entering any free cell: every move adds at least
+    /// this, and a path needs at least the Chebyshev distance in moves.
     per_move: f64,
 }
 
@@ -270,43 +270,62 @@ impl AStarPlanner {
     /// A lower bound on the semantic cost of entering a free cell (0 in plain mode): the
     /// weighted least `err_loc` plus the weighted least `bio_weight` over free cells. Two
     /// `f32` minima, exact and quick to take, where the least sum would cost a pass in `f64`.
-    fn least_entry_cost(&self, map: &CostMap) -> f64 {
+    /// The same pass refuses a free cell whose value is negative or not finite (naming it),
+    /// which would break the heuristic's bound and the search's cost order.
+    fn least_entry_cost(&self, map: &CostMap) -> Result<f64, PlanError> {
         if self.config.mode != Mode::Semantic {
-            return 0.0;
+            return Ok(0.0);
         }
-        let least = |values: &[f32]| {
-            let least = values
-                .iter()
-                .zip(&map.blocked)
-                .map(|(&v, &b)| if b { f32::INFINITY } else { v })
-                .fold(f32::INFINITY, f32::min);
-            if least.is_finite() {
+        let invalid = |v: f32| !(v.is_finite() && v >= 0.0);
+        let least = |name: &str, values: &[f32]| {
+            let (least, valid) = values.iter().zip(&map.blocked).fold(
+                (f32::INFINITY, true),
+                |(least, valid), (&v, &b)| {
+                    if b {
+                        (least, valid)
+                    } else {
+                        (least.min(v), valid && !invalid(v))
+                    }
+                },
+            );
+            if !valid {
+                let i = values
+                    .iter()
+                    .zip(&map.blocked)
+                    .position(|(&v, &b)| !b && invalid(v))
+                    .unwrap_or_default();
+                let (col, row) = (i % map.geometry.width, i / map.geometry.width);
+                return Err(PlanError::Map(format!(
+                    "{name} of free cell ({col}, {row}) is {}; it must be finite and >= 0",
+                    values[i]
+                )));
+            }
+            // Infinite only without free cells.
+            Ok(if least.is_finite() {
                 f64::from(least)
             } else {
                 0.0
-            }
+            })
         };
-        self.config.w_err_loc * least(&map.err_loc_m) + self.config.w_bio * least(&map.bio_weight)
+        Ok(self.config.w_err_loc * least("err_loc_m", &map.err_loc_m)?
+            + self.config.w_bio * least("bio_weight", &map.bio_weight)?)
     }
 
     fn lower_bound(&self, goal: (usize, usize), least_entry_cost: f64) -> LowerBound {
         LowerBound {
             heuristic: self.config.heuristic,
             goal: (goal.0 as f64, goal.1 as f64),
-            per_move: if least_entry_cost.is_finite() {
-                least_entry_cost
-            } else {
-                0.0
-            },
+            per_move: least_entry_cost,
         }
     }
 
     /// The heuristic the search uses from `from` to `goal`: the configured distance plus, in
-    /// semantic mode, the least per-cell semantic cost times the least number of moves
+    /// semantic mode, a lower bound on the per-cell semantic cost times the least number of moves
     /// (Chebyshev distance). Both parts are lower bounds and change by at most one move's
     /// cost per move, so the sum stays consistent (except with Manhattan).
+    /// A map that [`Self::search`] refuses gets the distance alone.
     pub fn heuristic_cost(&self, map: &CostMap, from: (usize, usize), goal: (usize, usize)) -> f64 {
-        self.lower_bound(goal, self.least_entry_cost(map))
+        self.lower_bound(goal, self.least_entry_cost(map).unwrap_or(0.0))
             .at(from.0, from.1)
     }
 
@@ -351,7 +370,7 @@ impl AStarPlanner {
             geometry,
             start,
             goal,
-            bound: self.lower_bound(goal, self.least_entry_cost(map)),
+            bound: self.lower_bound(goal, self.least_entry_cost(map)?),
             w_smooth: self.config.w_smooth,
         };
         let entry_cost = self.entry_cost(map);
@@ -604,7 +623,7 @@ fn run<const N: usize>(
 
 /// Fills `moves` with each cell's allowed moves (bit `k` for `NEIGHBOURS_8[k]`): inside the
 /// grid, into a free cell, and for a diagonal both cells it passes between free. Row slices of a
-/// padded copy keep it branch-free, so it costs about a millisecond per million cells.
+/// padded copy keep it branch-free: a few instructions per cell (cachegrind).
 fn allowed_moves(map: &CostMap, padded: &mut Vec<u8>, moves: &mut Vec<u8>) {
     let (w, h) = (map.geometry.width, map.geometry.height);
     let pw = w + 2;
@@ -717,6 +736,38 @@ mod tests {
                 m.blocked[last] = false;
                 m
             })
+    }
+
+    #[test]
+    fn semantic_mode_refuses_a_nan_or_negative_cost_layer() {
+        let geometry = GridGeometry {
+            origin_m: Point2::origin(),
+            resolution_m: 0.1,
+            width: 5,
+            height: 5,
+        };
+        let mut m = CostMap::free(geometry);
+        m.err_loc_m[geometry.index(3, 2)] = f32::NAN;
+        let mut semantic = AStarPlanner::new(PlannerConfig::default());
+        let nan = semantic.search(&m, (0, 0), (4, 4));
+        assert!(
+            matches!(&nan, Err(PlanError::Map(text)) if text.contains("err_loc_m of free cell (3, 2) is NaN")),
+            "{nan:?}"
+        );
+        // Behind an obstacle it is never entered; plain mode reads no cost layer.
+        m.blocked[geometry.index(3, 2)] = true;
+        assert!(semantic.search(&m, (0, 0), (4, 4)).is_ok());
+        m.blocked[geometry.index(3, 2)] = false;
+        m.bio_weight[geometry.index(1, 1)] = -0.5;
+        assert!(matches!(
+            semantic.search(&m, (0, 0), (4, 4)),
+            Err(PlanError::Map(_))
+        ));
+        let mut plain = AStarPlanner::new(PlannerConfig {
+            mode: Mode::Plain,
+            ..PlannerConfig::default()
+        });
+        assert!(plain.search(&m, (0, 0), (4, 4)).is_ok());
     }
 
     #[test]
