@@ -1,6 +1,8 @@
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
-use uw_core::{CostMap, GridGeometry, Planner, Route, StageError, StageErrorKind};
+use std::sync::atomic::AtomicU64;
+
+use uw_core::{CostMap, Planner, Route, StageError, StageErrorKind};
 
 use crate::queue::BucketQueue;
 use crate::smooth::smooth_path;
@@ -72,6 +74,11 @@ pub struct PlannerConfig {
     pub w_smooth: f64,
     /// Shortcut and B-spline the cell path.
     pub smoothing: bool,
+    /// Grids with at least this many cells are searched from both ends at once, on two
+    /// threads, where the machine has two cores (see the crate docs); smaller ones from the
+    /// start only, where starting a thread would cost more than it saves. 0: always both
+    /// ends; `usize::MAX`: never.
+    pub parallel_min_cells: usize,
 }
 
 impl Default for PlannerConfig {
@@ -83,6 +90,7 @@ impl Default for PlannerConfig {
             w_bio: 0.2,
             w_smooth: 0.1,
             smoothing: true,
+            parallel_min_cells: 1 << 16,
         }
     }
 }
@@ -105,36 +113,107 @@ const HEADING_STATES: usize = 8;
 /// The start's heading: it was entered by no move, so its first move turns by nothing. The
 /// start is not a state in the records (a 9th state per cell would cost 9 bytes each); the
 /// queue carries it as [`START_STATE`].
-const NO_HEADING: usize = 8;
+pub(crate) const NO_HEADING: usize = 8;
 /// The queue's value for the start.
-const START_STATE: u32 = u32::MAX;
+pub(crate) const START_STATE: u32 = u32::MAX;
+
+/// How a record keeps `g`: `f64` in plain mode; in semantic mode `f32` rounded up, which
+/// halves the record (its size is what the search waits on). Records only prune: the queue
+/// carries each entry's `g` in `f64`, and path costs are added up in `f64` from it.
+pub(crate) trait StoredCost: Copy + std::fmt::Debug + Send + Sync {
+    const INFINITY: Self;
+    /// The least stored value at or above `g`: a record never claims a lower cost than was
+    /// found, so a comparison against it never drops a cheaper state.
+    fn store(g: f64) -> Self;
+    fn load(self) -> f64;
+}
+
+impl StoredCost for f64 {
+    const INFINITY: Self = f64::INFINITY;
+    fn store(g: f64) -> Self {
+        g
+    }
+    fn load(self) -> f64 {
+        self
+    }
+}
+
+impl StoredCost for f32 {
+    const INFINITY: Self = f32::INFINITY;
+    fn store(g: f64) -> Self {
+        // Cast: rounds to nearest; then one step up where that fell below, without a branch (it
+        // would be mispredicted half the time). Costs are finite and >= 0, where the next
+        // float up is the next bit pattern.
+        let near = g as f32;
+        f32::from_bits(near.to_bits() + u32::from(f64::from(near) < g))
+    }
+    fn load(self) -> f64 {
+        f64::from(self)
+    }
+}
+
+/// How a record keeps, per state, the move that entered it and the parent's heading
+/// ([`NO_HEADING`] for the start).
+pub(crate) trait Links: Copy + std::fmt::Debug + Send + Sync {
+    const NONE: Self;
+    fn set(&mut self, state: usize, dir: usize, parent_heading: usize);
+    /// `(dir, parent_heading)` of `state`.
+    fn get(&self, state: usize) -> (usize, usize);
+}
+
+/// Plain mode's one state: the move in bits 0..3, the parent's heading (0 or [`NO_HEADING`])
+/// in bits 3..7.
+impl Links for u8 {
+    const NONE: Self = 0;
+    fn set(&mut self, _: usize, dir: usize, parent_heading: usize) {
+        // Casts: dir < 8 and parent_heading <= 8 fit the bit fields.
+        *self = dir as u8 | (parent_heading as u8) << 3;
+    }
+    fn get(&self, _: usize) -> (usize, usize) {
+        (usize::from(*self & 7), usize::from(*self >> 3))
+    }
+}
+
+/// Semantic mode's eight states: a heading state was entered by the move of its heading, so
+/// only the parent's heading is kept, 4 bits per state.
+impl Links for u32 {
+    const NONE: Self = 0;
+    fn set(&mut self, state: usize, _: usize, parent_heading: usize) {
+        let shift = 4 * state;
+        // Cast: parent_heading <= 8 fits 4 bits.
+        *self = *self & !(0xf << shift) | (parent_heading as u32) << shift;
+    }
+    fn get(&self, state: usize) -> (usize, usize) {
+        (state, (*self >> (4 * state) & 0xf) as usize)
+    }
+}
 
 /// The search record of one cell and its `N` states (1 in plain mode, 8 in semantic mode), in
 /// one place so that reaching a cell touches at most two cache lines.
 #[derive(Debug, Clone, Copy)]
-struct CellRecord<const N: usize> {
+pub(crate) struct CellRecord<const N: usize, G, L> {
     /// Bit `k`: state `k` was pushed.
-    reached: u8,
+    pub(crate) reached: u8,
     /// Bit `k`: state `k` was expanded, or dropped as dominated.
-    closed: u8,
-    /// Per state: the move that entered it (bits 0..3, an index into `NEIGHBOURS_8`) and the
-    /// parent's state (bits 3..7), [`NO_HEADING`] where the parent is the start.
-    link: [u8; N],
-    /// Cost so far, per state; valid where `reached`.
-    g: [f64; N],
+    pub(crate) closed: u8,
+    /// Per state: the move that made it (an index into `NEIGHBOURS_8`) and the heading of the
+    /// state it was made from, [`NO_HEADING`] for the start (see [`Links`]).
+    pub(crate) link: L,
+    /// Cost so far, per state (at or above the exact one); valid where `reached`.
+    pub(crate) g: [G; N],
 }
 
-impl<const N: usize> CellRecord<N> {
+impl<const N: usize, G: StoredCost, L: Links> CellRecord<N, G, L> {
     const UNSEEN: Self = Self {
         reached: 0,
         closed: 0,
-        link: [0; N],
-        g: [f64::INFINITY; N],
+        link: L::NONE,
+        g: [G::INFINITY; N],
     };
 }
 
 /// Iterates the set bits of `mask`.
-fn bits(mask: u8) -> impl Iterator<Item = usize> {
+pub(crate) fn bits(mask: u8) -> impl Iterator<Item = usize> {
     let mut mask = u32::from(mask);
     std::iter::from_fn(move || {
         (mask != 0).then(|| {
@@ -145,29 +224,57 @@ fn bits(mask: u8) -> impl Iterator<Item = usize> {
     })
 }
 
-/// A* over a cost map; keeps its search buffers between calls (only the `touched` bits are
-/// cleared for a new search).
+/// The buffers of one search direction, kept between searches. Aligned so that the two
+/// directions' queues, which their threads update per push, share no cache line.
+#[derive(Debug, Default)]
+#[repr(align(128))]
+pub(crate) struct Direction<const N: usize, G, L> {
+    pub(crate) cells: Vec<CellRecord<N, G, L>>,
+    /// Bit per cell: its record belongs to this search. Records are only valid where set, so a
+    /// cell's first touch writes its record without reading it: a store that misses the cache
+    /// does not stall the search the way a load does, and these bits (1/8 byte per cell) stay
+    /// in L2.
+    pub(crate) touched: Vec<u64>,
+    pub(crate) open: BucketQueue,
+    /// Both-ends search only: per cell, this direction's cheapest expanded state, where the
+    /// other direction looks for meetings (`bidir.rs`).
+    pub(crate) published: Vec<AtomicU64>,
+}
+
+impl<const N: usize, G: StoredCost, L: Links> Direction<N, G, L> {
+    /// Sizes the buffers for `cells` cells and forgets the last search (only the `touched` bits
+    /// are cleared).
+    fn prepare(&mut self, cells: usize, both_ends: bool) {
+        if self.cells.len() < cells {
+            self.cells.resize(cells, CellRecord::UNSEEN);
+        }
+        self.touched.clear();
+        self.touched.resize(cells.div_ceil(64), 0);
+        if both_ends && self.published.len() < cells {
+            self.published.resize_with(cells, AtomicU64::default);
+        }
+    }
+}
+
+/// A* over a cost map; keeps its search buffers between calls.
 #[derive(Debug, Default)]
 pub struct AStarPlanner {
     pub config: PlannerConfig,
-    plain_cells: Vec<CellRecord<1>>,
-    heading_cells: Vec<CellRecord<HEADING_STATES>>,
+    /// Forward and backward buffers per mode.
+    plain: [Direction<1, f64, u8>; 2],
+    heading: [Direction<HEADING_STATES, f32, u32>; 2],
     /// Per cell, bit `k`: the move `NEIGHBOURS_8[k]` stays inside, enters a free cell and cuts
     /// no corner. One byte read per expansion replaces eight unpredictable branches.
     moves: Vec<u8>,
     /// Scratch for [`allowed_moves`]: the free mask with a blocked border.
     padded: Vec<u8>,
-    /// Bit per cell: its record belongs to this search. Records are only valid where set, so a
-    /// cell's first touch writes its record without reading it: a store that misses the cache
-    /// does not stall the search the way a load does, and these bits (1/8 byte per cell) stay
-    /// in L2.
-    touched: Vec<u64>,
-    open: BucketQueue,
+    /// Tags this search's entries in `published`, so they need no clearing.
+    epoch: u64,
 }
 
 /// The search's lower bound on the cost from a cell to the goal.
 #[derive(Debug, Clone, Copy)]
-struct LowerBound {
+pub(crate) struct LowerBound {
     heuristic: Heuristic,
     goal: (f64, f64),
     /// A lower bound on the semantic cost of entering any free cell: every move adds at least
@@ -176,7 +283,7 @@ struct LowerBound {
 }
 
 impl LowerBound {
-    fn at(&self, col: usize, row: usize) -> f64 {
+    pub(crate) fn at(&self, col: usize, row: usize) -> f64 {
         let (dx, dy) = (
             (col as f64 - self.goal.0).abs(),
             (row as f64 - self.goal.1).abs(),
@@ -194,7 +301,7 @@ impl LowerBound {
 /// map where the search needs it: as fast as a table filled per search, without its 8 bytes
 /// per cell.
 #[derive(Debug, Clone, Copy)]
-struct EntryCost<'m> {
+pub(crate) struct EntryCost<'m> {
     err_loc_m: &'m [f32],
     bio_weight: &'m [f32],
     w_err_loc: f64,
@@ -202,19 +309,24 @@ struct EntryCost<'m> {
 }
 
 impl EntryCost<'_> {
-    fn at(&self, i: usize) -> f64 {
+    pub(crate) fn at(&self, i: usize) -> f64 {
         self.w_err_loc * f64::from(self.err_loc_m[i]) + self.w_bio * f64::from(self.bio_weight[i])
     }
 }
 
-/// What one search needs besides its buffers.
-#[derive(Debug, Clone, Copy)]
-struct Problem {
-    geometry: GridGeometry,
-    start: (usize, usize),
-    goal: (usize, usize),
-    bound: LowerBound,
-    w_smooth: f64,
+/// What one search reads besides its buffers; cell indices are row-major.
+#[derive(Debug)]
+pub(crate) struct Problem<'a> {
+    pub(crate) width: usize,
+    pub(crate) start: usize,
+    pub(crate) goal: usize,
+    /// Lower bounds on the cost to the goal (forward) and from the start (backward).
+    pub(crate) to_goal: LowerBound,
+    pub(crate) to_start: LowerBound,
+    pub(crate) tables: MoveTables,
+    pub(crate) entry_cost: EntryCost<'a>,
+    /// [`allowed_moves`]'s mask.
+    pub(crate) moves: &'a [u8],
 }
 
 impl AStarPlanner {
@@ -276,23 +388,14 @@ impl AStarPlanner {
         if self.config.mode != Mode::Semantic {
             return Ok(0.0);
         }
-        let invalid = |v: f32| !(v.is_finite() && v >= 0.0);
+        let valid = |v: f32| v.is_finite() && v >= 0.0;
         let least = |name: &str, values: &[f32]| {
-            let (least, valid) = values.iter().zip(&map.blocked).fold(
-                (f32::INFINITY, true),
-                |(least, valid), (&v, &b)| {
-                    if b {
-                        (least, valid)
-                    } else {
-                        (least.min(v), valid && !invalid(v))
-                    }
-                },
-            );
-            if !valid {
+            let (least, all_valid) = least_free(values, &map.blocked);
+            if !all_valid {
                 let i = values
                     .iter()
                     .zip(&map.blocked)
-                    .position(|(&v, &b)| !b && invalid(v))
+                    .position(|(&v, &b)| !b && !valid(v))
                     .unwrap_or_default();
                 let (col, row) = (i % map.geometry.width, i / map.geometry.width);
                 return Err(PlanError::Map(format!(
@@ -300,7 +403,6 @@ impl AStarPlanner {
                     values[i]
                 )));
             }
-            // Infinite only without free cells.
             Ok(if least.is_finite() {
                 f64::from(least)
             } else {
@@ -363,42 +465,54 @@ impl AStarPlanner {
                     geometry.len()
                 ))
             })?;
-        self.touched.clear();
-        self.touched.resize(geometry.len().div_ceil(64), 0);
+        let least = self.least_entry_cost(map)?;
+        let (start_cell, goal_cell) = (
+            geometry.index(start.0, start.1),
+            geometry.index(goal.0, goal.1),
+        );
+        if start_cell == goal_cell {
+            return Ok(GridPath {
+                cells: vec![start],
+                cost: 0.0,
+                length_cells: 0.0,
+                expanded: 0,
+            });
+        }
+        let both_ends =
+            geometry.len() >= self.config.parallel_min_cells && crate::bidir::two_cores();
+        if both_ends {
+            self.next_epoch();
+        }
         allowed_moves(map, &mut self.padded, &mut self.moves);
         let problem = Problem {
-            geometry,
-            start,
-            goal,
-            bound: self.lower_bound(goal, self.least_entry_cost(map)?),
-            w_smooth: self.config.w_smooth,
+            width: geometry.width,
+            start: start_cell,
+            goal: goal_cell,
+            to_goal: self.lower_bound(goal, least),
+            to_start: self.lower_bound(start, least),
+            tables: MoveTables::new(geometry.width, self.config.w_smooth),
+            entry_cost: self.entry_cost(map),
+            moves: &self.moves,
         };
-        let entry_cost = self.entry_cost(map);
         if semantic {
-            if self.heading_cells.len() < geometry.len() {
-                self.heading_cells
-                    .resize(geometry.len(), CellRecord::UNSEEN);
-            }
-            run(
-                &mut self.heading_cells,
-                &mut self.touched,
-                &mut self.open,
-                &self.moves,
-                &problem,
-                &entry_cost,
-            )
+            search_in(&problem, &mut self.heading, both_ends, self.epoch)
         } else {
-            if self.plain_cells.len() < geometry.len() {
-                self.plain_cells.resize(geometry.len(), CellRecord::UNSEEN);
+            search_in(&problem, &mut self.plain, both_ends, self.epoch)
+        }
+    }
+
+    /// A new tag for `published` entries; after 2^28 searches the arrays are cleared and the
+    /// count starts again (an entry keeps 28 bits of it).
+    fn next_epoch(&mut self) {
+        self.epoch += 1;
+        if self.epoch >= crate::bidir::EPOCHS {
+            for p in self.plain.iter_mut().map(|d| &mut d.published) {
+                p.clear();
             }
-            run(
-                &mut self.plain_cells,
-                &mut self.touched,
-                &mut self.open,
-                &self.moves,
-                &problem,
-                &entry_cost,
-            )
+            for p in self.heading.iter_mut().map(|d| &mut d.published) {
+                p.clear();
+            }
+            self.epoch = 1;
         }
     }
 
@@ -427,20 +541,21 @@ impl AStarPlanner {
 }
 
 /// What the search reads per move, tabled once per search.
-struct MoveTables {
+#[derive(Debug)]
+pub(crate) struct MoveTables {
     /// Index offset of each move in `NEIGHBOURS_8`.
-    offset: [i64; 8],
+    pub(crate) offset: [i64; 8],
     /// 1 or √2 cells.
-    step_length: [f64; 8],
+    pub(crate) step_length: [f64; 8],
     /// Per (heading in, move): `w_smooth (1 − cos turn)`; the row [`NO_HEADING`] (the start)
     /// is 0.
-    turn: [[f64; 8]; NO_HEADING + 1],
+    pub(crate) turn: [[f64; 8]; NO_HEADING + 1],
     /// Per pair of headings `(a, b)`: how much lower `g` at heading `a` must be than at `b`
     /// in the same cell for `a` to dominate `b`. Heading states of one cell differ only in the
     /// turn cost of their next move, so `b` is matched, continuation by continuation, by `a`
     /// when `g(b) − g(a) ≥ max_d w_smooth (turn(a, d) − turn(b, d))`: a bound that depends only
     /// on the angle between `a` and `b`.
-    dominates: [[f64; 8]; 8],
+    pub(crate) dominates: [[f64; 8]; 8],
 }
 
 impl MoveTables {
@@ -485,140 +600,287 @@ impl MoveTables {
     }
 }
 
-/// The search proper, compiled once per state layout: `N` is 1 (plain) or 8 (semantic).
-/// `entry_cost` is read in semantic mode only; `moves` is [`allowed_moves`]'s mask.
-fn run<const N: usize>(
-    cells: &mut [CellRecord<N>],
-    touched: &mut [u64],
-    open: &mut BucketQueue,
-    moves: &[u8],
-    problem: &Problem,
-    entry_cost: &EntryCost<'_>,
+/// A search, from the start or (both ends) from the goal.
+fn search_in<const N: usize, G: StoredCost, L: Links>(
+    problem: &Problem<'_>,
+    dirs: &mut [Direction<N, G, L>; 2],
+    both_ends: bool,
+    epoch: u64,
 ) -> Result<GridPath, PlanError> {
-    let semantic = N > 1;
-    let Problem {
-        geometry,
-        start,
-        goal,
-        bound,
-        w_smooth,
-    } = *problem;
-    let MoveTables {
-        offset,
-        step_length,
-        turn,
-        dominates,
-    } = MoveTables::new(geometry.width, w_smooth);
-    let start_cell = geometry.index(start.0, start.1);
-    let goal_index = geometry.index(goal.0, goal.1);
-    if start_cell == goal_index {
-        return Ok(GridPath {
-            cells: vec![start],
-            cost: 0.0,
-            length_cells: 0.0,
-            expanded: 0,
-        });
+    let cells = problem.moves.len();
+    let [forward, backward] = dirs;
+    forward.prepare(cells, both_ends);
+    if both_ends {
+        backward.prepare(cells, true);
+        return crate::bidir::search(problem, forward, backward, epoch);
     }
-    // The start cell as if reached at no cost in every state, and closed: nothing re-enters it.
-    let record = &mut cells[start_cell];
-    touched[start_cell / 64] |= 1 << (start_cell % 64);
-    (record.reached, record.closed, record.g) = (u8::MAX, u8::MAX, [0.0; N]);
-    open.clear();
-    open.push(bound.at(start.0, start.1), 0.0, START_STATE);
-    let mut expanded = 0usize;
+    let mut side = Side::new(
+        problem,
+        &mut forward.cells,
+        &mut forward.touched,
+        &mut forward.open,
+        false,
+    );
+    side.begin();
     // The least cost of a goal state reached so far, and that state. The queue pops in bucket
     // order only, so the search ends once the current bucket's lower edge reaches this cost
     // (every state left has f at least that), not when a goal state is first popped.
     let mut best_goal: Option<(f64, usize)> = None;
-    while let Some(popped) = open.pop() {
-        if best_goal.is_some_and(|(cost, _)| popped.floor >= cost) {
+    let goal = problem.goal;
+    while let Some(e) = side.pop() {
+        if best_goal.is_some_and(|(cost, _)| e.floor >= cost) {
             break;
         }
-        let (cell, heading_in, g) = if popped.value == START_STATE {
-            (start_cell, NO_HEADING, 0.0)
+        side.expanded += 1;
+        if e.cell == goal {
+            // Paths on from the goal come back to it dearer.
+            continue;
+        }
+        side.expand(&e, |next, ng, state| {
+            if next == goal && best_goal.is_none_or(|(cost, _)| ng < cost) {
+                best_goal = Some((ng, state));
+            }
+        });
+    }
+    match best_goal {
+        Some((cost, state)) => Ok(grid_path(
+            trace_to_start(side.cells, state, problem),
+            cost,
+            side.expanded,
+            problem.width,
+        )),
+        None => Err(PlanError::NoPath {
+            expanded: side.expanded,
+        }),
+    }
+}
+
+/// One direction of a search over its buffers. Forward states are (cell, heading it was
+/// entered with), their `g` the cost from the start. Backward states are (cell, heading of the
+/// next move), their `g` the cost from there to the goal. Plain mode has one state per cell.
+pub(crate) struct Side<'s, const N: usize, G, L> {
+    pub(crate) cells: &'s mut [CellRecord<N, G, L>],
+    pub(crate) touched: &'s mut [u64],
+    open: &'s mut BucketQueue,
+    problem: &'s Problem<'s>,
+    /// Where this direction starts and what it heads for.
+    pub(crate) from: usize,
+    pub(crate) to: usize,
+    bound: LowerBound,
+    backward: bool,
+    pub(crate) expanded: usize,
+}
+
+/// A state taken off the open list to expand.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Expansion {
+    /// The lower edge of its bucket: no key left in the queue is below it.
+    pub(crate) floor: f64,
+    pub(crate) cell: usize,
+    /// Its heading, [`NO_HEADING`] for the start.
+    pub(crate) heading: usize,
+    pub(crate) g: f64,
+    /// No state of its cell was expanded cheaper.
+    pub(crate) cheapest: bool,
+}
+
+impl<'s, const N: usize, G: StoredCost, L: Links> Side<'s, N, G, L> {
+    const SEMANTIC: bool = N > 1;
+
+    /// A direction from the start, or from the goal (`backward`).
+    pub(crate) fn new(
+        problem: &'s Problem<'s>,
+        cells: &'s mut [CellRecord<N, G, L>],
+        touched: &'s mut [u64],
+        open: &'s mut BucketQueue,
+        backward: bool,
+    ) -> Self {
+        Self {
+            cells,
+            touched,
+            open,
+            problem,
+            from: if backward {
+                problem.goal
+            } else {
+                problem.start
+            },
+            to: if backward {
+                problem.start
+            } else {
+                problem.goal
+            },
+            bound: if backward {
+                problem.to_start
+            } else {
+                problem.to_goal
+            },
+            backward,
+            expanded: 0,
+        }
+    }
+
+    /// The other direction's heuristic at `cell`: a lower bound on the cost between this
+    /// direction's start and `cell`.
+    pub(crate) fn bound_from_start(&self, cell: usize) -> f64 {
+        let width = self.problem.width;
+        let bound = if self.backward {
+            self.problem.to_goal
         } else {
+            self.problem.to_start
+        };
+        bound.at(cell % width, cell / width)
+    }
+
+    /// Seeds the queue with the starting cell, reached at no cost in every state and closed:
+    /// nothing re-enters it.
+    pub(crate) fn begin(&mut self) {
+        let from = self.from;
+        let record = &mut self.cells[from];
+        self.touched[from / 64] |= 1 << (from % 64);
+        (record.reached, record.closed, record.g) = (u8::MAX, u8::MAX, [G::store(0.0); N]);
+        self.open.clear();
+        let h = self
+            .bound
+            .at(from % self.problem.width, from / self.problem.width);
+        self.open.push(h, 0.0, START_STATE);
+    }
+
+    /// The next state to expand, closing it; stale, closed and dominated entries are skipped.
+    pub(crate) fn pop(&mut self) -> Option<Expansion> {
+        let dominates = &self.problem.tables.dominates;
+        while let Some(popped) = self.open.pop() {
+            if popped.value == START_STATE {
+                return Some(Expansion {
+                    floor: popped.floor,
+                    cell: self.from,
+                    heading: NO_HEADING,
+                    g: 0.0,
+                    cheapest: true,
+                });
+            }
             let s = popped.value as usize;
-            let (cell, heading_in) = (s / N, s % N);
-            let bit = 1u8 << heading_in;
-            let record = &mut cells[cell];
-            let g = record.g[heading_in];
+            let (cell, heading) = (s / N, s % N);
+            let bit = 1u8 << heading;
+            let record = &mut self.cells[cell];
+            let g = popped.g;
             // Stale: pushed again since with a lower g, that entry expands it. Closed: expanded
             // with this g already (a lower g reopens it).
-            if popped.g > g || record.closed & bit != 0 {
+            if g > record.g[heading].load() || record.closed & bit != 0 {
                 continue;
             }
             let closed_before = record.closed;
             record.closed |= bit;
             // Dominated by an expanded heading state of its cell (see below): its every
             // continuation is already matched.
-            if semantic
+            if Self::SEMANTIC
                 && bits(closed_before)
-                    .any(|other| g - record.g[other] >= dominates[other][heading_in])
+                    .any(|other| g - record.g[other].load() >= dominates[other][heading])
             {
                 continue;
             }
-            (cell, heading_in, g)
-        };
-        expanded += 1;
-        if cell == goal_index {
-            // Paths on from the goal come back to it dearer.
-            continue;
+            return Some(Expansion {
+                floor: popped.floor,
+                cell,
+                heading,
+                g,
+                cheapest: bits(closed_before).all(|other| g < record.g[other].load()),
+            });
         }
+        None
+    }
+
+    /// Pushes the successors of `e` (backward: its predecessors); `pushed(cell, g, state)`
+    /// sees each push.
+    pub(crate) fn expand(&mut self, e: &Expansion, mut pushed: impl FnMut(usize, f64, usize)) {
+        let MoveTables {
+            offset,
+            step_length,
+            turn,
+            dominates,
+        } = &self.problem.tables;
+        let entry_cost = &self.problem.entry_cost;
+        let width = self.problem.width;
         // One division per expansion, for the heuristic's coordinates.
-        let (col, row) = (cell % geometry.width, cell / geometry.width);
-        for dir in bits(moves[cell]) {
+        let (col, row) = (e.cell % width, e.cell / width);
+        // Backward, every state made enters this cell next.
+        let entry_here = if Self::SEMANTIC && self.backward {
+            entry_cost.at(e.cell)
+        } else {
+            0.0
+        };
+        let heading_in = e.heading;
+        for dir in bits(self.problem.moves[e.cell]) {
             let (dx, dy) = uw_core::NEIGHBOURS_8[dir];
             // Casts: the mask keeps the move inside the grid.
-            let next = (cell as i64 + offset[dir]) as usize;
+            let next = (e.cell as i64 + offset[dir]) as usize;
+            // Backward, the state made is the neighbour's, whose move is the reverse of `dir`
+            // (moves are allowed both ways alike).
+            let move_of_state = if self.backward { (dir + 4) % 8 } else { dir };
             let mut step = step_length[dir];
-            let heading = if semantic {
-                step += entry_cost.at(next);
-                step += turn[heading_in][dir];
-                dir
+            let heading = if Self::SEMANTIC {
+                step += if self.backward {
+                    entry_here
+                } else {
+                    entry_cost.at(next)
+                };
+                // The turn table is symmetric: backward, the turn from the new state's move
+                // into the expanded state's.
+                step += turn[heading_in][move_of_state];
+                move_of_state
             } else {
                 0
             };
-            let ng = g + step;
+            let ng = e.g + step;
             let next_bit = 1u8 << heading;
-            let record = &mut cells[next];
+            let record = &mut self.cells[next];
             let (word, touch) = (next / 64, 1u64 << (next % 64));
-            if touched[word] & touch == 0 {
-                touched[word] |= touch;
-                record.reached = 0;
-                record.closed = 0;
-            } else if (record.reached & next_bit != 0 && ng >= record.g[heading])
+            if self.touched[word] & touch == 0 {
+                self.touched[word] |= touch;
+                // Written whole, not updated: the record is not read on first touch.
+                (record.reached, record.closed, record.link) = (0, 0, L::NONE);
+            } else if (record.reached & next_bit != 0 && ng >= record.g[heading].load())
                 // Skip a state that a reached heading state of the same cell dominates. Only
                 // pushed states dominate, and pushed states are never dropped, so the chain of
                 // dominating states always ends at one that is expanded: exact.
-                || (semantic
+                || (Self::SEMANTIC
                     && bits(record.reached & !next_bit)
-                        .any(|other| ng - record.g[other] >= dominates[other][dir]))
+                        .any(|other| ng - record.g[other].load() >= dominates[other][heading]))
             {
                 continue;
             }
             record.reached |= next_bit;
             // Reopened if it was expanded with a higher g.
             record.closed &= !next_bit;
-            record.g[heading] = ng;
-            // Casts: dir < 8 and heading_in <= 8 fit the link's bit fields.
-            record.link[heading] = dir as u8 | (heading_in as u8) << 3;
+            record.g[heading] = G::store(ng);
+            record.link.set(heading, move_of_state, heading_in);
             let state = next * N + heading;
-            if next == goal_index && best_goal.is_none_or(|(cost, _)| ng < cost) {
-                best_goal = Some((ng, state));
-            }
+            pushed(next, ng, state);
+            // Casts: the mask keeps the move inside the grid.
+            let h = self
+                .bound
+                .at((col as i64 + dx) as usize, (row as i64 + dy) as usize);
             // Cast: states < u32::MAX, checked by the caller.
-            open.push(
-                // Casts: the mask keeps the move inside the grid.
-                ng + bound.at((col as i64 + dx) as usize, (row as i64 + dy) as usize),
-                ng,
-                state as u32,
-            );
+            self.open.push(ng + h, ng, state as u32);
         }
     }
-    if let Some((cost, state)) = best_goal {
-        return Ok(reconstruct(cells, state, geometry.width, cost, expanded));
+}
+
+/// The least value over free cells (not finite where no cell is free), and whether every free
+/// cell's value is finite and >= 0. On `f32` bit patterns the finite values >= 0 are exactly
+/// those below +infinity's, ordered as the values are, so this is an integer min and max that
+/// compile to vector code: a float fold with a branch per cell cost a tenth of the search's
+/// instructions (cachegrind).
+fn least_free(values: &[f32], blocked: &[bool]) -> (f32, bool) {
+    let (mut least, mut most) = (u32::MAX, 0u32);
+    for (&v, &b) in values.iter().zip(blocked) {
+        // + 0.0 turns -0.0 (a valid 0) into +0.0.
+        let bits = (v + 0.0).to_bits();
+        let free = u32::from(!b).wrapping_neg();
+        least = least.min(bits | !free);
+        most = most.max(bits & free);
     }
-    Err(PlanError::NoPath { expanded })
+    (f32::from_bits(least), most < f32::INFINITY.to_bits())
 }
 
 /// Fills `moves` with each cell's allowed moves (bit `k` for `NEIGHBOURS_8[k]`): inside the
@@ -656,31 +918,33 @@ fn allowed_moves(map: &CostMap, padded: &mut Vec<u8>, moves: &mut Vec<u8>) {
     }
 }
 
-fn reconstruct<const N: usize>(
-    cells: &[CellRecord<N>],
-    goal_state: usize,
-    width: usize,
-    cost: f64,
-    expanded: usize,
-) -> GridPath {
+/// The cells from the start to the forward state `state`, by its parent links.
+pub(crate) fn trace_to_start<const N: usize, G, L: Links>(
+    cells: &[CellRecord<N, G, L>],
+    state: usize,
+    problem: &Problem<'_>,
+) -> Vec<usize> {
     let mut path = Vec::new();
-    let mut s = goal_state;
+    let (mut cell, mut heading) = (state / N, state % N);
     loop {
-        let (cell, heading) = (s / N, s % N);
-        path.push((cell % width, cell / width));
-        let link = cells[cell].link[heading];
-        let (dx, dy) = uw_core::NEIGHBOURS_8[usize::from(link & 7)];
+        path.push(cell);
+        let (dir, parent_heading) = cells[cell].link.get(heading);
         // Cast: the parent cell is inside the grid, it was expanded.
-        let parent = (cell as i64 - dy * width as i64 - dx) as usize;
-        let parent_heading = usize::from(link >> 3);
+        let parent = (cell as i64 - problem.tables.offset[dir]) as usize;
         if parent_heading == NO_HEADING {
-            path.push((parent % width, parent / width));
+            path.push(parent);
             break;
         }
-        s = parent * N + if N == 1 { 0 } else { parent_heading };
+        (cell, heading) = (parent, if N == 1 { 0 } else { parent_heading });
     }
     path.reverse();
-    let length_cells = path
+    path
+}
+
+/// A [`GridPath`] of row-major cell indices.
+pub(crate) fn grid_path(path: Vec<usize>, cost: f64, expanded: usize, width: usize) -> GridPath {
+    let cells: Vec<(usize, usize)> = path.iter().map(|&i| (i % width, i / width)).collect();
+    let length_cells = cells
         .windows(2)
         .map(|w| {
             if w[0].0 != w[1].0 && w[0].1 != w[1].1 {
@@ -691,7 +955,7 @@ fn reconstruct<const N: usize>(
         })
         .sum();
     GridPath {
-        cells: path,
+        cells,
         cost,
         length_cells,
         expanded,
@@ -713,6 +977,20 @@ impl Planner for AStarPlanner {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+    use uw_core::GridGeometry;
+
+    impl AStarPlanner {
+        /// Buckets `width` cells wide in every direction's queue.
+        fn with_bucket_width(mut self, width: f64) -> Self {
+            for open in self.plain.iter_mut().map(|d| &mut d.open) {
+                *open = BucketQueue::with_width(width);
+            }
+            for open in self.heading.iter_mut().map(|d| &mut d.open) {
+                *open = BucketQueue::with_width(width);
+            }
+            self
+        }
+    }
 
     fn random_map() -> impl Strategy<Value = CostMap> {
         (
@@ -796,19 +1074,25 @@ mod tests {
     proptest! {
         /// Buckets 8 cells wide pop most states out of order, so states are expanded before
         /// their best `g` is known and reopened later; the result must still be the optimum
-        /// that the fine buckets give (which `tests/planning.rs` checks against Dijkstra).
+        /// that the fine buckets give (which `tests/planning.rs` checks against Dijkstra),
+        /// searching from the start or from both ends. Semantic records keep `g` in `f32`, so
+        /// two paths into a state whose costs differ by less than its rounding may be taken in
+        /// either order: equal to 1e-6 relative.
         #[test]
         fn out_of_order_pops_still_give_the_optimum(
             m in random_map(),
             mode in prop_oneof![Just(Mode::Plain), Just(Mode::Semantic)],
             w_smooth in 0.0f64..1.0,
+            both_ends: bool,
         ) {
-            let config = PlannerConfig { mode, w_smooth, smoothing: false, ..PlannerConfig::default() };
+            let config = PlannerConfig { mode, w_smooth, smoothing: false, parallel_min_cells: usize::MAX, ..PlannerConfig::default() };
             let mut fine = AStarPlanner::new(config);
-            let mut coarse = AStarPlanner { open: BucketQueue::with_width(8.0), ..AStarPlanner::new(config) };
+            let parallel_min_cells = if both_ends { 0 } else { usize::MAX };
+            let mut coarse = AStarPlanner::new(PlannerConfig { parallel_min_cells, ..config }).with_bucket_width(8.0);
             match (fine.search(&m, (0, 0), (39, 39)), coarse.search(&m, (0, 0), (39, 39))) {
                 (Ok(a), Ok(b)) => {
-                    prop_assert!((a.cost - b.cost).abs() < 1e-9, "{} against {}", a.cost, b.cost);
+                    let tolerance = if mode == Mode::Plain { 1e-9 } else { 1e-6 * a.cost };
+                    prop_assert!((a.cost - b.cost).abs() <= tolerance, "{} against {}", a.cost, b.cost);
                     prop_assert_eq!(b.cells.first(), Some(&(0, 0)));
                     prop_assert_eq!(b.cells.last(), Some(&(39, 39)));
                     prop_assert!(b.cells.iter().all(|&(c, r)| !m.blocked[r * 40 + c]));

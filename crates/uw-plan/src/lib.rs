@@ -26,7 +26,11 @@
 //!   on the angle between `a` and `b` (0.71 w_smooth for 45°, up to 2 w_smooth for 180°). Such a
 //!   `b` is not pushed when an open or expanded `a` dominates it, and not expanded when an
 //!   expanded one does. A proptest checks the result against a brute-force Dijkstra over all
-//!   states.
+//!   states. The records keep `g` in `f32`, rounded up, which makes them 40 bytes instead of
+//!   80 (the search spends most of its time waiting on them): a record never claims less than
+//!   was found, so no cheaper state is dropped, the queue carries each entry's `g` in `f64`,
+//!   and costs are added up in `f64`. What `f32` gives up is the order of two paths into one
+//!   state whose costs differ by less than its rounding (2^-24 relative): either may win.
 //!
 //! The open list (`queue.rs`) spreads keys over buckets 1/32 cell wide and pops bucket by
 //! bucket, last in first out within one, so a push and a pop are each a `Vec` operation. The
@@ -40,6 +44,18 @@
 //! states are reached and closed, their `g` and parent links) sits in one place; a bit per
 //! cell marks records of the current search, so a cell's first touch writes its record without
 //! reading it, and a byte per cell, filled per search, holds its allowed moves.
+//!
+//! Grids of at least [`PlannerConfig::parallel_min_cells`] cells (65,536 by default) are
+//! searched from both ends at once, on two threads, where the machine has two cores
+//! (`bidir.rs`). The backward half runs over (cell, heading of the next move) states from the
+//! goal. Both halves are the A* above, and NBA*'s two rules (Pijls and Post, 2009) end them: a
+//! state is not expanded when its `g` plus the other half's lowest `f` minus the other half's
+//! heuristic at it reaches the best meeting cost found, and the search ends when either half's
+//! lowest `f` does. A scan over the cells both halves reached then picks the cheapest meeting,
+//! so a meeting one thread missed seeing the other's is not lost. This is exact in the same
+//! sense as the one-way search (the proptests run both against brute-force Dijkstra), and
+//! `expanded` counts both halves. On the 1000 x 1000 bench the halves expand 340,000 states
+//! together where one-way A* expands 438,000, about half on each core.
 //! - [`Heuristic::Manhattan`] overestimates diagonal moves (2 against √2) and is **not
 //!   admissible**: it is offered because the paper names it, and trades optimality for fewer
 //!   expansions.
@@ -63,6 +79,7 @@
 //! compare against), `criterion`, `proptest`.
 
 mod astar;
+mod bidir;
 mod metrics;
 mod mission;
 mod queue;

@@ -351,8 +351,8 @@ proptest! {
     fn zero_weights_give_dijkstra_optimum(m in random_map(), heuristic in prop_oneof![Just(Heuristic::Euclidean), Just(Heuristic::Octile)]) {
         let goal = (m.geometry.width - 1, m.geometry.height - 1);
         let reference = dijkstra_length(&m);
-        for mode in [Mode::Plain, Mode::Semantic] {
-            let mut p = AStarPlanner::new(PlannerConfig { mode, heuristic, w_err_loc: 0.0, w_bio: 0.0, w_smooth: 0.0, smoothing: false });
+        for (mode, parallel_min_cells) in [Mode::Plain, Mode::Semantic].into_iter().flat_map(|mode| [(mode, 0), (mode, usize::MAX)]) {
+            let mut p = AStarPlanner::new(PlannerConfig { mode, heuristic, w_err_loc: 0.0, w_bio: 0.0, w_smooth: 0.0, smoothing: false, parallel_min_cells });
             match (p.search(&m, (0, 0), goal), reference) {
                 (Ok(path), Some(d)) => {
                     prop_assert!((path.cost - d).abs() < 1e-5, "{:?}: {} vs {}", mode, path.cost, d);
@@ -420,9 +420,10 @@ fn semantic_dijkstra(m: &CostMap, w_err: f64, w_bio: f64, w_smooth: f64) -> Opti
 
 proptest! {
     #[test]
-    fn semantic_mode_finds_the_semantic_optimum(m in random_map(), w_err in 0.0f64..1.0, w_bio in 0.0f64..1.0, w_smooth in 0.0f64..1.0) {
+    fn semantic_mode_finds_the_semantic_optimum(m in random_map(), w_err in 0.0f64..1.0, w_bio in 0.0f64..1.0, w_smooth in 0.0f64..1.0, both_ends: bool) {
         let goal = (m.geometry.width - 1, m.geometry.height - 1);
-        let mut p = AStarPlanner::new(PlannerConfig { w_err_loc: w_err, w_bio, w_smooth, smoothing: false, ..PlannerConfig::default() });
+        let parallel_min_cells = if both_ends { 0 } else { usize::MAX };
+        let mut p = AStarPlanner::new(PlannerConfig { w_err_loc: w_err, w_bio, w_smooth, smoothing: false, parallel_min_cells, ..PlannerConfig::default() });
         match (p.search(&m, (0, 0), goal), semantic_dijkstra(&m, w_err, w_bio, w_smooth)) {
             (Ok(path), Some(best)) => prop_assert!((path.cost - best).abs() < 1e-6 * best.max(1.0), "A* {} vs optimum {}", path.cost, best),
             (Err(PlanError::NoPath { .. }), None) => {}
