@@ -23,7 +23,8 @@ def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
     """An ultralytics data file over the released layout (labels sit beside the images)."""
     split_dir = data / "dataset"
     train = str(train_list) if train_list else str(split_dir / "train")
-    val = split_dir / "val" if (split_dir / "val").is_dir() else split_dir / "test"
+    # val=False in training, but ultralytics wants a val entry: an augmented root may have only train.
+    val = next((split_dir / d for d in ("val", "test") if (split_dir / d).is_dir()), split_dir / "train")
     text = f"path: {data}\ntrain: {train}\nval: {val}\nnames:\n" + "".join(
         f"  {k}: {v}\n" for k, v in NAMES.items()
     )

@@ -33,6 +33,10 @@ pub struct AugmentArgs {
     copies: u32,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also copy the split's source images (with their `.txt` and `.xml`) into the output, so
+    /// it is a training root of its own: originals plus augmented versions.
+    #[arg(long)]
+    with_source: bool,
     /// Augmentation settings (TOML, fields of uw_detect::augment::AugmentConfig); default: the
     /// paper's recipe.
     #[arg(long)]
@@ -68,6 +72,9 @@ pub fn run(args: &AugmentArgs) -> Result<()> {
     let (mut written, mut boxes_in, mut boxes_out, mut occluded) = (0usize, 0usize, 0usize, 0usize);
     for image in &set.images {
         bar.inc(1);
+        if args.with_source {
+            copy_source(&image.path, &dir)?;
+        }
         let source = yolo::read_bgr(&image.path)?;
         let labelled: Vec<LabelledBox> = image
             .boxes
@@ -99,9 +106,30 @@ pub fn run(args: &AugmentArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     println!(
-        "wrote {written} images to {} ({boxes_out} of {boxes_in} boxes kept, {occluded} marked occluded)",
-        dir.display()
+        "wrote {written} images to {} ({boxes_out} of {boxes_in} boxes kept, {occluded} marked occluded){}",
+        dir.display(),
+        if args.with_source {
+            format!(", and copied the {} source images", set.images.len())
+        } else {
+            String::new()
+        }
     );
+    Ok(())
+}
+
+/// Copies an image and the label files beside it byte for byte (no re-encoding), so the
+/// originals in a `--with-source` root are exactly the released ones.
+fn copy_source(image: &Path, dir: &Path) -> Result<()> {
+    let labels = [image.with_extension("txt"), image.with_extension("xml")];
+    let present = labels.into_iter().filter(|p| p.is_file());
+    for from in std::iter::once(image.to_path_buf()).chain(present) {
+        let Some(name) = from.file_name() else {
+            continue;
+        };
+        let to = dir.join(name);
+        std::fs::copy(&from, &to)
+            .with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
+    }
     Ok(())
 }
 
