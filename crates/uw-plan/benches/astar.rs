@@ -3,7 +3,8 @@
 //! 1. Moving AI `maze512-32-9`: mean and max time per scenario over a fixed sample, ours (plain
 //!    mode) and `pathfinding::astar` with the same moves and octile heuristic.
 //! 2. criterion: 1000 x 1000 grids (100 m at 10 cm), 20 % random obstacles, corner to corner:
-//!    plain, semantic, and `pathfinding::astar`.
+//!    plain, semantic, and `pathfinding::astar`. The default configuration searches grids this
+//!    size from both ends on two threads; the `one_way` entries are the same searches on one.
 
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -102,16 +103,24 @@ fn maze512() {
             times.len()
         );
     };
-    for heuristic in [Heuristic::Octile, Heuristic::Euclidean] {
+    for (heuristic, parallel_min_cells, ends) in [
+        (Heuristic::Octile, 0, "both ends"),
+        (Heuristic::Octile, usize::MAX, "one way"),
+        (Heuristic::Euclidean, 0, "both ends"),
+    ] {
         let mut planner = AStarPlanner::new(PlannerConfig {
             mode: Mode::Plain,
             heuristic,
             smoothing: false,
+            parallel_min_cells,
             ..PlannerConfig::default()
         });
-        report(&format!("uw-plan plain {heuristic:?}"), &mut |a, b| {
-            black_box(planner.search(&m, a, b).ok());
-        });
+        report(
+            &format!("uw-plan plain {heuristic:?} {ends}"),
+            &mut |a, b| {
+                black_box(planner.search(&m, a, b).ok());
+            },
+        );
     }
     report("pathfinding::astar octile", &mut |a, b| {
         black_box(pathfinding_astar(&m, a, b));
@@ -158,17 +167,20 @@ fn grids(c: &mut Criterion) {
     });
     for mode in [Mode::Plain, Mode::Semantic] {
         for heuristic in [Heuristic::Euclidean, Heuristic::Octile] {
-            let mut p = AStarPlanner::new(PlannerConfig {
-                mode,
-                heuristic,
-                smoothing: false,
-                ..PlannerConfig::default()
-            });
-            if let Ok(path) = p.search(&m, start, goal) {
-                println!(
-                    "1000x1000 {mode:?} {heuristic:?}: length {:.1} cells, cost {:.2}, {} expanded",
-                    path.length_cells, path.cost, path.expanded
-                );
+            for (parallel_min_cells, ends) in [(0, "both ends"), (usize::MAX, "one way")] {
+                let mut p = AStarPlanner::new(PlannerConfig {
+                    mode,
+                    heuristic,
+                    smoothing: false,
+                    parallel_min_cells,
+                    ..PlannerConfig::default()
+                });
+                if let Ok(path) = p.search(&m, start, goal) {
+                    println!(
+                        "1000x1000 {mode:?} {heuristic:?} {ends}: length {:.1} cells, cost {:.4}, {} expanded",
+                        path.length_cells, path.cost, path.expanded
+                    );
+                }
             }
         }
     }
@@ -190,6 +202,19 @@ fn grids(c: &mut Criterion) {
         let name = format!("uw_plan_{}_octile", format!("{mode:?}").to_lowercase());
         group.bench_function(name, |b| {
             b.iter(|| black_box(octile.search(&m, start, goal).ok()))
+        });
+    }
+    // The same searches on one thread (one way).
+    for mode in [Mode::Plain, Mode::Semantic] {
+        let mut one_way = AStarPlanner::new(PlannerConfig {
+            mode,
+            smoothing: false,
+            parallel_min_cells: usize::MAX,
+            ..PlannerConfig::default()
+        });
+        let name = format!("uw_plan_{}_one_way", format!("{mode:?}").to_lowercase());
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(one_way.search(&m, start, goal).ok()))
         });
     }
     group.bench_function("pathfinding_astar", |b| {

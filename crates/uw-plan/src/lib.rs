@@ -55,7 +55,9 @@
 //! so a meeting one thread missed seeing the other's is not lost. This is exact in the same
 //! sense as the one-way search (the proptests run both against brute-force Dijkstra), and
 //! `expanded` counts both halves. On the 1000 x 1000 bench the halves expand 340,000 states
-//! together where one-way A* expands 438,000, about half on each core.
+//! together where one-way A* expands 438,000, about half on each core. Among equally cheap
+//! paths, which one it returns can change from run to run (it depends on how far each thread
+//! got); `parallel_min_cells: usize::MAX` keeps the one-way search's reproducible choice.
 //! - [`Heuristic::Manhattan`] overestimates diagonal moves (2 against √2) and is **not
 //!   admissible**: it is offered because the paper names it, and trades optimality for fewer
 //!   expansions.

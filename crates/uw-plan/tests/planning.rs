@@ -71,6 +71,52 @@ fn errors_for_bad_start_goal_and_no_path() -> TestResult {
     Ok(())
 }
 
+/// The both-ends search on maps where one half can finish before the other thread has
+/// started: a one-cell-wide corridor (a path exists, and the goal's half may reach the start
+/// alone) and the same corridor cut (no path). Repeated, since thread timing varies.
+#[test]
+fn both_ends_agree_with_one_way_however_the_threads_run() -> TestResult {
+    let mut m = map(12, 9)?;
+    // A serpentine corridor: walls on every other row, open at alternating ends.
+    for row in (1..9).step_by(2) {
+        for col in 0..12 {
+            let gap = if row % 4 == 1 { 11 } else { 0 };
+            m.blocked[m.geometry.index(col, row)] = col != gap;
+        }
+    }
+    let mut cut = m.clone();
+    cut.blocked[cut.geometry.index(5, 4)] = true;
+    for mode in [Mode::Plain, Mode::Semantic] {
+        let config = PlannerConfig {
+            mode,
+            smoothing: false,
+            ..PlannerConfig::default()
+        };
+        let mut one_way = AStarPlanner::new(PlannerConfig {
+            parallel_min_cells: usize::MAX,
+            ..config
+        });
+        let mut both = AStarPlanner::new(PlannerConfig {
+            parallel_min_cells: 0,
+            ..config
+        });
+        let want = one_way.search(&m, (0, 0), (0, 8))?;
+        for _ in 0..50 {
+            let got = both.search(&m, (0, 0), (0, 8))?;
+            assert!(
+                (got.cost - want.cost).abs() < 1e-9,
+                "{got:?} against {want:?}"
+            );
+            assert_eq!(got.cells, want.cells, "the corridor has one path");
+            assert!(matches!(
+                both.search(&cut, (0, 0), (0, 8)),
+                Err(PlanError::NoPath { .. })
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[test]
 fn no_corner_cutting() -> TestResult {
     let mut m = map(3, 3)?;
