@@ -23,8 +23,17 @@ def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
     """An ultralytics data file over the released layout (labels sit beside the images)."""
     split_dir = data / "dataset"
     train = str(train_list) if train_list else str(split_dir / "train")
-    # val=False in training, but ultralytics wants a val entry: an augmented root may have only train.
-    val = next((split_dir / d for d in ("val", "test") if (split_dir / d).is_dir()), split_dir / "train")
+    val = next((split_dir / d for d in ("val", "test") if (split_dir / d).is_dir()), None)
+    if val is None:
+        # An augmented root may hold only train. ultralytics wants a val entry and validates
+        # once at the end even with val=False: 32 training images keep that to seconds (our
+        # figures come from `cargo xtask eval detect`, not from this).
+        if train_list:
+            images = train_list.read_text().split()[:32]
+        else:
+            images = sorted(str(p) for p in (split_dir / "train").glob("*.jpg"))[:32]
+        val = out / "val-list.txt"
+        val.write_text("".join(f"{i}\n" for i in images))
     text = f"path: {data}\ntrain: {train}\nval: {val}\nnames:\n" + "".join(
         f"  {k}: {v}\n" for k, v in NAMES.items()
     )
