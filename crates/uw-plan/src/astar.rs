@@ -680,8 +680,8 @@ pub(crate) struct Expansion {
     /// Its heading, [`NO_HEADING`] for the start.
     pub(crate) heading: usize,
     pub(crate) g: f64,
-    /// No state of its cell was expanded cheaper.
-    pub(crate) cheapest: bool,
+    /// The states of its cell expanded before it (all, for the start).
+    pub(crate) closed_before: u8,
 }
 
 impl<'s, const N: usize, G: StoredCost, L: Links> Side<'s, N, G, L> {
@@ -732,6 +732,13 @@ impl<'s, const N: usize, G: StoredCost, L: Links> Side<'s, N, G, L> {
         bound.at(cell % width, cell / width)
     }
 
+    /// Whether no state of `e`'s cell was expanded cheaper (asked only by the both-ends search,
+    /// so the one-way search does not pay for it).
+    pub(crate) fn cheapest(&self, e: &Expansion) -> bool {
+        let record = &self.cells[e.cell];
+        bits(e.closed_before).all(|other| e.g < record.g[other].load())
+    }
+
     /// Seeds the queue with the starting cell, reached at no cost in every state and closed:
     /// nothing re-enters it.
     pub(crate) fn begin(&mut self) {
@@ -756,7 +763,7 @@ impl<'s, const N: usize, G: StoredCost, L: Links> Side<'s, N, G, L> {
                     cell: self.from,
                     heading: NO_HEADING,
                     g: 0.0,
-                    cheapest: true,
+                    closed_before: 0,
                 });
             }
             let s = popped.value as usize;
@@ -784,7 +791,7 @@ impl<'s, const N: usize, G: StoredCost, L: Links> Side<'s, N, G, L> {
                 cell,
                 heading,
                 g,
-                cheapest: bits(closed_before).all(|other| g < record.g[other].load()),
+                closed_before,
             });
         }
         None
@@ -992,6 +999,16 @@ mod tests {
         }
     }
 
+    /// A square grid of 10 cm cells at the origin.
+    fn square(cells: usize) -> GridGeometry {
+        GridGeometry {
+            origin_m: Point2::origin(),
+            resolution_m: 0.1,
+            width: cells,
+            height: cells,
+        }
+    }
+
     fn random_map() -> impl Strategy<Value = CostMap> {
         (
             prop::collection::vec(0.0f64..1.0, 40 * 40),
@@ -999,12 +1016,7 @@ mod tests {
             prop::collection::vec(0.0f32..1.0, 40 * 40),
         )
             .prop_map(|(blocked, err, bio)| {
-                let geometry = GridGeometry {
-                    origin_m: Point2::origin(),
-                    resolution_m: 0.1,
-                    width: 40,
-                    height: 40,
-                };
+                let geometry = square(40);
                 let mut m = CostMap::free(geometry);
                 m.blocked = blocked.iter().map(|&u| u < 0.25).collect();
                 m.err_loc_m = err;
@@ -1018,12 +1030,7 @@ mod tests {
 
     #[test]
     fn semantic_mode_refuses_a_nan_or_negative_cost_layer() {
-        let geometry = GridGeometry {
-            origin_m: Point2::origin(),
-            resolution_m: 0.1,
-            width: 5,
-            height: 5,
-        };
+        let geometry = square(5);
         let mut m = CostMap::free(geometry);
         m.err_loc_m[geometry.index(3, 2)] = f32::NAN;
         let mut semantic = AStarPlanner::new(PlannerConfig::default());
@@ -1050,12 +1057,7 @@ mod tests {
 
     #[test]
     fn start_at_the_goal_is_a_one_cell_path() -> Result<(), PlanError> {
-        let geometry = GridGeometry {
-            origin_m: Point2::origin(),
-            resolution_m: 0.1,
-            width: 5,
-            height: 5,
-        };
+        let geometry = square(5);
         let m = CostMap::free(geometry);
         for mode in [Mode::Plain, Mode::Semantic] {
             let mut p = AStarPlanner::new(PlannerConfig {

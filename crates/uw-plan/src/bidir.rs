@@ -158,7 +158,7 @@ fn half<'s, const N: usize, G: StoredCost, L: Links>(
             continue;
         }
         side.expanded += 1;
-        if e.cheapest {
+        if side.cheapest(&e) {
             meeting.publish(me, e.cell, e.heading, e.g);
         }
         meeting.meet(me, e.cell, e.heading, e.g);
