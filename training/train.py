@@ -32,7 +32,8 @@ def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
             images = train_list.read_text().split()[:32]
         else:
             images = sorted(str(p) for p in (split_dir / "train").glob("*.jpg"))[:32]
-        val = out / "val-list.txt"
+        # Absolute: ultralytics resolves a relative entry against `path`, the data root.
+        val = (out / "val-list.txt").resolve()
         val.write_text("".join(f"{i}\n" for i in images))
     text = f"path: {data}\ntrain: {train}\nval: {val}\nnames:\n" + "".join(
         f"  {k}: {v}\n" for k, v in NAMES.items()
