@@ -54,6 +54,33 @@ def model_config(arch: str) -> str:
     raise SystemExit(f"unknown --arch {arch} (yolov8n or uw-yolov8n)")
 
 
+# Training settings this script passes itself; `--hyp` may not override them.
+OWN_SETTINGS = {
+    "data", "imgsz", "epochs", "time", "close_mosaic", "batch", "seed", "deterministic", "device",
+    "workers", "pretrained", "plots", "val", "amp", "project", "name", "exist_ok", "trainer",
+}
+
+
+def parse_hyp(pairs: list[str]) -> dict:
+    """`KEY=VALUE` pairs as ultralytics keyword arguments, numbers and booleans typed."""
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--hyp {pair!r}: expected KEY=VALUE")
+        if value in ("True", "False", "true", "false"):
+            out[key] = value.lower() == "true"
+            continue
+        try:
+            out[key] = int(value)
+        except ValueError:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                out[key] = value
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--arch", default="yolov8n")
@@ -92,6 +119,14 @@ def main() -> None:
         help="box-loss factor for occluded boxes (VOC truncated flag; default 1.5 for uw-yolov8n, 1 for yolov8n)",
     )
     p.add_argument("--boxes", type=Path, help="per-image boxes with occlusion flags (uwnav-eval list --boxes)")
+    p.add_argument(
+        "--hyp",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an ultralytics training hyper-parameter, e.g. mixup=0.1 (repeatable; ultralytics "
+        "rejects unknown keys)",
+    )
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
 
@@ -107,7 +142,10 @@ def main() -> None:
     occlusion = a.occlusion_weight if a.occlusion_weight is not None else (1.5 if improved else 1.0)
     if occlusion != 1.0 and not a.boxes:
         raise SystemExit("--occlusion-weight needs --boxes (cargo xtask train writes them)")
-    extra = {}
+    extra = parse_hyp(a.hyp)
+    own = set(extra) & OWN_SETTINGS
+    if own:
+        raise SystemExit(f"--hyp {', '.join(sorted(own))}: set by train.py's own flags")
     if weights or occlusion != 1.0:
         sys.path.insert(0, str(Path(__file__).parent))
         from ultralytics.models.yolo.detect import DetectionTrainer
@@ -163,6 +201,7 @@ def main() -> None:
         "trainer": "ultralytics (AGPL-3.0), from scratch, no pretrained weights",
         "box_loss_class_weights": weights,
         "box_loss_occlusion_weight": occlusion,
+        "hyperparameters": parse_hyp(a.hyp) or "ultralytics defaults",
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

@@ -34,3 +34,22 @@ def test_train_only_root_gets_a_short_absolute_val_list(tmp_path, monkeypatch):
     assert val.is_absolute()
     assert val.read_text().split() == images[:32]
     assert yaml["train"] == str(listing)
+
+
+def test_hyperparameters_are_typed():
+    from train import parse_hyp
+
+    assert parse_hyp(["mixup=0.1", "degrees=5", "cos_lr=true", "optimizer=SGD"]) == {
+        "mixup": 0.1,
+        "degrees": 5,
+        "cos_lr": True,
+        "optimizer": "SGD",
+    }
+
+
+def test_malformed_hyperparameter_names_itself():
+    import pytest
+    from train import parse_hyp
+
+    with pytest.raises(SystemExit, match="'mixup'"):
+        parse_hyp(["mixup"])
