@@ -3,6 +3,8 @@
 //! objectness), class-aware non-maximum suppression, and mapping boxes back to the original
 //! image. Pixel resampling is not here: it belongs to the preprocessing that feeds the network.
 
+use std::ops::Range;
+
 use serde::{Deserialize, Serialize};
 use uw_core::{BoundingBox, ClassId, Detection};
 
@@ -24,7 +26,14 @@ impl Letterbox {
     /// resized size `round(w r) x round(h r)`, padding split as `round(d - 0.1)` before and
     /// `round(d + 0.1)` after, with Python's round-half-to-even.
     pub fn new(src_w: u32, src_h: u32, dst_w: u32, dst_h: u32) -> Letterbox {
-        let r = (f64::from(dst_h) / f64::from(src_h)).min(f64::from(dst_w) / f64::from(src_w));
+        Self::shrunk(src_w, src_h, dst_w, dst_h, 1.0)
+    }
+
+    /// As [`Letterbox::new`], with the image scaled to `shrink` (at most 1) of the size that
+    /// fills `dst` and the rest padded: the smaller passes of test-time augmentation.
+    pub fn shrunk(src_w: u32, src_h: u32, dst_w: u32, dst_h: u32, shrink: f64) -> Letterbox {
+        let fit = (f64::from(dst_h) / f64::from(src_h)).min(f64::from(dst_w) / f64::from(src_w));
+        let r = fit * shrink.clamp(f64::MIN_POSITIVE, 1.0);
         let resized_w = (f64::from(src_w) * r).round_ties_even() as u32;
         let resized_h = (f64::from(src_h) * r).round_ties_even() as u32;
         let dw = f64::from(dst_w.saturating_sub(resized_w)) / 2.0;
@@ -68,11 +77,22 @@ pub struct Candidate {
 
 /// Candidates with a class score of at least `conf` from a `[4 + nc, n]` row-major output.
 pub fn decode(output: &[f32], classes: usize, n: usize, conf: f32) -> Vec<Candidate> {
+    decode_anchors(output, classes, n, conf, 0..n)
+}
+
+/// As [`decode`], over the output columns (anchors) in `anchors` only.
+pub fn decode_anchors(
+    output: &[f32],
+    classes: usize,
+    n: usize,
+    conf: f32,
+    anchors: Range<usize>,
+) -> Vec<Candidate> {
     let mut out = Vec::new();
     if output.len() < (4 + classes) * n {
         return out;
     }
-    for i in 0..n {
+    for i in anchors.start..anchors.end.min(n) {
         let (mut best, mut class) = (f32::NEG_INFINITY, 0usize);
         for c in 0..classes {
             let s = output[(4 + c) * n + i];
@@ -138,16 +158,34 @@ pub fn to_detections(
     priorities: &[f32],
 ) -> Vec<Detection> {
     kept.iter()
-        .map(|c| Detection {
-            bbox: letterbox.to_original(&c.bbox, src_w, src_h),
-            class_id: c.class_id,
-            score: c.score,
-            cleaning_priority: priorities
-                .get(usize::from(c.class_id.0))
-                .copied()
-                .unwrap_or(0.0),
+        .map(|c| {
+            let bbox = letterbox.to_original(&c.bbox, src_w, src_h);
+            detection(&Candidate { bbox, ..*c }, priorities)
         })
         .collect()
+}
+
+/// A candidate already in original pixels as a detection with its class's cleaning priority.
+pub fn detection(c: &Candidate, priorities: &[f32]) -> Detection {
+    Detection {
+        bbox: c.bbox,
+        class_id: c.class_id,
+        score: c.score,
+        cleaning_priority: priorities
+            .get(usize::from(c.class_id.0))
+            .copied()
+            .unwrap_or(0.0),
+    }
+}
+
+/// A box in network-input pixels mirrored left to right in an input `input_w` wide.
+pub fn mirrored(b: &BoundingBox, input_w: u32) -> BoundingBox {
+    let w = input_w as f32;
+    BoundingBox {
+        x_min: w - b.x_max,
+        x_max: w - b.x_min,
+        ..*b
+    }
 }
 
 /// Default cleaning priorities of Trash-ICRA19: plastic 1, bio 0, rov 0.
@@ -189,6 +227,47 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_shrunk_letterbox_is_centred_and_maps_back() {
+        assert_eq!(
+            Letterbox::shrunk(480, 360, 640, 640, 1.0),
+            Letterbox::new(480, 360, 640, 640)
+        );
+        let l = Letterbox::shrunk(480, 360, 320, 320, 0.5);
+        assert_eq!((l.resized_w, l.resized_h), (160, 120));
+        assert_eq!(
+            (l.pad_left, l.pad_right, l.pad_top, l.pad_bottom),
+            (80, 80, 100, 100)
+        );
+        // A box placed into the input by hand comes back where it was, through a mirror too.
+        let original = BoundingBox {
+            x_min: 40.0,
+            y_min: 100.0,
+            x_max: 120.0,
+            y_max: 200.0,
+        };
+        let s = l.scale as f32;
+        let in_input = BoundingBox {
+            x_min: 80.0 + 40.0 * s,
+            y_min: 100.0 + 100.0 * s,
+            x_max: 80.0 + 120.0 * s,
+            y_max: 100.0 + 200.0 * s,
+        };
+        let in_mirrored_input = mirrored(&in_input, 320);
+        assert_eq!(in_mirrored_input.x_min, 320.0 - in_input.x_max);
+        let close = |a: BoundingBox, b: BoundingBox| {
+            let d = [
+                a.x_min - b.x_min,
+                a.y_min - b.y_min,
+                a.x_max - b.x_max,
+                a.y_max - b.y_max,
+            ];
+            d.iter().all(|v| v.abs() < 1e-3)
+        };
+        assert!(close(mirrored(&in_mirrored_input, 320), in_input));
+        assert!(close(l.to_original(&in_input, 480, 360), original));
+    }
+
     fn tensor(boxes: &[(f32, f32, f32, f32, usize, f32)], classes: usize, n: usize) -> Vec<f32> {
         let mut t = vec![0.0; (4 + classes) * n];
         for (i, &(cx, cy, w, h, c, s)) in boxes.iter().enumerate() {
@@ -217,6 +296,8 @@ mod tests {
         );
         let c = decode(&t, 3, n, 0.25);
         assert_eq!(c.len(), 4);
+        let tail = decode_anchors(&t, 3, n, 0.25, 2..n);
+        assert_eq!(tail[..], c[2..], "a range decodes those columns only");
         let kept = nms(c, 0.7, 300);
         let classes: Vec<u16> = kept.iter().map(|k| k.class_id.0).collect();
         assert_eq!(classes, vec![0, 1, 2]);

@@ -59,7 +59,15 @@ pub struct DetectorConfig {
     /// Cleaning priority per class name; a class not listed gets 0.
     pub priorities: Vec<(String, f32)>,
     pub enhancement: Enhancement,
+    /// Test-time augmentation: three passes per image (full size; 0.83 of it, mirrored; 0.67
+    /// of it), merged by one NMS. Ultralytics' `augment=True` scheme: the full pass drops its
+    /// coarsest anchors and the smallest pass its finest, where the other passes see those
+    /// object sizes at a better scale. Three times the inference.
+    pub tta: bool,
 }
+
+/// The passes of [`DetectorConfig::tta`]: image scale and whether the input is mirrored.
+const TTA_PASSES: [(f64, bool); 3] = [(1.0, false), (0.83, true), (0.67, false)];
 
 impl Default for DetectorConfig {
     fn default() -> Self {
@@ -76,6 +84,7 @@ impl Default for DetectorConfig {
                 ("rov".into(), 0.0),
             ],
             enhancement: Enhancement::default(),
+            tta: false,
         }
     }
 }
@@ -286,14 +295,17 @@ impl YoloDetector {
     /// Enhancement and letterbox of an 8-bit BGR image: the network input (NCHW, RGB, [0, 1])
     /// and the geometry to map boxes back.
     pub fn preprocess(&self, bgr: &Mat) -> Result<(Vec<f32>, Letterbox), DetectError> {
-        let enhanced;
-        let image = if self.config.enhancement.is_identity() {
-            bgr
+        let enhanced = self.enhanced(bgr)?;
+        letterbox_tensor(enhanced.as_ref().unwrap_or(bgr), self.input_w, self.input_h)
+    }
+
+    /// The enhanced image, or `None` where the enhancement is the identity.
+    fn enhanced(&self, bgr: &Mat) -> Result<Option<Mat>, DetectError> {
+        if self.config.enhancement.is_identity() {
+            Ok(None)
         } else {
-            enhanced = self.config.enhancement.apply(bgr)?;
-            &enhanced
-        };
-        letterbox_tensor(image, self.input_w, self.input_h)
+            Ok(Some(self.config.enhancement.apply(bgr)?))
+        }
     }
 
     /// Runs the network on a prepared input and returns its raw `[4 + nc, N]` output.
@@ -327,6 +339,9 @@ impl YoloDetector {
 
     /// Detections in an 8-bit BGR image, in its pixels.
     pub fn detect_bgr(&mut self, bgr: &Mat) -> Result<Vec<Detection>, DetectError> {
+        if self.config.tta {
+            return self.detect_augmented(bgr);
+        }
         let t0 = Instant::now();
         let (input, letterbox) = self.preprocess(bgr)?;
         let t1 = Instant::now();
@@ -340,13 +355,127 @@ impl YoloDetector {
         );
         let (w, h) = (bgr.cols() as u32, bgr.rows() as u32);
         let detections = postprocess::to_detections(&kept, &letterbox, w, h, &self.priorities);
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         self.last_times = StepTimes {
             preprocess_ms: ms(t0, t1),
             inference_ms: ms(t1, t2),
             postprocess_ms: ms(t2, Instant::now()),
         };
         Ok(detections)
+    }
+
+    /// [`DetectorConfig::tta`]: every pass's candidates mapped to original pixels, then one
+    /// class-aware NMS over all of them.
+    fn detect_augmented(&mut self, bgr: &Mat) -> Result<Vec<Detection>, DetectError> {
+        let mut times = StepTimes::default();
+        let t = Instant::now();
+        let enhanced = self.enhanced(bgr)?;
+        times.preprocess_ms += ms(t, Instant::now());
+        let mut candidates = Vec::new();
+        for (pass, &(shrink, mirror)) in TTA_PASSES.iter().enumerate() {
+            let image = enhanced.as_ref().unwrap_or(bgr);
+            candidates.extend(self.pass_candidates(
+                image,
+                shrink,
+                mirror,
+                Some(pass),
+                &mut times,
+            )?);
+        }
+        let t = Instant::now();
+        let detections = self.finish(candidates);
+        times.postprocess_ms += ms(t, Instant::now());
+        self.last_times = times;
+        Ok(detections)
+    }
+
+    /// One pass of test-time augmentation alone, every anchor kept: the image at `shrink` of
+    /// the size that fills the input, mirrored if asked, boxes in original pixels.
+    pub fn detect_pass(
+        &mut self,
+        bgr: &Mat,
+        shrink: f64,
+        mirror: bool,
+    ) -> Result<Vec<Detection>, DetectError> {
+        let mut times = StepTimes::default();
+        let enhanced = self.enhanced(bgr)?;
+        let image = enhanced.as_ref().unwrap_or(bgr);
+        let candidates = self.pass_candidates(image, shrink, mirror, None, &mut times)?;
+        self.last_times = times;
+        Ok(self.finish(candidates))
+    }
+
+    /// Candidates of one pass in original pixels; `tta_pass` trims the anchors as that pass of
+    /// [`TTA_PASSES`] does.
+    fn pass_candidates(
+        &mut self,
+        image: &Mat,
+        shrink: f64,
+        mirror: bool,
+        tta_pass: Option<usize>,
+        times: &mut StepTimes,
+    ) -> Result<Vec<postprocess::Candidate>, DetectError> {
+        let t0 = Instant::now();
+        let (w, h) = (image.cols() as u32, image.rows() as u32);
+        let (in_w, in_h) = (self.input_w, self.input_h);
+        let letterbox = Letterbox::shrunk(w, h, in_w, in_h, shrink);
+        let mut input = letterbox_tensor_with(image, &letterbox)?;
+        if mirror {
+            mirror_planes(&mut input, in_w as usize);
+        }
+        let t1 = Instant::now();
+        let (raw, n) = self.infer(&input)?;
+        let t2 = Instant::now();
+        let anchors = tta_pass.map_or(0..n, |pass| tta_anchors(pass, n, in_w, in_h));
+        let nc = self.class_names.len();
+        let candidates = postprocess::decode_anchors(&raw, nc, n, self.config.conf, anchors)
+            .into_iter()
+            .map(|mut c| {
+                if mirror {
+                    c.bbox = postprocess::mirrored(&c.bbox, in_w);
+                }
+                c.bbox = letterbox.to_original(&c.bbox, w, h);
+                c
+            })
+            .collect();
+        times.preprocess_ms += ms(t0, t1);
+        times.inference_ms += ms(t1, t2);
+        times.postprocess_ms += ms(t2, Instant::now());
+        Ok(candidates)
+    }
+
+    /// NMS over candidates in original pixels, as detections.
+    fn finish(&self, candidates: Vec<postprocess::Candidate>) -> Vec<Detection> {
+        postprocess::nms(candidates, self.config.iou, self.config.max_det)
+            .iter()
+            .map(|c| postprocess::detection(c, &self.priorities))
+            .collect()
+    }
+}
+
+fn ms(a: Instant, b: Instant) -> f64 {
+    (b - a).as_secs_f64() * 1e3
+}
+
+/// The output columns a test-time pass keeps. A YOLOv8 head lists its anchors finest level
+/// first (strides 8, 16, 32): the full-size pass drops the stride-32 level, the smallest pass
+/// the stride-8 one. An output of another layout keeps every column.
+fn tta_anchors(pass: usize, n: usize, in_w: u32, in_h: u32) -> std::ops::Range<usize> {
+    let level = |stride: u32| (in_w / stride) as usize * (in_h / stride) as usize;
+    let (fine, coarse) = (level(8), level(32));
+    if n != fine + level(16) + coarse {
+        return 0..n;
+    }
+    match pass {
+        0 => 0..n - coarse,
+        p if p + 1 == TTA_PASSES.len() => fine..n,
+        _ => 0..n,
+    }
+}
+
+/// Mirrors each row of an NCHW tensor left to right.
+fn mirror_planes(tensor: &mut [f32], width: usize) {
+    for row in tensor.chunks_exact_mut(width) {
+        row.reverse();
     }
 }
 
@@ -402,8 +531,13 @@ pub fn letterbox_tensor(
     dst_w: u32,
     dst_h: u32,
 ) -> Result<(Vec<f32>, Letterbox), DetectError> {
+    let lb = Letterbox::new(bgr.cols() as u32, bgr.rows() as u32, dst_w, dst_h);
+    Ok((letterbox_tensor_with(bgr, &lb)?, lb))
+}
+
+/// The network input of `bgr` placed as `lb` says.
+pub fn letterbox_tensor_with(bgr: &Mat, lb: &Letterbox) -> Result<Vec<f32>, DetectError> {
     let (src_w, src_h) = (bgr.cols() as u32, bgr.rows() as u32);
-    let lb = Letterbox::new(src_w, src_h, dst_w, dst_h);
     let mut resized = Mat::default();
     let resized_ref = if (lb.resized_w, lb.resized_h) == (src_w, src_h) {
         bgr
@@ -439,7 +573,7 @@ pub fn letterbox_tensor(
         tensor[plane + i] = f32::from(px[1]) / 255.0;
         tensor[2 * plane + i] = f32::from(px[0]) / 255.0;
     }
-    Ok((tensor, lb))
+    Ok(tensor)
 }
 
 /// `(height, width)` from a `[1, 3, H, W]` input, falling back to the `imgsz` metadata
@@ -535,5 +669,24 @@ mod tests {
         assert_eq!(input_size(&[1, 3, -1, -1], Some("640")), Some((640, 640)));
         assert_eq!(input_size(&[1, 3, -1, -1], None), None);
         assert_eq!(input_size(&[1, 640, 640], None), None);
+    }
+
+    #[test]
+    fn tta_passes_trim_the_levels_another_pass_sees_better() {
+        // 320 x 320: 40x40 + 20x20 + 10x10 anchors.
+        assert_eq!(tta_anchors(0, 2100, 320, 320), 0..2000);
+        assert_eq!(tta_anchors(1, 2100, 320, 320), 0..2100);
+        assert_eq!(tta_anchors(2, 2100, 320, 320), 1600..2100);
+        // 256 high, 320 wide: 32x40 + 16x20 + 8x10.
+        assert_eq!(tta_anchors(2, 1680, 320, 256), 1280..1680);
+        // Another head layout is left whole.
+        assert_eq!(tta_anchors(0, 2000, 320, 320), 0..2000);
+    }
+
+    #[test]
+    fn mirroring_reverses_each_row_of_each_plane() {
+        let mut t: Vec<f32> = (0..12).map(|v| v as f32).collect();
+        mirror_planes(&mut t, 3);
+        assert_eq!(t, [2., 1., 0., 5., 4., 3., 8., 7., 6., 11., 10., 9.]);
     }
 }

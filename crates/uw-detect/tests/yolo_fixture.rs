@@ -202,3 +202,63 @@ fn corrupt_image_is_an_error_naming_the_file() -> TestResult {
     std::fs::remove_dir_all(&dir)?;
     Ok(())
 }
+
+/// Test-time augmentation with a committed Trash-ICRA19 model: a confident object off the
+/// image's centre line is found where it is (its class may change at the image's edge) by the
+/// mirrored and the shrunk pass alone, so both map their boxes back correctly, and the merged
+/// output stays inside the image.
+#[test]
+fn test_time_passes_find_objects_where_the_plain_pass_does() -> TestResult {
+    if !runtime_available() {
+        return Ok(());
+    }
+    let model = fixtures().join("../models/yolov8n-trash-320.onnx");
+    let mut detector = YoloDetector::load(&model, DetectorConfig::default())?;
+    let mut checked = 0;
+    for entry in std::fs::read_dir(sample(""))? {
+        let path = entry?.path();
+        if path.extension().is_none_or(|e| e != "jpg") {
+            continue;
+        }
+        let image = yolo::read_bgr(&path)?;
+        let w = image.cols() as f32;
+        let plain = detector.detect_pass(&image, 1.0, false)?;
+        let Some(best) = plain.first().filter(|d| {
+            let centre = (d.bbox.x_min + d.bbox.x_max) / 2.0;
+            d.score > 0.6 && (centre - w / 2.0).abs() > 0.15 * w
+        }) else {
+            continue;
+        };
+        for (shrink, mirror) in [(1.0, true), (0.83, false), (0.83, true)] {
+            let found = detector.detect_pass(&image, shrink, mirror)?;
+            assert!(
+                found.iter().any(|d| d.bbox.iou(&best.bbox) > 0.6),
+                "{}: pass ({shrink}, mirrored {mirror}) misses {best:?} in {:?}",
+                path.display(),
+                &found[..found.len().min(3)]
+            );
+        }
+        checked += 1;
+    }
+    assert!(
+        checked >= 3,
+        "only {checked} sample images have a confident off-centre object"
+    );
+    let tta = DetectorConfig {
+        tta: true,
+        ..DetectorConfig::default()
+    };
+    let mut detector = YoloDetector::load(&model, tta)?;
+    let image = yolo::read_bgr(&sample("obj0000_frame0000004.jpg"))?;
+    let (w, h) = (image.cols() as f32, image.rows() as f32);
+    let merged = detector.detect_bgr(&image)?;
+    assert!(!merged.is_empty());
+    for d in &merged {
+        let b = d.bbox;
+        assert!(
+            b.x_min >= 0.0 && b.y_min >= 0.0 && b.x_max <= w && b.y_max <= h,
+            "{b:?}"
+        );
+    }
+    Ok(())
+}

@@ -41,6 +41,10 @@ pub struct DetectArgs {
     /// a model trained on enhanced images.
     #[arg(long)]
     pub enhance: bool,
+    /// Test-time augmentation (three passes: full size, 0.83 mirrored, 0.67; one NMS): more
+    /// accurate, a third of the speed.
+    #[arg(long)]
+    pub tta: bool,
     /// Inference engine: onnxruntime, or tract (needs a build with `--features tract`).
     #[arg(long, value_enum, default_value = "onnxruntime")]
     pub backend: BackendArg,
@@ -159,6 +163,7 @@ pub fn evaluate(root: &Path, args: &DetectArgs, out: &Path) -> Result<DetectResu
         } else {
             Enhancement::default()
         },
+        tta: args.tta,
         ..DetectorConfig::default()
     };
     let mut detector = YoloDetector::load(&model_path, config)?;
@@ -294,6 +299,7 @@ pub fn evaluate(root: &Path, args: &DetectArgs, out: &Path) -> Result<DetectResu
         "conf": args.conf,
         "iou": args.iou,
         "enhancement": detector.config().enhancement,
+        "tta": detector.config().tta,
         "map50": coco_ap.map50,
         "map50_95": coco_ap.map50_95,
         "map50_ultralytics": ultra.map50,
