@@ -91,6 +91,10 @@ enum Command {
         model: PathBuf,
         #[arg(long, default_value_t = 0.25)]
         conf: f32,
+        /// Test-time augmentation (three passes per image; slower, usually more accurate with
+        /// a well-trained model: see docs/results.md).
+        #[arg(long)]
+        tta: bool,
         #[arg(long, default_value = "target/uwnav/detect")]
         out: PathBuf,
     },
@@ -187,8 +191,9 @@ fn main() -> Result<()> {
             input,
             model,
             conf,
+            tta,
             out,
-        } => detect(&input, &model, conf, &out),
+        } => detect(&input, &model, conf, tta, &out),
         Command::Plan {
             grid,
             from,
@@ -353,11 +358,12 @@ fn image_files(input: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-fn detect(input: &Path, model: &Path, conf: f32, out: &Path) -> Result<()> {
+fn detect(input: &Path, model: &Path, conf: f32, tta: bool, out: &Path) -> Result<()> {
     let mut detector = YoloDetector::load(
         model,
         DetectorConfig {
             conf,
+            tta,
             ..DetectorConfig::default()
         },
     )?;
