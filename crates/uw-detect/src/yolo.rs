@@ -369,17 +369,12 @@ impl YoloDetector {
         let mut times = StepTimes::default();
         let t = Instant::now();
         let enhanced = self.enhanced(bgr)?;
+        let image = enhanced.as_ref().unwrap_or(bgr);
         times.preprocess_ms += ms(t, Instant::now());
         let mut candidates = Vec::new();
         for (pass, &(shrink, mirror)) in TTA_PASSES.iter().enumerate() {
-            let image = enhanced.as_ref().unwrap_or(bgr);
-            candidates.extend(self.pass_candidates(
-                image,
-                shrink,
-                mirror,
-                Some(pass),
-                &mut times,
-            )?);
+            let found = self.pass_candidates(image, shrink, mirror, Some(pass), &mut times)?;
+            candidates.extend(found);
         }
         let t = Instant::now();
         let detections = self.finish(candidates);
