@@ -2,7 +2,7 @@
 //! pycocotools does, and every ordering is made stable so results do not depend on input order
 //! beyond the documented tie rules.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use serde::{Deserialize, Serialize};
 use uw_core::{BoundingBox, ClassId};
@@ -91,125 +91,222 @@ fn class_count(images: &[ImageRecord], predictions: &[Prediction], classes: usiz
 
 /// COCO-style AP, as `pycocotools.COCOeval` with `iouType="bbox"`, area "all", maxDets 100.
 pub fn coco(images: &[ImageRecord], predictions: &[Prediction], classes: usize) -> ApReport {
-    let nc = class_count(images, predictions, classes);
-    let thresholds = iou_thresholds();
-    let recall_thr = recall_thresholds();
-    // Images in ascending id order, as COCOeval iterates them.
-    let mut order: Vec<&ImageRecord> = images.iter().collect();
-    order.sort_by_key(|i| i.id);
-    let mut by_image_class: HashMap<(u64, ClassId), Vec<&Prediction>> = HashMap::new();
-    for p in predictions {
-        by_image_class
-            .entry((p.image_id, p.class_id))
-            .or_default()
-            .push(p);
+    let matched = Matched::new(
+        images,
+        predictions,
+        class_count(images, predictions, classes),
+    );
+    matched.pooled(0..matched.images.len())
+}
+
+/// COCO mAP@0.5 and mAP@0.5:0.95 of several methods on the same images, recomputed on
+/// `resamples` sets of video sequences drawn with replacement (as many as there are; every
+/// image of a drawn sequence counts, once per draw). Frames of one sequence are not independent,
+/// so the sequence is the unit of the bootstrap. Each draw scores every method on the same
+/// sequences, so differences between methods are paired. Returns `[resample][method]`.
+pub fn sequence_bootstrap(
+    images: &[ImageRecord],
+    methods: &[&[Prediction]],
+    classes: usize,
+    resamples: usize,
+    seed: u64,
+) -> Vec<Vec<(f64, f64)>> {
+    use rand::{Rng, SeedableRng};
+
+    let nc = methods
+        .iter()
+        .map(|p| class_count(images, p, classes))
+        .max()
+        .unwrap_or(classes);
+    let matched: Vec<Matched> = methods
+        .iter()
+        .map(|p| Matched::new(images, p, nc))
+        .collect();
+    let Some(first) = matched.first() else {
+        return vec![Vec::new(); resamples];
+    };
+    // Image positions (id order) of each sequence, sequences in name order.
+    let mut by_sequence: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+    for (i, sequence) in first.sequences.iter().enumerate() {
+        by_sequence.entry(sequence).or_default().push(i);
     }
-    let mut per_class = Vec::with_capacity(nc);
-    let mut curves = Vec::with_capacity(nc);
-    let (mut sum50, mut n50, mut sum_all, mut n_all) = (0.0, 0usize, 0.0, 0usize);
-    for c in 0..nc {
-        let class = ClassId(c as u16);
-        // (score, matched per threshold), concatenated image by image.
-        let mut scored: Vec<(f32, [bool; 10])> = Vec::new();
-        let mut n_gt = 0usize;
-        for image in &order {
-            let gts: Vec<&BoundingBox> = image
-                .boxes
-                .iter()
-                .filter(|b| b.class_id == class)
-                .map(|b| &b.bbox)
-                .collect();
-            n_gt += gts.len();
-            let mut dts: Vec<&Prediction> = by_image_class
-                .get(&(image.id, class))
-                .cloned()
-                .unwrap_or_default();
-            // Stable sort by descending score, then at most 100.
-            dts.sort_by(|a, b| b.score.total_cmp(&a.score));
-            dts.truncate(100);
-            let ious: Vec<Vec<f64>> = dts
-                .iter()
-                .map(|d| gts.iter().map(|g| iou(&d.bbox, g)).collect())
-                .collect();
-            let mut matched_per_dt = vec![[false; 10]; dts.len()];
-            for (t, &thr) in thresholds.iter().enumerate() {
-                let mut gt_taken = vec![false; gts.len()];
-                for (d, row) in ious.iter().enumerate() {
-                    let mut best = thr.min(1.0 - 1e-10);
-                    let mut m = None;
-                    for (g, &v) in row.iter().enumerate() {
-                        if gt_taken[g] || v < best {
-                            continue;
-                        }
-                        best = v;
-                        m = Some(g);
-                    }
-                    if let Some(g) = m {
-                        gt_taken[g] = true;
-                        matched_per_dt[d][t] = true;
-                    }
-                }
-            }
-            scored.extend(dts.iter().zip(matched_per_dt).map(|(d, m)| (d.score, m)));
-        }
-        if n_gt == 0 {
-            per_class.push(ClassAp::without_ground_truth(class));
-            curves.push(vec![0.0; 101]);
-            continue;
-        }
-        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let mut ap_t = [0.0f64; 10];
-        let mut curve50 = Vec::new();
-        for (t, ap) in ap_t.iter_mut().enumerate() {
-            let (mut tp, mut fp) = (0.0f64, 0.0f64);
-            let mut rc = Vec::with_capacity(scored.len());
-            let mut pr = Vec::with_capacity(scored.len());
-            for (_, m) in &scored {
-                if m[t] {
-                    tp += 1.0
-                } else {
-                    fp += 1.0
-                }
-                rc.push(tp / n_gt as f64);
-                pr.push(tp / (tp + fp + f64::EPSILON));
-            }
-            for i in (1..pr.len()).rev() {
-                pr[i - 1] = pr[i - 1].max(pr[i]);
-            }
-            let q: Vec<f64> = recall_thr
-                .iter()
-                .map(|&r| {
-                    let i = rc.partition_point(|&x| x < r);
-                    pr.get(i).copied().unwrap_or(0.0)
+    let sequences: Vec<Vec<usize>> = by_sequence.into_values().collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    (0..resamples)
+        .map(|_| {
+            let pool: Vec<usize> = (0..sequences.len())
+                .flat_map(|_| {
+                    sequences[rng.random_range(0..sequences.len())]
+                        .iter()
+                        .copied()
                 })
                 .collect();
-            // COCOeval stops filling at the first recall it cannot reach: all later stay 0.
-            *ap = q.iter().sum::<f64>() / 101.0;
-            if t == 0 {
-                curve50 = q;
-            }
+            matched
+                .iter()
+                .map(|m| {
+                    let r = m.pooled(pool.iter().copied());
+                    (r.map50, r.map50_95)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// One image's ground-truth count for a class and its detections of that class as
+/// (score, matched at each IoU threshold), best first.
+type ClassMatches = (usize, Vec<(f32, [bool; 10])>);
+
+/// Every image's detections matched to its ground truth at the ten IoU thresholds, per class:
+/// the part of COCOeval that does not depend on which images are pooled, done once so that
+/// pools of resampled images are cheap.
+struct Matched {
+    classes: usize,
+    /// Per image in ascending id order (as COCOeval iterates them), per class.
+    images: Vec<Vec<ClassMatches>>,
+    /// The images' sequences, in the same order.
+    sequences: Vec<String>,
+}
+
+impl Matched {
+    fn new(images: &[ImageRecord], predictions: &[Prediction], nc: usize) -> Self {
+        let thresholds = iou_thresholds();
+        let mut order: Vec<&ImageRecord> = images.iter().collect();
+        order.sort_by_key(|i| i.id);
+        let mut by_image_class: HashMap<(u64, ClassId), Vec<&Prediction>> = HashMap::new();
+        for p in predictions {
+            by_image_class
+                .entry((p.image_id, p.class_id))
+                .or_default()
+                .push(p);
         }
-        sum50 += ap_t[0] * 101.0;
-        n50 += 101;
-        sum_all += ap_t.iter().sum::<f64>() * 101.0;
-        n_all += 1010;
-        per_class.push(ClassAp {
-            class_id: class,
-            ground_truth: n_gt,
-            ap50: Some(ap_t[0]),
-            ap50_95: Some(ap_t.iter().sum::<f64>() / 10.0),
-        });
-        curves.push(curve50);
+        let per_image = order
+            .iter()
+            .map(|image| {
+                (0..nc)
+                    .map(|c| {
+                        let class = ClassId(c as u16);
+                        let gts: Vec<&BoundingBox> = image
+                            .boxes
+                            .iter()
+                            .filter(|b| b.class_id == class)
+                            .map(|b| &b.bbox)
+                            .collect();
+                        let mut dts: Vec<&Prediction> = by_image_class
+                            .get(&(image.id, class))
+                            .cloned()
+                            .unwrap_or_default();
+                        // Stable sort by descending score, then at most 100.
+                        dts.sort_by(|a, b| b.score.total_cmp(&a.score));
+                        dts.truncate(100);
+                        let ious: Vec<Vec<f64>> = dts
+                            .iter()
+                            .map(|d| gts.iter().map(|g| iou(&d.bbox, g)).collect())
+                            .collect();
+                        let mut matched_per_dt = vec![[false; 10]; dts.len()];
+                        for (t, &thr) in thresholds.iter().enumerate() {
+                            let mut gt_taken = vec![false; gts.len()];
+                            for (d, row) in ious.iter().enumerate() {
+                                let mut best = thr.min(1.0 - 1e-10);
+                                let mut m = None;
+                                for (g, &v) in row.iter().enumerate() {
+                                    if gt_taken[g] || v < best {
+                                        continue;
+                                    }
+                                    best = v;
+                                    m = Some(g);
+                                }
+                                if let Some(g) = m {
+                                    gt_taken[g] = true;
+                                    matched_per_dt[d][t] = true;
+                                }
+                            }
+                        }
+                        let scored = dts.iter().zip(matched_per_dt).map(|(d, m)| (d.score, m));
+                        (gts.len(), scored.collect())
+                    })
+                    .collect()
+            })
+            .collect();
+        Self {
+            classes: nc,
+            images: per_image,
+            sequences: order.iter().map(|i| i.sequence.clone()).collect(),
+        }
     }
-    ApReport {
-        map50: if n50 > 0 { sum50 / n50 as f64 } else { 0.0 },
-        map50_95: if n_all > 0 {
-            sum_all / n_all as f64
-        } else {
-            0.0
-        },
-        per_class,
-        pr_curve_50: curves,
+
+    /// AP over the images at `pool` (positions in id order; repeats count again).
+    fn pooled(&self, pool: impl Iterator<Item = usize> + Clone) -> ApReport {
+        let recall_thr = recall_thresholds();
+        let mut per_class = Vec::with_capacity(self.classes);
+        let mut curves = Vec::with_capacity(self.classes);
+        let (mut sum50, mut n50, mut sum_all, mut n_all) = (0.0, 0usize, 0.0, 0usize);
+        for c in 0..self.classes {
+            let class = ClassId(c as u16);
+            let n_gt: usize = pool.clone().map(|i| self.images[i][c].0).sum();
+            // Concatenated image by image, as COCOeval does before its stable sort.
+            let mut scored: Vec<(f32, [bool; 10])> = pool
+                .clone()
+                .flat_map(|i| self.images[i][c].1.iter().copied())
+                .collect();
+            if n_gt == 0 {
+                per_class.push(ClassAp::without_ground_truth(class));
+                curves.push(vec![0.0; 101]);
+                continue;
+            }
+            scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+            let mut ap_t = [0.0f64; 10];
+            let mut curve50 = Vec::new();
+            for (t, ap) in ap_t.iter_mut().enumerate() {
+                let (mut tp, mut fp) = (0.0f64, 0.0f64);
+                let mut rc = Vec::with_capacity(scored.len());
+                let mut pr = Vec::with_capacity(scored.len());
+                for (_, m) in &scored {
+                    if m[t] {
+                        tp += 1.0
+                    } else {
+                        fp += 1.0
+                    }
+                    rc.push(tp / n_gt as f64);
+                    pr.push(tp / (tp + fp + f64::EPSILON));
+                }
+                for i in (1..pr.len()).rev() {
+                    pr[i - 1] = pr[i - 1].max(pr[i]);
+                }
+                let q: Vec<f64> = recall_thr
+                    .iter()
+                    .map(|&r| {
+                        let i = rc.partition_point(|&x| x < r);
+                        pr.get(i).copied().unwrap_or(0.0)
+                    })
+                    .collect();
+                // COCOeval stops filling at the first recall it cannot reach: all later stay 0.
+                *ap = q.iter().sum::<f64>() / 101.0;
+                if t == 0 {
+                    curve50 = q;
+                }
+            }
+            sum50 += ap_t[0] * 101.0;
+            n50 += 101;
+            sum_all += ap_t.iter().sum::<f64>() * 101.0;
+            n_all += 1010;
+            per_class.push(ClassAp {
+                class_id: class,
+                ground_truth: n_gt,
+                ap50: Some(ap_t[0]),
+                ap50_95: Some(ap_t.iter().sum::<f64>() / 10.0),
+            });
+            curves.push(curve50);
+        }
+        ApReport {
+            map50: if n50 > 0 { sum50 / n50 as f64 } else { 0.0 },
+            map50_95: if n_all > 0 {
+                sum_all / n_all as f64
+            } else {
+                0.0
+            },
+            per_class,
+            pr_curve_50: curves,
+        }
     }
 }
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use proptest::prelude::*;
 use uw_core::{BoundingBox, ClassId};
 use uw_detect::dataset::{GtBox, ImageRecord};
-use uw_detect::metrics::{Prediction, coco, precision_recall, ultralytics};
+use uw_detect::metrics::{Prediction, coco, precision_recall, sequence_bootstrap, ultralytics};
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
@@ -104,10 +104,9 @@ fn coco_style_ap_matches_pycocotools() -> TestResult {
     Ok(())
 }
 
-#[test]
-fn perfect_predictions_score_one_and_none_score_zero() -> TestResult {
-    let (images, _) = load()?;
-    let perfect: Vec<Prediction> = images
+/// Every ground-truth box predicted exactly.
+fn perfect(images: &[ImageRecord]) -> Vec<Prediction> {
+    images
         .iter()
         .flat_map(|i| {
             i.boxes.iter().map(move |b| Prediction {
@@ -117,7 +116,13 @@ fn perfect_predictions_score_one_and_none_score_zero() -> TestResult {
                 score: 0.9,
             })
         })
-        .collect();
+        .collect()
+}
+
+#[test]
+fn perfect_predictions_score_one_and_none_score_zero() -> TestResult {
+    let (images, _) = load()?;
+    let perfect = perfect(&images);
     let c = coco(&images, &perfect, 3);
     assert!(
         (c.map50 - 1.0).abs() < 1e-9 && (c.map50_95 - 1.0).abs() < 1e-9,
@@ -171,6 +176,37 @@ fn precision_recall_counts_matches_above_the_threshold() -> TestResult {
     );
     assert!((c.precision - 1.0 / 3.0).abs() < 1e-12);
     assert!((c.recall - 1.0 / n_gt as f64).abs() < 1e-12);
+    Ok(())
+}
+
+#[test]
+fn sequence_bootstrap_is_paired_and_repeatable() -> TestResult {
+    let (mut images, predictions) = load()?;
+    for image in &mut images {
+        image.sequence = format!("seq{}", image.id % 7);
+    }
+    let perfect = perfect(&images);
+    let methods: [&[Prediction]; 4] = [&predictions, &predictions, &perfect, &[]];
+    let runs = sequence_bootstrap(&images, &methods, 3, 40, 7);
+    assert_eq!(runs.len(), 40);
+    assert_eq!(runs, sequence_bootstrap(&images, &methods, 3, 40, 7));
+    assert_ne!(runs, sequence_bootstrap(&images, &methods, 3, 40, 8));
+    for r in &runs {
+        assert_eq!(
+            r[0], r[1],
+            "the same predictions score the same on every draw"
+        );
+        assert!((r[2].0 - 1.0).abs() < 1e-9 && (r[2].1 - 1.0).abs() < 1e-9);
+        assert_eq!(r[3], (0.0, 0.0));
+    }
+    let full = coco(&images, &predictions, 3).map50;
+    let mut draws: Vec<f64> = runs.iter().map(|r| r[0].0).collect();
+    draws.sort_by(f64::total_cmp);
+    assert!(draws[0] < draws[39], "draws of sequences differ");
+    assert!(
+        draws[1] <= full && full <= draws[38],
+        "{full} outside {draws:?}"
+    );
     Ok(())
 }
 

@@ -26,6 +26,10 @@ pub struct DetectArgs {
     /// Table 1); each model's files go to <out>/<model name>/.
     #[arg(long, num_args = 2.., value_name = "MODEL")]
     pub compare: Vec<PathBuf>,
+    /// With --compare: 95 % intervals from this many draws of the split's video sequences with
+    /// replacement, and each model's paired difference from the first (0: none).
+    #[arg(long, default_value_t = 1000)]
+    pub bootstrap: usize,
     /// Any reader problem (corrupt image, bad label) fails the run.
     #[arg(long)]
     pub strict: bool,
@@ -99,6 +103,9 @@ pub fn default_data(root: &Path) -> Result<(PathBuf, &'static str)> {
 pub struct DetectResult {
     pub json: Value,
     pub data: String,
+    /// The images scored and every prediction kept, for comparisons across models.
+    pub images: Vec<dataset::ImageRecord>,
+    pub predictions: Vec<Prediction>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -323,7 +330,85 @@ pub fn evaluate(root: &Path, args: &DetectArgs, out: &Path) -> Result<DetectResu
         images.len(),
         json["ground_truth_boxes"]
     );
-    Ok(DetectResult { json, data })
+    Ok(DetectResult {
+        json,
+        data,
+        images,
+        predictions,
+    })
+}
+
+pub const BOOTSTRAP_HEADER: [&str; 5] = [
+    "model",
+    "mAP@0.5, 95 % interval",
+    "mAP@0.5:0.95, 95 % interval",
+    "mAP@0.5 minus the first model's, 95 % interval",
+    "draws where mAP@0.5 beats the first",
+];
+
+/// The sequence bootstrap of models scored on the same split (`metrics::sequence_bootstrap`):
+/// table rows and their JSON. Intervals are the 2.5 and 97.5 percentiles of the draws.
+pub fn bootstrap(results: &[DetectResult], resamples: usize) -> (Vec<Vec<String>>, Value) {
+    let Some(first) = results.first() else {
+        return (Vec::new(), Value::Null);
+    };
+    let classes = first.json["class_names"].as_array().map_or(0, Vec::len);
+    let methods: Vec<&[Prediction]> = results.iter().map(|r| r.predictions.as_slice()).collect();
+    let draws = metrics::sequence_bootstrap(&first.images, &methods, classes, resamples, 0);
+    let interval = |mut v: Vec<f64>| -> [f64; 2] {
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            v.get((q * (v.len() as f64 - 1.0)).round() as usize)
+                .copied()
+        };
+        [at(0.025).unwrap_or(f64::NAN), at(0.975).unwrap_or(f64::NAN)]
+    };
+    let pct = |[a, b]: [f64; 2]| format!("{:.1} - {:.1}", 100.0 * a, 100.0 * b);
+    let mut rows = Vec::new();
+    let mut json = Vec::new();
+    for (k, r) in results.iter().enumerate() {
+        let map50 = interval(draws.iter().map(|d| d[k].0).collect());
+        let map50_95 = interval(draws.iter().map(|d| d[k].1).collect());
+        let diff = interval(draws.iter().map(|d| d[k].0 - d[0].0).collect());
+        let wins = draws.iter().filter(|d| d[k].0 > d[0].0).count();
+        let share = wins as f64 / resamples.max(1) as f64;
+        let first_row = k == 0;
+        rows.push(vec![
+            r.json["model"]
+                .as_str()
+                .and_then(|m| Path::new(m).file_name())
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+            pct(map50),
+            pct(map50_95),
+            if first_row { "-".into() } else { pct(diff) },
+            if first_row {
+                "-".into()
+            } else {
+                format!("{:.1} %", 100.0 * share)
+            },
+        ]);
+        json.push(json!({
+            "model": r.json["model"],
+            "map50_interval": map50,
+            "map50_95_interval": map50_95,
+            "map50_minus_first_interval": diff,
+            "share_of_draws_beating_first": share,
+        }));
+    }
+    let sequences = first
+        .images
+        .iter()
+        .map(|i| i.sequence.as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    let value = json!({
+        "resamples": resamples,
+        "seed": 0,
+        "sequences": sequences,
+        "unit": "video sequence, drawn with replacement",
+        "models": json,
+    });
+    (rows, value)
 }
 
 pub const HEADER: [&str; 8] = [

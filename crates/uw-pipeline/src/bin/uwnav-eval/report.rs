@@ -194,13 +194,24 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
                 let r = crate::detect::evaluate(root, &args, &model_out)?;
                 write_json(&model_out.join("detect.json"), &r.json)?;
                 rows.push(crate::detect::row(&r.json));
-                results.push(r.json);
-                data = r.data;
+                data.clone_from(&r.data);
+                results.push(r);
             }
-            write_json(&out.join("compare.json"), &results)?;
+            let jsons: Vec<&serde_json::Value> = results.iter().map(|r| &r.json).collect();
+            write_json(&out.join("compare.json"), &jsons)?;
             println!("{data}\n");
             print_table(&crate::detect::HEADER, &rows);
-            println!("\nwrote {}", out.join("compare.json").display());
+            if d.bootstrap > 0 {
+                let (rows, json) = crate::detect::bootstrap(&results, d.bootstrap);
+                write_json(&out.join("bootstrap.json"), &json)?;
+                println!(
+                    "\nCOCO figures on {} draws of the {} sequences, with replacement:\n",
+                    d.bootstrap, json["sequences"]
+                );
+                print_table(&crate::detect::BOOTSTRAP_HEADER, &rows);
+                println!("\nwrote {}", out.join("bootstrap.json").display());
+            }
+            println!("wrote {}", out.join("compare.json").display());
             Ok(())
         }
         Some(EvalTask::Detect(d)) => {
