@@ -10,10 +10,12 @@
 //! - [`metrics`]: average precision computed two ways, labelled: COCO-style (as pycocotools:
 //!   101 recall thresholds on the precision envelope, greedy matching in score order, at most 100
 //!   detections per image and class) and ultralytics-style (matching by IoU, 101-point
-//!   interpolation integrated with the trapezoid rule, the way most YOLO papers report mAP).
+//!   interpolation integrated with the trapezoid rule, the way most YOLO papers report mAP), and a
+//!   bootstrap over video sequences for intervals and paired differences between models.
 //! - [`coco`]: COCO ground-truth and results JSON, so pycocotools can recompute our figures.
 //! - [`postprocess`]: ultralytics' letterbox geometry, decoding of `[1, 4 + nc, N]` outputs,
-//!   class-aware NMS and the map back to image pixels with cleaning priorities.
+//!   class-aware NMS and the map back to image pixels with cleaning priorities. The detector's
+//!   optional test-time augmentation (full, 0.83 mirrored, 0.67; one NMS) is built on it.
 //!
 //!
 //! Dependencies: `ort` (ONNX Runtime's API; `load-dynamic`, so no library is linked at build
@@ -21,7 +23,7 @@
 //! CLAHE and colour conversions), `prost` (reads the ONNX initializers for the parameter count, and the metadata),
 //! `image` (the dataset reader's decode check, so a corrupt file is caught), `roxmltree` (the VOC
 //! XML annotations), `serde`/`serde_json` (configuration and COCO files), `rand`/`rand_distr` (seeded
-//! augmentation), `thiserror`;
+//! augmentation and bootstrap draws), `thiserror`;
 //! optionally `ort-tract` (the pure-Rust engine).
 
 pub mod augment;
