@@ -142,10 +142,11 @@ def main() -> None:
     occlusion = a.occlusion_weight if a.occlusion_weight is not None else (1.5 if improved else 1.0)
     if occlusion != 1.0 and not a.boxes:
         raise SystemExit("--occlusion-weight needs --boxes (cargo xtask train writes them)")
-    extra = parse_hyp(a.hyp)
-    own = set(extra) & OWN_SETTINGS
+    hyp = parse_hyp(a.hyp)
+    own = set(hyp) & OWN_SETTINGS
     if own:
         raise SystemExit(f"--hyp {', '.join(sorted(own))}: set by train.py's own flags")
+    extra = dict(hyp)
     if weights or occlusion != 1.0:
         sys.path.insert(0, str(Path(__file__).parent))
         from ultralytics.models.yolo.detect import DetectionTrainer
@@ -201,7 +202,7 @@ def main() -> None:
         "trainer": "ultralytics (AGPL-3.0), from scratch, no pretrained weights",
         "box_loss_class_weights": weights,
         "box_loss_occlusion_weight": occlusion,
-        "hyperparameters": parse_hyp(a.hyp) or "ultralytics defaults",
+        "hyperparameters": hyp or "ultralytics defaults",
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

@@ -374,10 +374,7 @@ pub fn bootstrap(results: &[DetectResult], resamples: usize) -> (Vec<Vec<String>
         let share = wins as f64 / resamples.max(1) as f64;
         let first_row = k == 0;
         rows.push(vec![
-            r.json["model"]
-                .as_str()
-                .and_then(|m| Path::new(m).file_name())
-                .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+            model_name(&r.json),
             pct(map50),
             pct(map50_95),
             if first_row { "-".into() } else { pct(diff) },
@@ -422,14 +419,18 @@ pub const HEADER: [&str; 8] = [
     "backend, input",
 ];
 
-pub fn row(json: &Value) -> Vec<String> {
-    let pct = |k: &str| format!("{:.1}", json[k].as_f64().unwrap_or(f64::NAN) * 100.0);
-    let name = json["model"]
+/// The model's file name, from a result's `model` path.
+fn model_name(json: &Value) -> String {
+    json["model"]
         .as_str()
         .and_then(|p| Path::new(p).file_name())
-        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+}
+
+pub fn row(json: &Value) -> Vec<String> {
+    let pct = |k: &str| format!("{:.1}", json[k].as_f64().unwrap_or(f64::NAN) * 100.0);
     vec![
-        name,
+        model_name(json),
         pct("map50"),
         pct("map50_95"),
         pct("map50_ultralytics"),
