@@ -1,8 +1,15 @@
 """Train a 3-class Trash-ICRA19 detector from scratch and export it to ONNX for uw-detect.
 
 Run through `cargo xtask train`, which owns the virtual environment. Writes, under --out:
-`<name>.onnx`, `<name>.pt`, `<name>.json` (architecture, image size, epochs, split, seed,
-training time, hardware) and the ultralytics run folder.
+`<name>.onnx`, `<name>.pt` and `<name>.json` (architecture, image size, epochs, split, seed,
+training time, hardware).
+
+The ultralytics run folder (checkpoints every epoch) lives outside the clone, in
+`$UWNAV_TRAIN_DIR/<name>` (default `~/.cache/uwnav/train/<name>`), so a run survives a fresh
+checkout. `--resume` continues it from `weights/last.pt` with the full run's learning-rate
+schedule and epoch count (ultralytics' own resume: optimizer, EMA and epoch come from the
+checkpoint); when the cache is gone, from the copy `--checkpoint-dir/<name>.pt` that
+`--save-checkpoint` writes for committing.
 """
 
 import argparse
@@ -17,6 +24,43 @@ from pathlib import Path
 os.environ.setdefault("YOLO_OFFLINE", "1")  # nothing may be downloaded at run time
 
 NAMES = {0: "plastic", 1: "bio", 2: "rov"}
+
+# The committed compact checkpoints (`--save-checkpoint`), one per run name.
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "models" / "checkpoints"
+
+
+def runs_dir() -> Path:
+    """Where ultralytics run folders live: outside the clone, kept across checkouts."""
+    env = os.environ.get("UWNAV_TRAIN_DIR")
+    if env:
+        return Path(env)
+    cache = os.environ.get("XDG_CACHE_HOME") or (Path.home() / ".cache")
+    return Path(cache) / "uwnav" / "train"
+
+
+def resume_checkpoint(run: Path, committed: Path) -> Path:
+    """The checkpoint a `--resume` continues from: the run's own `last.pt`, else the committed
+    compact copy, restored into the run folder (ultralytics resumes in the folder of the file)."""
+    last = run / "weights" / "last.pt"
+    if last.is_file():
+        return last
+    if committed.is_file():
+        last.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(committed, last)
+        print(f"train.py: no {last}; resuming from the committed {committed}")
+        return last
+    raise SystemExit(f"--resume: neither {last} nor {committed} exists; start the run without --resume")
+
+
+def save_checkpoint(last: Path, out: Path) -> None:
+    """A resumable copy of the run's `last.pt` to commit. ultralytics already writes it compact
+    (EMA weights and SGD momentum in half precision, no second copy of the model): about 6 MB
+    for yolov8n."""
+    if not last.is_file():
+        raise SystemExit(f"--save-checkpoint: no {last} yet")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(last, out)
+    print(f"train.py: wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
 
 
 def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
@@ -127,16 +171,42 @@ def main() -> None:
         help="an ultralytics training hyper-parameter, e.g. mixup=0.1 (repeatable; ultralytics "
         "rejects unknown keys)",
     )
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, help="where the ONNX, .pt and .json go (not with --save-checkpoint)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run --name from its last checkpoint (the full run's schedule)",
+    )
+    p.add_argument(
+        "--save-checkpoint",
+        action="store_true",
+        help="only copy the run's latest checkpoint to --checkpoint-dir/<name>.pt (for committing)",
+    )
+    p.add_argument("--checkpoint-dir", type=Path, default=CHECKPOINT_DIR)
     a = p.parse_args()
 
     from ultralytics import YOLO
     import torch
 
-    a.out.mkdir(parents=True, exist_ok=True)
     name = a.name or (f"{a.arch}-{a.imgsz}-h{a.hours:g}" if a.hours else f"{a.arch}-{a.imgsz}-e{a.epochs}")
-    data = dataset_yaml(a.data.resolve(), a.train_list, a.out)
-    model = YOLO(model_config(a.arch))
+    project = runs_dir()
+    run = project / name
+    committed = a.checkpoint_dir / f"{name}.pt"
+    if a.save_checkpoint:
+        save_checkpoint(run / "weights" / "last.pt", committed)
+        return
+    if a.out is None:
+        raise SystemExit("--out is needed to train")
+    a.out.mkdir(parents=True, exist_ok=True)
+    run.mkdir(parents=True, exist_ok=True)
+    data = dataset_yaml(a.data.resolve(), a.train_list, run)
+    config = model_config(a.arch)  # registers the paper's modules before a checkpoint loads
+    if a.resume:
+        model = YOLO(str(resume_checkpoint(run, committed)))
+    elif (run / "weights" / "last.pt").is_file():
+        raise SystemExit(f"{run} holds a run already: add --resume, or pick another --name")
+    else:
+        model = YOLO(config)
     improved = a.arch == "uw-yolov8n"
     weights = a.class_weights or ("1,1.5,1.5" if improved else None)
     occlusion = a.occlusion_weight if a.occlusion_weight is not None else (1.5 if improved else 1.0)
@@ -154,29 +224,42 @@ def main() -> None:
 
         class_weights = [float(w) for w in (weights or "1,1,1").split(",")]
         extra["trainer"] = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None)
+    # What a fresh start was given, so the metadata of a resumed run says how it began, and
+    # the wall-clock time of every leg, so it says what the whole run cost.
+    start_file, legs_file = run / "uwnav-start.json", run / "uwnav-legs.json"
+    if not a.resume:
+        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion}))
+        legs_file.write_text("[]")
+    begun = json.loads(start_file.read_text()) if start_file.is_file() else {"hyp": hyp}
     start = time.time()
-    model.train(
-        **extra,
-        data=str(data),
-        imgsz=a.imgsz,
-        epochs=a.epochs,
-        **({"time": a.hours} if a.hours else {}),
-        close_mosaic=a.close_mosaic,
-        batch=a.batch,
-        seed=a.seed,
-        deterministic=True,
-        device=a.device,
-        workers=2,
-        pretrained=False,
-        plots=False,
-        val=False,
-        amp=a.device != "cpu",
-        project=str(a.out.resolve()),
-        name=name,
-        exist_ok=True,
-    )
-    seconds = time.time() - start
-    run = a.out / name
+    if a.resume:
+        # ultralytics takes every setting from the checkpoint; the data file is rewritten above
+        # at the same path, and a custom trainer is not stored in it, so it is passed again.
+        trainer = {"trainer": extra["trainer"]} if "trainer" in extra else {}
+        model.train(resume=True, data=str(data), **trainer)
+    else:
+        model.train(
+            **extra,
+            data=str(data),
+            imgsz=a.imgsz,
+            epochs=a.epochs,
+            **({"time": a.hours} if a.hours else {}),
+            close_mosaic=a.close_mosaic,
+            batch=a.batch,
+            seed=a.seed,
+            deterministic=True,
+            device=a.device,
+            workers=2,
+            pretrained=False,
+            plots=False,
+            val=False,
+            amp=a.device != "cpu",
+            project=str(project),
+            name=name,
+            exist_ok=True,
+        )
+    legs = (json.loads(legs_file.read_text()) if legs_file.is_file() else []) + [round(time.time() - start, 1)]
+    legs_file.write_text(json.dumps(legs))
     best = run / "weights" / "last.pt"
     trained = YOLO(str(best))
     onnx = Path(trained.export(format="onnx", imgsz=a.imgsz, simplify=True, dynamic=False))
@@ -196,13 +279,14 @@ def main() -> None:
         "split": a.split_name,
         "seed": a.seed,
         "params_torch": params,
-        "training_seconds": round(seconds, 1),
+        "training_seconds": round(sum(legs), 1),
+        "training_legs": len(legs),
         "hardware": f"{a.device}: {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} cores, torch {torch.__version__}",
         "trainer": "ultralytics (AGPL-3.0), from scratch, no pretrained weights",
         "box_loss_class_weights": weights,
         "box_loss_occlusion_weight": occlusion,
-        "hyperparameters": hyp or "ultralytics defaults",
+        "hyperparameters": begun["hyp"] or "ultralytics defaults",
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

@@ -53,3 +53,29 @@ def test_malformed_hyperparameter_names_itself():
 
     with pytest.raises(SystemExit, match="'mixup'"):
         parse_hyp(["mixup"])
+
+
+def test_resume_prefers_the_run_then_the_committed_copy(tmp_path):
+    import pytest
+    from train import resume_checkpoint
+
+    run, committed = tmp_path / "run", tmp_path / "models" / "x.pt"
+    with pytest.raises(SystemExit, match="neither"):
+        resume_checkpoint(run, committed)
+    committed.parent.mkdir(parents=True)
+    committed.write_bytes(b"committed")
+    last = resume_checkpoint(run, committed)
+    assert last == run / "weights" / "last.pt"
+    assert last.read_bytes() == b"committed"
+    last.write_bytes(b"newer")
+    assert resume_checkpoint(run, committed).read_bytes() == b"newer"
+
+
+def test_runs_live_outside_the_clone(monkeypatch, tmp_path):
+    from train import runs_dir
+
+    monkeypatch.setenv("UWNAV_TRAIN_DIR", str(tmp_path))
+    assert runs_dir() == tmp_path
+    monkeypatch.delenv("UWNAV_TRAIN_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert runs_dir() == tmp_path / "cache" / "uwnav" / "train"

@@ -1,6 +1,10 @@
-//! The layering rule: the light crates never pull in the heavy native dependencies, so a user can
-//! take `uw-ekf`, `uw-grid`, `uw-plan` or `uw-traj` from crates.io without ONNX Runtime or
-//! OpenCV on the machine.
+//! The layering rules, checked on `cargo metadata`:
+//! - the light crates never pull in the heavy native dependencies, so a user can take
+//!   `uw-ekf`, `uw-grid`, `uw-plan` or `uw-traj` from crates.io without ONNX Runtime or OpenCV
+//!   on the machine;
+//! - stage crates meet only through `uw-core`: none depends (normally) on another workspace
+//!   crate, so each can be swapped, versioned and tested alone (dev-dependencies on the
+//!   simulator and the trajectory metrics are allowed).
 
 use std::collections::{HashMap, VecDeque};
 use std::path::Path;
@@ -13,6 +17,11 @@ use serde_json::Value;
 pub const GUARDED: &[&str] = &["uw-core", "uw-ekf", "uw-grid", "uw-plan", "uw-traj"];
 /// Packages they must not reach through normal dependencies.
 pub const FORBIDDEN: &[&str] = &["ort", "ort-sys", "opencv", "opencv-binding-generator"];
+
+/// The stage crates, each behind a `uw-core` trait.
+pub const STAGES: &[&str] = &["uw-detect", "uw-slam", "uw-ekf", "uw-grid", "uw-plan"];
+/// The one workspace crate a stage may depend on.
+pub const SHARED: &str = "uw-core";
 
 /// Runs `cargo metadata` (all features, so an optional dependency cannot hide) and fails with the
 /// offending dependency chains.
@@ -30,21 +39,57 @@ pub fn check_workspace(root: &Path) -> Result<()> {
         );
     }
     let metadata: Value = serde_json::from_slice(&out.stdout).context("cargo metadata output")?;
-    let found = violations(&metadata, GUARDED, FORBIDDEN)?;
+    let mut found = violations(&metadata, GUARDED, FORBIDDEN)?;
+    found.extend(stage_violations(&metadata, STAGES, SHARED)?);
     if !found.is_empty() {
         bail!("layering violated:\n  {}", found.join("\n  "));
     }
     eprintln!(
-        "layering: {} depend on none of {}",
+        "layering: {} depend on none of {}; {} depend on no workspace crate but {SHARED}",
         GUARDED.join(", "),
-        FORBIDDEN.join(", ")
+        FORBIDDEN.join(", "),
+        STAGES.join(", ")
     );
     Ok(())
 }
 
-/// Every chain of normal dependencies from a guarded crate to a forbidden package, as
-/// `a -> b -> c`.
-pub fn violations(metadata: &Value, guarded: &[&str], forbidden: &[&str]) -> Result<Vec<String>> {
+/// The direct normal dependencies of each stage crate on a workspace member other than
+/// `shared`, as `stage -> member (a stage crate meets others only through shared)`.
+pub fn stage_violations(metadata: &Value, stages: &[&str], shared: &str) -> Result<Vec<String>> {
+    let members: Vec<&str> = metadata["workspace_members"]
+        .as_array()
+        .context("metadata without workspace_members")?
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    let (name_of, normal_deps) = graph(metadata)?;
+    let mut found = Vec::new();
+    for &stage_id in members
+        .iter()
+        .filter(|id| name_of.get(*id).is_some_and(|n| stages.contains(n)))
+    {
+        for dep in normal_deps
+            .get(stage_id)
+            .map(Vec::as_slice)
+            .unwrap_or_default()
+        {
+            let dep_name = name_of.get(dep).copied().unwrap_or_default();
+            if members.contains(dep) && dep_name != shared {
+                found.push(format!(
+                    "{} -> {dep_name} (a stage crate meets the others only through {shared})",
+                    name_of[stage_id]
+                ));
+            }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Package names by id, and each package's normal (not dev or build) dependencies.
+type Graph<'a> = (HashMap<&'a str, &'a str>, HashMap<&'a str, Vec<&'a str>>);
+
+fn graph(metadata: &Value) -> Result<Graph<'_>> {
     let packages = metadata["packages"]
         .as_array()
         .context("metadata without packages")?;
@@ -69,6 +114,13 @@ pub fn violations(metadata: &Value, guarded: &[&str], forbidden: &[&str]) -> Res
         });
         normal_deps.insert(id, normal.filter_map(|d| d["pkg"].as_str()).collect());
     }
+    Ok((name_of, normal_deps))
+}
+
+/// Every chain of normal dependencies from a guarded crate to a forbidden package, as
+/// `a -> b -> c`.
+pub fn violations(metadata: &Value, guarded: &[&str], forbidden: &[&str]) -> Result<Vec<String>> {
+    let (name_of, normal_deps) = graph(metadata)?;
     let mut found = Vec::new();
     for start in name_of
         .iter()
@@ -122,7 +174,8 @@ mod tests {
             .iter()
             .map(|(id, deps)| json!({ "id": id, "deps": deps }))
             .collect();
-        json!({ "packages": packages, "resolve": { "nodes": nodes } })
+        let members: Vec<&str> = edges.iter().map(|(id, _)| *id).collect();
+        json!({ "packages": packages, "workspace_members": members, "resolve": { "nodes": nodes } })
     }
 
     #[test]
@@ -147,6 +200,25 @@ mod tests {
             ("opencv", vec![]),
         ]);
         assert!(violations(&m, GUARDED, FORBIDDEN)?.is_empty());
+        Ok(())
+    }
+
+    #[test]
+    fn a_stage_reaching_another_stage_is_reported_once() -> Result<()> {
+        let m = metadata(&[
+            ("uw-grid", vec![dep("uw-core", None), dep("uw-plan", None)]),
+            ("uw-plan", vec![dep("uw-core", None)]),
+            (
+                "uw-slam",
+                vec![dep("uw-sim", Some("dev")), dep("uw-core", None)],
+            ),
+            ("uw-sim", vec![dep("uw-core", None)]),
+            ("uw-core", vec![]),
+        ]);
+        assert_eq!(
+            stage_violations(&m, STAGES, SHARED)?,
+            vec!["uw-grid -> uw-plan (a stage crate meets the others only through uw-core)"]
+        );
         Ok(())
     }
 

@@ -10,7 +10,7 @@
 //!
 //! Dependencies: `clap` for the command line, `anyhow` for errors (a binary), `serde_json` for
 //! `cargo metadata`. Nothing else: xtask must build before the system libraries the stages
-//! need are installed, so measurements live in `uw-pipeline`'s `uwnav-eval` binary.
+//! need are installed, so measurements live in `uw-cli`'s `uwnav-eval` binary.
 
 mod layering;
 mod provision;
@@ -119,7 +119,7 @@ fn uwnav_eval(root: &std::path::Path, env: &[(String, String)], args: &[String])
     run_bin(root, "uwnav-eval", env, args)
 }
 
-/// A uw-pipeline binary (built on demand) with the given environment.
+/// A uw-cli binary (built on demand) with the given environment.
 fn run_bin(
     root: &std::path::Path,
     bin: &str,
@@ -128,7 +128,7 @@ fn run_bin(
 ) -> Result<()> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(cargo)
-        .args(["run", "--quiet", "-p", "uw-pipeline", "--bin", bin, "--"])
+        .args(["run", "--quiet", "-p", "uw-cli", "--bin", bin, "--"])
         .args(args)
         .current_dir(root)
         .envs(env.iter().cloned())

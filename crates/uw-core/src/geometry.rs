@@ -75,14 +75,9 @@ impl PoseWithCovariance {
     }
 }
 
-/// `a_from_c = a_from_b * b_from_c`. A named function so call sites read as frame algebra.
-pub fn compose(a_from_b: &Isometry3<f64>, b_from_c: &Isometry3<f64>) -> Isometry3<f64> {
-    a_from_b * b_from_c
-}
-
-/// The motion from pose `a` to pose `b`, both given in the same world: `a_from_b`.
-pub fn relative(world_from_a: &Isometry3<f64>, world_from_b: &Isometry3<f64>) -> Isometry3<f64> {
-    world_from_a.inverse() * world_from_b
+/// The cross-product matrix: `skew(v) * w == v.cross(w)`.
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
 /// Least-squares `(R, t, c)` with `y ≈ c R x + t` over paired points (Umeyama 1991); `c = 1`
@@ -154,22 +149,13 @@ mod tests {
 
     proptest! {
         #[test]
-        fn composition_with_inverse_is_identity(x in isometry()) {
-            prop_assert!(max_diff(&compose(&x, &x.inverse()), &Isometry3::identity()) < 1e-9);
-            prop_assert!(max_diff(&compose(&x.inverse(), &x), &Isometry3::identity()) < 1e-9);
-        }
-
-        #[test]
-        fn relative_undoes_composition(a in isometry(), d in isometry()) {
-            let b = compose(&a, &d);
-            prop_assert!(max_diff(&relative(&a, &b), &d) < 1e-9);
-        }
-
-        #[test]
-        fn composition_is_associative(a in isometry(), b in isometry(), c in isometry()) {
-            let left = compose(&compose(&a, &b), &c);
-            let right = compose(&a, &compose(&b, &c));
-            prop_assert!(max_diff(&left, &right) < 1e-9);
+        fn skew_is_the_cross_product(
+            v in prop::array::uniform3(-50.0f64..50.0),
+            w in prop::array::uniform3(-50.0f64..50.0),
+        ) {
+            let (v, w) = (Vector3::from(v), Vector3::from(w));
+            prop_assert!((skew(&v) * w - v.cross(&w)).norm() <= 1e-9 * (1.0 + v.norm() * w.norm()));
+            prop_assert!((skew(&v) + skew(&v).transpose()).norm() == 0.0);
         }
 
         #[test]

@@ -13,7 +13,9 @@
 //! - A transform is named `target_from_source`: `world_from_body * point_in_body =
 //!   point_in_world`.
 //! - Frames: `world` is gravity-aligned, z up; `body` is the vehicle (x forward, y left, z up);
-//!   `camera` is the optical frame (x right, y down, z forward).
+//!   `camera` is the optical frame (x right, y down, z forward); `map` is a SLAM tracker's own
+//!   frame (its first keyframe's camera, in its own length unit until something ties it to the
+//!   world: `world_from_map`).
 
 mod camera;
 pub mod data;
@@ -28,7 +30,7 @@ mod traits;
 pub use camera::CameraIntrinsics;
 pub use detection::{BoundingBox, ClassId, Detection};
 pub use error::{CoreError, StageError, StageErrorKind};
-pub use geometry::{PoseWithCovariance, StampedPose, compose, relative, umeyama};
+pub use geometry::{PoseWithCovariance, StampedPose, skew, umeyama};
 pub use grid::{CostMap, GridGeometry, NEIGHBOURS_8, Route, Target, Waypoint};
 pub use sensors::{
     DepthSample, DvlSample, ImageFrame, ImuGravity, ImuSample, Measurement, PixelFormat,
@@ -36,8 +38,8 @@ pub use sensors::{
 };
 pub use time::Timestamp;
 pub use traits::{
-    Detector, EstimatorStep, GridMapper, MapObservation, Planner, SemanticMapPoint, StateEstimator,
-    TrackedFrame, Tracker, TrackingState,
+    Detector, EstimatorStep, GridMapper, MapObservation, Planner, SemanticMapPoint,
+    SemanticWorldPoint, StampedMapPose, StateEstimator, TrackedFrame, Tracker, TrackingState,
 };
 
 /// Re-exported so that users name the same nalgebra version as the workspace.

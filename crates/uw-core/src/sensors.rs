@@ -219,6 +219,17 @@ impl Measurement {
         }
     }
 
+    /// The sensor's name in messages: "IMU", "depth", "DVL", "thrust" or "pose".
+    pub fn sensor_name(&self) -> &'static str {
+        match self {
+            Measurement::Imu(_) => "IMU",
+            Measurement::Depth(_) => "depth",
+            Measurement::Dvl(_) => "DVL",
+            Measurement::Thrust(_) => "thrust",
+            Measurement::VisualPose(_) => "pose",
+        }
+    }
+
     /// Rejects NaN and infinity anywhere in the payload.
     pub fn validate(&self) -> Result<(), CoreError> {
         match self {

@@ -35,8 +35,9 @@ pub enum TrackingState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrackedFrame {
     pub stamp: Timestamp,
-    /// Camera pose in the SLAM map frame. Meaningful only when `state` is `Ok`.
-    pub world_from_camera: Isometry3<f64>,
+    /// Camera pose in the SLAM map frame (the tracker's own: its origin, axes and, for a
+    /// monocular tracker, its scale). Meaningful only when `state` is `Ok`.
+    pub map_from_camera: Isometry3<f64>,
     /// Covariance of the pose, same 6-vector convention as [`PoseWithCovariance`].
     pub covariance: Matrix6<f64>,
     pub state: TrackingState,
@@ -45,14 +46,58 @@ pub struct TrackedFrame {
     pub is_keyframe: bool,
 }
 
-/// A 3-D map point with the semantics of the boxes it was seen in.
+/// A camera pose in a SLAM map frame at a time: what a tracker knows before anything ties its
+/// map to the world ([`crate::StampedPose`] is `world_from_body`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StampedMapPose {
+    pub stamp: Timestamp,
+    pub map_from_camera: Isometry3<f64>,
+}
+
+impl StampedMapPose {
+    /// As a [`crate::StampedPose`] whose world is the map and whose body is the camera: for
+    /// trajectory files and for evaluation, where an alignment (Sim(3) for a monocular map)
+    /// finds `world_from_map`.
+    pub fn as_trajectory_pose(&self) -> crate::StampedPose {
+        crate::StampedPose {
+            stamp: self.stamp,
+            world_from_body: self.map_from_camera,
+        }
+    }
+}
+
+/// A 3-D point of a tracker's map with the semantics of the boxes it was seen in.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SemanticMapPoint {
+    /// In the SLAM map frame, like [`TrackedFrame::map_from_camera`].
+    pub point_in_map: Point3<f64>,
+    /// Majority class over its observations; `None` when never seen inside a box.
+    pub class_id: Option<ClassId>,
+    pub cleaning_priority: f32,
+    pub observations: u32,
+}
+
+/// A labelled point in the world frame: a [`SemanticMapPoint`] once its map is tied to the
+/// world, as a grid mapper integrates it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SemanticWorldPoint {
     pub point_in_world: Point3<f64>,
     /// Majority class over its observations; `None` when never seen inside a box.
     pub class_id: Option<ClassId>,
     pub cleaning_priority: f32,
     pub observations: u32,
+}
+
+impl SemanticWorldPoint {
+    /// `point`'s semantics at `point_in_world`, its position carried into the world.
+    pub fn from_map_point(point: &SemanticMapPoint, point_in_world: Point3<f64>) -> Self {
+        Self {
+            point_in_world,
+            class_id: point.class_id,
+            cleaning_priority: point.cleaning_priority,
+            observations: point.observations,
+        }
+    }
 }
 
 /// Visual SLAM: estimates the camera pose from images and builds a map.
@@ -128,10 +173,10 @@ pub trait StateEstimator: Send {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum MapObservation {
     /// Labelled points from SLAM, world frame, added to what is there.
-    MapPoints(Vec<SemanticMapPoint>),
+    MapPoints(Vec<SemanticWorldPoint>),
     /// The whole current SLAM map, world frame: replaces the previous snapshot (bundle
     /// adjustment moves points and culling removes them, so a live map is re-sent whole).
-    MapSnapshot(Vec<SemanticMapPoint>),
+    MapSnapshot(Vec<SemanticWorldPoint>),
     /// A fused pose: the vehicle was here with this uncertainty (feeds `err_loc`).
     Pose(PoseWithCovariance),
     /// Detections in a frame taken from `world_from_camera`, placed with `range_m` (box centre

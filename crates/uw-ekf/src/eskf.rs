@@ -6,7 +6,7 @@ use nalgebra::{
 use serde::{Deserialize, Serialize};
 use uw_core::{
     EstimatorStep, ImuSample, Measurement, PoseWithCovariance, StageError, StateEstimator,
-    Timestamp,
+    Timestamp, skew,
 };
 
 use crate::{EkfError, chi2_999};
@@ -159,10 +159,6 @@ pub struct UwEkf {
     pub counts: UwEkfCounts,
     pub last_innovation: Option<Vec<f64>>,
     pub last_nis: Option<f64>,
-}
-
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
 impl UwEkf {

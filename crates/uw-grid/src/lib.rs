@@ -24,9 +24,12 @@
 //! Dependencies: `nalgebra` (points), `serde`/`serde_json` (save and load), `plotters` (PNG
 //! render with a legend, pure Rust), `thiserror` (the crate's error).
 
+mod detections;
+mod file;
 mod grid;
 mod render;
 
+pub use file::GRID_FORMAT_VERSION;
 pub use grid::{GridConfig, GridError, SemanticGrid};
 pub use render::Overlay;
 pub use uw_core::Target;

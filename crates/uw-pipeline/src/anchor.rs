@@ -25,12 +25,13 @@ pub struct MapAnchor {
 }
 
 impl MapAnchor {
-    pub fn point_to_world(&self, point_in_map: &nalgebra::Point3<f64>) -> nalgebra::Point3<f64> {
+    /// A map point in the world, metric.
+    pub fn point_in_world(&self, point_in_map: &nalgebra::Point3<f64>) -> nalgebra::Point3<f64> {
         self.world_from_map * nalgebra::Point3::from(point_in_map.coords * self.scale)
     }
 
     /// A SLAM camera pose in the world, metric.
-    pub fn camera_to_world(&self, map_from_camera: &Isometry3<f64>) -> Isometry3<f64> {
+    pub fn world_from_camera(&self, map_from_camera: &Isometry3<f64>) -> Isometry3<f64> {
         self.world_from_map * scaled(map_from_camera, self.scale)
     }
 
@@ -46,7 +47,7 @@ impl MapAnchor {
         scale_sigma: f64,
         min_sigma_m: f64,
     ) -> Result<PoseWithCovariance, uw_core::CoreError> {
-        let world_from_camera = self.camera_to_world(map_from_camera);
+        let world_from_camera = self.world_from_camera(map_from_camera);
         let world_from_body = world_from_camera * body_from_camera.inverse();
         let r = self
             .world_from_map
@@ -159,8 +160,8 @@ mod tests {
             // A point seen in the camera lands in the same world place both ways.
             let point_in_camera = Point3::new(px, py, pz);
             let point_in_map = map_from_camera * Point3::from(point_in_camera.coords / s);
-            let a = anchor.point_to_world(&point_in_map);
-            let b = anchor.camera_to_world(&map_from_camera) * point_in_camera;
+            let a = anchor.point_in_world(&point_in_map);
+            let b = anchor.world_from_camera(&map_from_camera) * point_in_camera;
             prop_assert!((a - b).norm() < 1e-9);
             let m = anchor.body_measurement(
                 uw_core::Timestamp::from_nanos(0), &map_from_camera, &(Matrix6::identity() * 1e-4),

@@ -29,24 +29,6 @@ pub enum DetectorChoice {
     },
 }
 
-/// A simulator preset on the command line (both binaries).
-#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PresetArg {
-    Calm,
-    Current,
-    Turbid,
-}
-
-impl From<PresetArg> for uw_sim::Preset {
-    fn from(p: PresetArg) -> Self {
-        match p {
-            PresetArg::Calm => uw_sim::Preset::Calm,
-            PresetArg::Current => uw_sim::Preset::Current,
-            PresetArg::Turbid => uw_sim::Preset::Turbid,
-        }
-    }
-}
-
 /// Which estimator fuses the sensors.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -76,6 +76,29 @@ fn stamp(path: &Path, line: usize, ns: f64) -> Result<Timestamp, PipelineError> 
     Ok(Timestamp::from_nanos(ns as i64))
 }
 
+/// EuRoC's `imu0/data.csv`: stamp (ns), angular velocity (rad/s), linear acceleration (m/s²).
+pub fn read_imu(path: &Path) -> Result<Vec<ImuSample>, PipelineError> {
+    rows(path, 7)?
+        .into_iter()
+        .map(|(line, v)| {
+            Ok(ImuSample {
+                stamp: stamp(path, line, v[0])?,
+                angular_velocity_radps: Vector3::new(v[1], v[2], v[3]),
+                linear_acceleration_mps2: Vector3::new(v[4], v[5], v[6]),
+            })
+        })
+        .collect()
+}
+
+/// The ground-truth file of a sequence folder (holding `mav0/`): EuRoC's
+/// `state_groundtruth_estimate0`, else the `gt0` that uw-sim and the shared segment use.
+pub fn ground_truth_path(dir: &Path) -> Option<PathBuf> {
+    ["state_groundtruth_estimate0/data.csv", "gt0/data.csv"]
+        .iter()
+        .map(|p| dir.join("mav0").join(p))
+        .find(|p| p.is_file())
+}
+
 impl EurocSequence {
     pub fn open(dir: &Path) -> Result<Self, PipelineError> {
         let mav = dir.join("mav0");
@@ -89,15 +112,10 @@ impl EurocSequence {
             )));
         }
         let camera = EurocCamera::open(dir, "cam0")?;
-        let mut measurements = Vec::new();
-        let imu = mav.join("imu0/data.csv");
-        for (line, v) in rows(&imu, 7)? {
-            measurements.push(Measurement::Imu(ImuSample {
-                stamp: stamp(&imu, line, v[0])?,
-                angular_velocity_radps: Vector3::new(v[1], v[2], v[3]),
-                linear_acceleration_mps2: Vector3::new(v[4], v[5], v[6]),
-            }));
-        }
+        let mut measurements: Vec<Measurement> = read_imu(&mav.join("imu0/data.csv"))?
+            .into_iter()
+            .map(Measurement::Imu)
+            .collect();
         let optional = |name: &str| Some(mav.join(name)).filter(|p| p.is_file());
         if let Some(path) = optional("depth0/data.csv") {
             for (line, v) in rows(&path, 3)? {
@@ -127,10 +145,7 @@ impl EurocSequence {
             }
         }
         measurements.sort_by(|a, b| a.stamp().total_cmp(&b.stamp()));
-        let ground_truth = ["state_groundtruth_estimate0/data.csv", "gt0/data.csv"]
-            .iter()
-            .map(|p| mav.join(p))
-            .find(|p| p.is_file())
+        let ground_truth = ground_truth_path(dir)
             .map(|p| uw_traj::read_euroc(&p))
             .transpose()?;
         Ok(Self {
@@ -189,10 +204,10 @@ pub fn run_sequence(
         Some(fix),
     )?;
     if seq.ground_truth.is_none() {
-        pipeline
-            .record
-            .notes
-            .push("no ground truth: the start fix is the identity".into());
+        pipeline.record.note(
+            "no ground truth",
+            "no ground truth: the start fix is the identity".into(),
+        );
     }
     let n = seq.camera.frames.len();
     let started = std::time::Instant::now();

@@ -16,10 +16,9 @@
 //! - [`output`] writes a run's folder: TUM trajectories, detections as JSON lines, the
 //!   semantic map (PLY), the grid (JSON + PNG), the route (JSON + PNG) and `run.json`.
 //!
-//! Dependencies: `uw-*` for the stages; `opencv` (drawing boxes for `uwnav detect`);
-//! `serde`/`serde_json`/`toml` (configuration and outputs); `clap` and `indicatif` (the
-//! binaries' command line and progress bars); `thiserror` (the library's error enum) and
-//! `anyhow` (the binaries).
+//! Dependencies: `uw-*` for the stages; `nalgebra` (poses); `serde`/`serde_json`/`toml`
+//! (configuration and outputs); `thiserror` (the library's error enum). The command-line tools
+//! that run it (`uwnav`, `uwnav-eval`) live in the `uw-cli` crate.
 
 pub mod anchor;
 pub mod config;
@@ -27,11 +26,13 @@ mod detection;
 pub mod euroc;
 pub mod output;
 mod pipeline;
+mod record;
 pub mod sim;
 
 pub use anchor::{MapAnchor, ScaleFit};
-pub use config::{DetectorChoice, EstimatorChoice, PipelineConfig, PresetArg, RunConfig};
-pub use pipeline::{FrameRecord, MapperObject, Pipeline, PlanRecord, RunRecord, Stages};
+pub use config::{DetectorChoice, EstimatorChoice, PipelineConfig, RunConfig};
+pub use pipeline::{MapperObject, Pipeline, Stages};
+pub use record::{Counts, DetectionLine, FrameRecord, MAX_NOTES, PlanRecord, RunRecord};
 
 /// Errors of the pipeline library.
 #[derive(Debug, thiserror::Error)]

@@ -15,7 +15,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point2};
-use uw_core::SemanticMapPoint;
+use uw_core::SemanticWorldPoint;
 use uw_grid::{Overlay, SemanticGrid};
 use uw_traj::Trajectory;
 
@@ -47,10 +47,7 @@ pub fn write_run(
         poses: record
             .slam_map
             .iter()
-            .map(|(stamp, pose)| uw_core::StampedPose {
-                stamp: *stamp,
-                world_from_body: *pose,
-            })
+            .map(uw_core::StampedMapPose::as_trajectory_pose)
             .collect(),
     };
     for (name, t) in [
@@ -79,14 +76,11 @@ pub fn write_run(
         })?;
     written.push(path);
     if let Some(anchor) = record.anchor {
-        let points: Vec<SemanticMapPoint> = stages
+        let points: Vec<SemanticWorldPoint> = stages
             .tracker
             .map_points()
-            .into_iter()
-            .map(|p| SemanticMapPoint {
-                point_in_world: anchor.point_to_world(&p.point_in_world),
-                ..p
-            })
+            .iter()
+            .map(|p| SemanticWorldPoint::from_map_point(p, anchor.point_in_world(&p.point_in_map)))
             .collect();
         let path = dir.join("map.ply");
         uw_slam::ply::write_ply(&path, &points).map_err(|e| out_err(&path, e))?;
@@ -178,6 +172,7 @@ pub fn run_json(
         "pipeline_frames_per_s": fps,
         "counts": record.counts,
         "notes": record.notes,
+        "note_counts": record.note_counts,
         "anchor": record.anchor,
         "fusing_since_s": record.fusing_since.map(|s| s.as_secs()),
         "plans": record.plans.len(),

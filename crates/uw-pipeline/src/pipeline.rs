@@ -4,16 +4,15 @@ use std::any::Any;
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Point2, Vector3};
-use serde::Serialize;
 use uw_core::{
     CameraIntrinsics, Detection, Detector, GridMapper, ImageFrame, MapObservation, Measurement,
-    Planner, PoseWithCovariance, SemanticMapPoint, StageErrorKind, StampedPose, StateEstimator,
-    Timestamp, Tracker, TrackingState, Waypoint,
+    Planner, PoseWithCovariance, SemanticWorldPoint, StageErrorKind, StampedMapPose, StampedPose,
+    StateEstimator, Timestamp, Tracker, TrackingState,
 };
 use uw_plan::{MissionTarget, PlannerConfig, plan_mission_with};
-use uw_traj::Trajectory;
 
 use crate::detection::{DetectionResult, DetectionWorker};
+use crate::record::{DetectionLine, FrameRecord, PlanRecord, RunRecord};
 use crate::{MapAnchor, PipelineError, RunConfig, ScaleFit};
 
 /// A [`GridMapper`] the output writer can look into (to save a `SemanticGrid` whole).
@@ -44,134 +43,11 @@ impl std::fmt::Debug for Stages {
     }
 }
 
-/// One camera frame's passage through the pipeline.
-#[derive(Debug, Clone, Serialize)]
-pub struct FrameRecord {
-    pub index: usize,
-    pub stamp_s: f64,
-    pub state: TrackingState,
-    pub inliers: usize,
-    pub keyframe: bool,
-    /// Boxes handed to the tracker and how old they were (0 in lockstep mode).
-    pub detections_used: usize,
-    pub detection_age_s: Option<f64>,
-    pub track_ms: f64,
-    pub fuse_ms: f64,
-    pub map_ms: f64,
-    pub plan_ms: f64,
-    pub total_ms: f64,
-}
-
-/// One detector result as written to `detections.jsonl`.
-#[derive(Debug, Clone, Serialize)]
-pub struct DetectionLine {
-    pub frame_index: usize,
-    pub stamp_s: f64,
-    pub detector_ms: f64,
-    pub detections: Vec<Detection>,
-}
-
-/// One (re)planning of the collection tour.
-#[derive(Debug, Clone, Serialize)]
-pub struct PlanRecord {
-    pub stamp_s: f64,
-    pub reason: String,
-    pub start_m: [f64; 2],
-    /// Targets known then: x, y, priority.
-    pub targets: Vec<[f64; 3]>,
-    /// Visiting order (indices into `targets`) and the ones with no path.
-    pub order: Vec<usize>,
-    pub unreachable: Vec<usize>,
-    pub length_m: f64,
-    pub planning_ms: f64,
-    pub waypoints: Vec<Waypoint>,
-}
-
-/// What happened, counted.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct Counts {
-    pub frames: u64,
-    pub frames_tracked: u64,
-    pub frames_lost: u64,
-    pub frames_initialising: u64,
-    /// Frames a stage refused as bad input (wrong size, out of order).
-    pub frames_rejected: u64,
-    pub detection_offered: u64,
-    /// Frames the detector was busy for: skipped, tracking went on.
-    pub detection_skipped: u64,
-    pub detection_results: u64,
-    pub detection_errors: u64,
-    /// Detections that arrived before there was a fused pose to place them with.
-    pub detections_unplaced: u64,
-    pub measurements: u64,
-    /// Refused as invalid (NaN, infinity) or failed in the estimator.
-    pub measurements_invalid: u64,
-    pub slam_poses_fused: u64,
-    pub slam_poses_rejected: u64,
-    pub keyframes: u64,
-    pub map_snapshots: u64,
-    pub plans: u64,
-    pub plan_failures: u64,
-}
-
-/// Everything a run produced, kept as it goes so a run that stops early loses nothing.
-#[derive(Debug, Clone, Default)]
-pub struct RunRecord {
-    pub frames: Vec<FrameRecord>,
-    pub detections: Vec<DetectionLine>,
-    /// Tracked camera poses in the SLAM map frame (`map_from_camera`).
-    pub slam_map: Vec<(Timestamp, Isometry3<f64>)>,
-    /// The estimator's `world_from_body` after each frame.
-    pub fused: Trajectory,
-    pub plans: Vec<PlanRecord>,
-    pub counts: Counts,
-    /// Degraded modes and refused inputs, in words (the first of each kind).
-    pub notes: Vec<String>,
-    pub anchor: Option<MapAnchor>,
-    /// Stamp at which SLAM poses started being fused.
-    pub fusing_since: Option<Timestamp>,
-    /// Seconds spent in the estimator on non-camera measurements.
-    pub measurement_seconds: f64,
-}
-
-impl RunRecord {
-    fn note(&mut self, text: String) {
-        let kind: String = text.chars().take(40).collect();
-        if !self.notes.iter().any(|n| n.starts_with(&kind)) && self.notes.len() < 64 {
-            self.notes.push(text);
-        }
-    }
-
-    /// SLAM alone in the world: every tracked pose through the final anchor
-    /// (`world_from_body`).
-    pub fn slam_world(&self, body_from_camera: &Isometry3<f64>) -> Trajectory {
-        let Some(anchor) = self.anchor else {
-            return Trajectory::default();
-        };
-        let camera_from_body = body_from_camera.inverse();
-        Trajectory {
-            poses: self
-                .slam_map
-                .iter()
-                .map(|(stamp, map_from_camera)| StampedPose {
-                    stamp: *stamp,
-                    world_from_body: anchor.camera_to_world(map_from_camera) * camera_from_body,
-                })
-                .collect(),
-        }
-    }
-}
-
-const SENSOR_NAMES: [&str; 4] = ["IMU", "depth", "DVL", "thrust"];
+/// The streams watched for silence, by [`Measurement::sensor_name`] (a pose input is not one).
+const WATCHED_SENSORS: [&str; 4] = ["IMU", "depth", "DVL", "thrust"];
 
 fn sensor_index(m: &Measurement) -> Option<usize> {
-    match m {
-        Measurement::Imu(_) => Some(0),
-        Measurement::Depth(_) => Some(1),
-        Measurement::Dvl(_) => Some(2),
-        Measurement::Thrust(_) => Some(3),
-        Measurement::VisualPose(_) => None,
-    }
+    WATCHED_SENSORS.iter().position(|n| *n == m.sensor_name())
 }
 
 /// The centre of the free cell nearest to `p_m` within `radius_m` (`p_m` itself when its
@@ -237,7 +113,7 @@ pub struct Pipeline {
     slam_distrusted: bool,
     /// The estimator took the map anchor and gets map-frame poses.
     estimator_holds_map: bool,
-    /// Last stamp of each sensor stream (see `SENSOR_NAMES`).
+    /// Last stamp of each sensor stream (see `WATCHED_SENSORS`).
     sensor_last_s: [Option<f64>; 4],
     latest_detections: Option<(Timestamp, Vec<Detection>)>,
     /// Detector results waiting for a fused pose at their stamp.
@@ -294,8 +170,10 @@ impl Pipeline {
             record: RunRecord::default(),
         };
         if p.worker.is_none() {
-            p.record
-                .note("no detector: no feature gating, no labels, no targets".into());
+            p.record.note(
+                "no detector",
+                "no detector: no feature gating, no labels, no targets".into(),
+            );
         }
         if let Some(fix) = start_fix {
             p.process_measurement(&Measurement::VisualPose(fix));
@@ -318,17 +196,14 @@ impl Pipeline {
         self.record.measurement_seconds += started.elapsed().as_secs_f64();
         if let Err(e) = result {
             self.record.counts.measurements_invalid += 1;
-            let kind = match m {
-                Measurement::Imu(_) => "IMU",
-                Measurement::Depth(_) => "depth",
-                Measurement::Dvl(_) => "DVL",
-                Measurement::Thrust(_) => "thrust",
-                Measurement::VisualPose(_) => "pose",
-            };
-            self.record.note(format!(
-                "{kind} measurement refused at t={:.3} s: {e}",
-                m.stamp().as_secs()
-            ));
+            let kind = m.sensor_name();
+            self.record.note(
+                format!("{kind} measurement refused"),
+                format!(
+                    "{kind} measurement refused at t={:.3} s: {e}",
+                    m.stamp().as_secs()
+                ),
+            );
         }
     }
 
@@ -342,10 +217,13 @@ impl Pipeline {
             && frame.stamp.as_secs() <= last.as_secs()
         {
             self.record.counts.frames_rejected += 1;
-            self.record.note(format!(
-                "frame {index} refused: stamp {} is not after {last}",
-                frame.stamp
-            ));
+            self.record.note(
+                "frame out of order",
+                format!(
+                    "frame {index} refused: stamp {} is not after {last}",
+                    frame.stamp
+                ),
+            );
             return Ok(());
         }
         // A stream that was there and went quiet is a degraded mode worth a note.
@@ -353,10 +231,10 @@ impl Pipeline {
             if let Some(last) = last
                 && frame.stamp.as_secs() - last > self.run.sensor_timeout_s
             {
-                let name = SENSOR_NAMES[k];
+                let name = WATCHED_SENSORS[k];
                 let text =
                     format!("{name} silent since t={last:.1} s: the estimator goes on without it");
-                self.record.note(text);
+                self.record.note(format!("{name} silent"), text);
             }
         }
         // Detection, never waiting unless in lockstep mode.
@@ -399,8 +277,10 @@ impl Pipeline {
             Ok(tracked) => tracked,
             Err(e) if e.kind != StageErrorKind::Fatal => {
                 self.record.counts.frames_rejected += 1;
-                self.record
-                    .note(format!("frame {index} refused by the tracker: {e}"));
+                self.record.note(
+                    "frame refused by the tracker",
+                    format!("frame {index} refused by the tracker: {e}"),
+                );
                 return Ok(());
             }
             Err(e) => return Err(e.into()),
@@ -411,17 +291,20 @@ impl Pipeline {
             TrackingState::Ok => self.record.counts.frames_tracked += 1,
             TrackingState::Lost => {
                 self.record.counts.frames_lost += 1;
-                self.record
-                    .note("SLAM lost: the estimator carried on with IMU, DVL and depth".into());
+                self.record.note(
+                    "SLAM lost",
+                    "SLAM lost: the estimator carried on with IMU, DVL and depth".into(),
+                );
             }
             TrackingState::Initializing => self.record.counts.frames_initialising += 1,
         }
         let t = Instant::now();
         if tracked.state == TrackingState::Ok {
-            self.record
-                .slam_map
-                .push((frame.stamp, tracked.world_from_camera));
-            self.fuse_slam(frame.stamp, &tracked.world_from_camera, &tracked.covariance);
+            self.record.slam_map.push(StampedMapPose {
+                stamp: frame.stamp,
+                map_from_camera: tracked.map_from_camera,
+            });
+            self.fuse_slam(frame.stamp, &tracked.map_from_camera, &tracked.covariance);
         }
         let estimate = self.estimator.estimate();
         if let Some(e) = &estimate {
@@ -518,8 +401,10 @@ impl Pipeline {
             }
             Err(e) => {
                 self.record.counts.detection_errors += 1;
-                self.record
-                    .note(format!("detector failed on frame {}: {e}", r.frame_index));
+                self.record.note(
+                    "detector failed",
+                    format!("detector failed on frame {}: {e}", r.frame_index),
+                );
             }
         }
     }
@@ -540,8 +425,10 @@ impl Pipeline {
                 return;
             };
             let Some(world_from_body) = self.fused_at(origin) else {
-                self.record
-                    .note("no fused pose at the SLAM map's origin yet: map not anchored".into());
+                self.record.note(
+                    "map not anchored",
+                    "no fused pose at the SLAM map's origin yet: map not anchored".into(),
+                );
                 return;
             };
             self.reference = Some(Reference {
@@ -582,7 +469,7 @@ impl Pipeline {
             if residual > self.run.max_scale_residual {
                 if world_d.norm() > 4.0 * self.run.scale_warmup_m {
                     self.slam_distrusted = true;
-                    self.record.note(format!(
+                    self.record.note("SLAM disagrees with dead reckoning", format!(
                         "SLAM's path disagrees with dead reckoning ({:.0} % unexplained after {:.1} m, t={:.1} s): SLAM is not fused in this run",
                         residual * 100.0,
                         world_d.norm(),
@@ -638,7 +525,8 @@ impl Pipeline {
             Ok(_) => self.record.counts.slam_poses_rejected += 1,
             Err(e) => {
                 self.record.counts.slam_poses_rejected += 1;
-                self.record.note(format!("SLAM pose not fused: {e}"));
+                self.record
+                    .note("SLAM pose not fused", format!("SLAM pose not fused: {e}"));
             }
         }
     }
@@ -659,8 +547,10 @@ impl Pipeline {
 
     fn integrate(&mut self, observation: &MapObservation) {
         if let Err(e) = self.mapper.integrate(observation) {
-            self.record
-                .note(format!("grid refused an observation: {e}"));
+            self.record.note(
+                "grid refused an observation",
+                format!("grid refused an observation: {e}"),
+            );
         }
     }
 
@@ -702,16 +592,13 @@ impl Pipeline {
         if let Some(scale) = self.estimator.map_scale() {
             anchor.scale = scale;
         }
-        let points: Vec<SemanticMapPoint> = self
+        let points: Vec<SemanticWorldPoint> = self
             .tracker
             .map_points()
-            .into_iter()
+            .iter()
             // A point seen from few views is often a bad triangulation, and would be an obstacle.
             .filter(|p| p.observations >= self.run.min_point_observations)
-            .map(|p| SemanticMapPoint {
-                point_in_world: anchor.point_to_world(&p.point_in_world),
-                ..p
-            })
+            .map(|p| SemanticWorldPoint::from_map_point(p, anchor.point_in_world(&p.point_in_map)))
             .collect();
         self.record.counts.map_snapshots += 1;
         self.integrate(&MapObservation::MapSnapshot(points));
@@ -767,12 +654,15 @@ impl Pipeline {
         let start = position.world_from_body.translation.vector.xy();
         let Some(start_m) = nearest_free(&map, Point2::new(start.x, start.y), 2.0) else {
             self.record.counts.plan_failures += 1;
-            self.record.note(format!(
-                "planning at t={:.1} s: no free cell within 2 m of ({:.2}, {:.2})",
-                stamp.as_secs(),
-                start.x,
-                start.y
-            ));
+            self.record.note(
+                "no free cell to plan from",
+                format!(
+                    "planning at t={:.1} s: no free cell within 2 m of ({:.2}, {:.2})",
+                    stamp.as_secs(),
+                    start.x,
+                    start.y
+                ),
+            );
             return;
         };
         // Debris is picked up from the nearest cell the vehicle may be in, within reach.
@@ -812,12 +702,15 @@ impl Pipeline {
             }
             Err(e) => {
                 self.record.counts.plan_failures += 1;
-                self.record.note(format!(
-                    "planning at t={:.1} s from ({:.2}, {:.2}) failed: {e}",
-                    stamp.as_secs(),
-                    start_m.x,
-                    start_m.y
-                ));
+                self.record.note(
+                    "planning failed",
+                    format!(
+                        "planning at t={:.1} s from ({:.2}, {:.2}) failed: {e}",
+                        stamp.as_secs(),
+                        start_m.x,
+                        start_m.y
+                    ),
+                );
             }
         }
     }

@@ -389,9 +389,9 @@ pub(crate) fn mission_metrics(
         poses: record
             .slam_map
             .iter()
-            .map(|(stamp, pose)| StampedPose {
-                stamp: *stamp,
-                world_from_body: *pose * body_from_camera.inverse(),
+            .map(|p| StampedPose {
+                stamp: p.stamp,
+                world_from_body: p.map_from_camera * body_from_camera.inverse(),
             })
             .collect(),
     };

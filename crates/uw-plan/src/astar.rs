@@ -12,6 +12,15 @@ use crate::smooth::smooth_path;
 pub enum PlanError {
     #[error("{which} ({x:.2}, {y:.2}) m is outside the grid")]
     OutsideGrid { which: &'static str, x: f64, y: f64 },
+    /// A start or goal given as a cell that the grid does not have.
+    #[error("{which} cell ({col}, {row}) is outside the {width} x {height} cell grid")]
+    CellOutsideGrid {
+        which: &'static str,
+        col: usize,
+        row: usize,
+        width: usize,
+        height: usize,
+    },
     #[error("{which} cell ({col}, {row}) is blocked")]
     Blocked {
         which: &'static str,
@@ -32,9 +41,10 @@ pub enum PlanError {
 impl From<PlanError> for StageError {
     fn from(e: PlanError) -> Self {
         let kind = match e {
-            PlanError::OutsideGrid { .. } | PlanError::Blocked { .. } | PlanError::Map(_) => {
-                StageErrorKind::InvalidInput
-            }
+            PlanError::OutsideGrid { .. }
+            | PlanError::CellOutsideGrid { .. }
+            | PlanError::Blocked { .. }
+            | PlanError::Map(_) => StageErrorKind::InvalidInput,
             PlanError::NoPath { .. } | PlanError::Leg { .. } => StageErrorKind::Unavailable,
             PlanError::Config(_) => StageErrorKind::Fatal,
         };
@@ -443,10 +453,12 @@ impl AStarPlanner {
         let geometry = map.geometry;
         for (which, (col, row)) in [("start", start), ("goal", goal)] {
             if col >= geometry.width || row >= geometry.height {
-                return Err(PlanError::OutsideGrid {
+                return Err(PlanError::CellOutsideGrid {
                     which,
-                    x: col as f64,
-                    y: row as f64,
+                    col,
+                    row,
+                    width: geometry.width,
+                    height: geometry.height,
                 });
             }
             if map.blocked[geometry.index(col, row)] {

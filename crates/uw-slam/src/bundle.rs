@@ -2,13 +2,13 @@
 //! they observe, minimising Huber-robust reprojection error, with the points eliminated by the
 //! Schur complement. The reduced camera system is `6 k x 6 k` for a window of `k` keyframes
 //! (k ≤ 10), so it is solved densely with nalgebra's Cholesky; each point contributes a 3x3
-//! block. Poses are perturbed on the left, `camera_from_world ← exp(δ) · camera_from_world`.
+//! block. Poses are perturbed on the left, `camera_from_map ← exp(δ) · camera_from_map`.
 
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix2x3, Matrix3, Matrix3x6, Matrix6x3, Point3, Translation3,
     UnitQuaternion, Vector2, Vector3, Vector6,
 };
-use uw_core::CameraIntrinsics;
+use uw_core::{CameraIntrinsics, skew};
 
 /// One observation: keyframe (index into `poses`), point (index into `points`), pixel.
 #[derive(Debug, Clone, Copy)]
@@ -32,10 +32,6 @@ impl Default for BundleConfig {
             huber_px: 5.991f64.sqrt(),
         }
     }
-}
-
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
 /// One point's normal-equation blocks: index, `H_pp`, `b_p`, and `H_cp` per free camera.

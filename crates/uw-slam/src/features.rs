@@ -155,6 +155,15 @@ impl Extractor {
     }
 }
 
+/// Lowe's ratio for matches searched over a whole frame or map (initialisation, keyframe
+/// triangulation, relocalisation, loop verification, stereo rows): the best descriptor must be
+/// clearly closer than the second.
+pub const MATCH_RATIO: f32 = 0.8;
+
+/// The looser ratio of a guided search, whose candidates are already confined to a small
+/// window around the predicted projection.
+pub const GUIDED_MATCH_RATIO: f32 = 0.9;
+
 /// The best match of `query` among `candidates` (indices into `train`) when it is below
 /// `max_distance` and clearly better than the second best (`ratio`).
 pub fn best_match(

@@ -12,11 +12,20 @@
 //! one. Given gravity ([`uw_core::Tracker::observe_gravity`]) the tracker takes the level plane
 //! and these starts succeed (`docs/results.md`).
 //!
+//! The tracker follows ORB-SLAM3's seams, one file a stage:
+//! - [`tracker`]: [`MonoTracker`], the state machine (initialising, tracking, lost) over the
+//!   stages below.
+//! - `initialisation`: the first map from two views (essential matrix or homography) or a
+//!   stereo pair.
+//! - `tracking`: a frame posed against the local map (motion model, guided search, PnP), and
+//!   relocalisation.
+//! - `local_mapping`: keyframes, new points, local bundle adjustment.
+//! - [`loop_closure`]: loop detection, verification and correction (Sim(3) pose graph).
+//! - `map`: points, keyframes, triangulation; `convert`: nalgebra to OpenCV and back.
+//! - [`config`]: [`SlamConfig`].
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
-//! - [`tracker`]: the tracker.
 //! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
 //! - [`vocabulary`]: the ORB vocabulary tree (trained on our data, embedded) and tf-idf scores.
-//! - [`loop_closure`]: loop configuration and events, the Sim(3) pose graph.
 //! - [`ply`]: the semantic map as a PLY point cloud with class colours.
 //! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
 //! - [`euroc`]: EuRoC camera streams (`mav0/cam0`, `cam1`; uw-sim writes the same layout).
@@ -27,15 +36,22 @@
 //! `serde_json` (uw-sim's `sim.json` camera), `thiserror`.
 
 pub mod bundle;
+pub mod config;
+mod convert;
 pub mod euroc;
 pub mod features;
+mod initialisation;
 pub mod kitti;
+mod local_mapping;
 pub mod loop_closure;
+mod map;
 pub mod ply;
 pub mod tracker;
+mod tracking;
 pub mod vocabulary;
 
-pub use tracker::{MonoTracker, SlamConfig};
+pub use config::SlamConfig;
+pub use tracker::MonoTracker;
 
 /// Errors of the SLAM crate.
 #[derive(Debug, thiserror::Error)]

@@ -17,12 +17,27 @@
 //! optimised by Levenberg-Marquardt on a sparse Cholesky (`nalgebra-sparse`); points follow
 //! their reference keyframe, and matched duplicates are fused into the old points.
 
+use std::collections::{HashMap, HashSet};
+
 use nalgebra::{
     DMatrix, DVector, SMatrix, SVector, Similarity3, Translation3, UnitQuaternion, Vector3,
 };
 use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
 use serde::{Deserialize, Serialize};
 use uw_core::Timestamp;
+
+use crate::SlamError;
+use crate::features::{Descriptor, MATCH_RATIO, best_match};
+use crate::tracker::MonoTracker;
+use crate::vocabulary::Vocabulary;
+
+/// Keyframes each side of a loop candidate whose points join its verification and, once the
+/// loop is closed, the local map.
+const CANDIDATE_NEIGHBOURS: usize = 2;
+
+/// A verified loop: `map_old_from_map_current` and the inlier `(current point, old point)`
+/// pairs.
+pub(crate) type LoopFix = (Similarity3<f64>, Vec<(usize, usize)>);
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -85,7 +100,7 @@ pub struct LoopClosure {
     pub fused_points: usize,
 }
 
-/// `measured = S_i⁻¹ S_j` between keyframes `i` and `j` (poses `world_from_camera`).
+/// `measured = S_i⁻¹ S_j` between keyframes `i` and `j` (poses `map_from_camera`).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct GraphEdge {
     pub i: usize,
@@ -145,8 +160,7 @@ pub(crate) fn optimise_pose_graph(
     let mut lambda = 1e-4;
     const H: f64 = 1e-7;
     for _ in 0..iterations {
-        let mut blocks: std::collections::HashMap<(usize, usize), Matrix7> =
-            std::collections::HashMap::new();
+        let mut blocks: HashMap<(usize, usize), Matrix7> = HashMap::new();
         let mut gradient = DVector::zeros(dim);
         for e in edges {
             let r = residual(nodes, e);
@@ -214,6 +228,243 @@ pub(crate) fn optimise_pose_graph(
         }
     }
     current
+}
+
+impl MonoTracker {
+    /// Looks for an older keyframe showing the place the newest one sees, and closes the loop
+    /// when one is verified (see [`crate::loop_closure`]).
+    pub(crate) fn close_loop(&mut self) -> Result<(), SlamError> {
+        let config = self.config.loop_closure.clone();
+        let n = self.map.keyframes.len();
+        if !config.enabled || self.vocabulary.is_none() || n < config.min_keyframe_gap + 2 {
+            return Ok(());
+        }
+        let current = n - 1;
+        if self
+            .loop_closures
+            .last()
+            .is_some_and(|c| current < c.keyframe + config.cooldown_keyframes)
+        {
+            return Ok(());
+        }
+        let bow = &self.map.keyframes[current].bow;
+        let neighbour = Vocabulary::score(bow, &self.map.keyframes[current - 1].bow);
+        let threshold = config.min_score.max(config.min_score_ratio * neighbour);
+        let mut scored: Vec<(usize, f32)> = (0..=current - config.min_keyframe_gap)
+            .map(|j| (j, Vocabulary::score(bow, &self.map.keyframes[j].bow)))
+            .filter(|&(_, score)| score >= threshold)
+            .collect();
+        scored.sort_by(|a, b| b.1.total_cmp(&a.1));
+        for &(candidate, score) in scored.iter().take(config.candidates) {
+            if let Some((similarity, pairs)) = self.verify_loop(current, candidate)? {
+                self.apply_loop(current, candidate, score, similarity, &pairs);
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// Matches the current keyframe's map points to those of the candidate and its two
+    /// neighbours each side by descriptor, then places the current keyframe in the old map by
+    /// PnP RANSAC on the old points (pixel-accurate, unlike a fit to noisy triangulated
+    /// points). With `correct_scale`, the scale between the maps is the median ratio of the
+    /// depths, in the current camera, of each matched old point and the current point of the
+    /// same feature; otherwise 1. Returns
+    /// `map_old_from_map_current` and the inlier `(current point, old point)` pairs.
+    fn verify_loop(&self, current: usize, candidate: usize) -> Result<Option<LoopFix>, SlamError> {
+        let config = &self.config.loop_closure;
+        let kf = &self.map.keyframes[current];
+        let ours: Vec<(usize, usize)> = kf
+            .point_of
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| p.filter(|&p| self.map.points[p].alive).map(|p| (k, p)))
+            .collect();
+        let shared: HashSet<usize> = ours.iter().map(|&(_, p)| p).collect();
+        let Some(vocabulary) = &self.vocabulary else {
+            return Ok(None);
+        };
+        // Features of the old place with their points, once per point, grouped by vocabulary
+        // node: a current feature is compared only with those of its own node (DBoW2's direct
+        // index), a tenth of the all-pairs work.
+        let level = vocabulary.grouping_level();
+        let mut theirs: Vec<(Descriptor, usize)> = Vec::new();
+        let mut by_node: HashMap<u32, Vec<usize>> = HashMap::new();
+        let mut seen = HashSet::new();
+        let last_old =
+            (candidate + CANDIDATE_NEIGHBOURS).min(current.saturating_sub(config.min_keyframe_gap));
+        for old in candidate.saturating_sub(CANDIDATE_NEIGHBOURS)..=last_old {
+            let old_kf = &self.map.keyframes[old];
+            for (k, p) in old_kf.point_of.iter().enumerate() {
+                if let Some(p) = *p
+                    && self.map.points[p].alive
+                    && !shared.contains(&p)
+                    && seen.insert(p)
+                {
+                    let descriptor = old_kf.features.descriptors[k];
+                    by_node
+                        .entry(vocabulary.node(&descriptor, level))
+                        .or_default()
+                        .push(theirs.len());
+                    theirs.push((descriptor, p));
+                }
+            }
+        }
+        let their_descriptors: Vec<Descriptor> = theirs.iter().map(|t| t.0).collect();
+        // Best current feature per old point (the closest descriptor wins).
+        let mut best_for_old: HashMap<usize, (usize, u32)> = HashMap::new();
+        for (i, &(k, _)) in ours.iter().enumerate() {
+            let descriptor = &kf.features.descriptors[k];
+            let Some(group) = by_node.get(&vocabulary.node(descriptor, level)) else {
+                continue;
+            };
+            if let Some((j, d)) = best_match(
+                descriptor,
+                &their_descriptors,
+                group.iter().copied(),
+                self.config.max_descriptor_distance,
+                MATCH_RATIO,
+            ) && best_for_old.get(&j).is_none_or(|&(_, old)| d < old)
+            {
+                best_for_old.insert(j, (i, d));
+            }
+        }
+        let mut matches: Vec<(usize, usize)> =
+            best_for_old.iter().map(|(&j, &(i, _))| (i, j)).collect();
+        // Hash order is not the run's: sort, so that the same run closes the same loops.
+        matches.sort_unstable();
+        if matches.len() < config.min_inliers {
+            return Ok(None);
+        }
+        // (old point, current feature) for PnP; the current point of each feature.
+        let pairs: Vec<(usize, usize)> = matches
+            .iter()
+            .map(|&(i, j)| (theirs[j].1, ours[i].0))
+            .collect();
+        let current_point: HashMap<usize, usize> = ours.iter().copied().collect();
+        let Some((camera_from_map_old, _)) = self.solve_pose(&kf.features, &pairs, None)? else {
+            return Ok(None);
+        };
+        let inliers = self.inliers_of(&kf.features, &camera_from_map_old, &pairs);
+        if inliers.len() < config.min_inliers {
+            return Ok(None);
+        }
+        let mut ratios: Vec<f64> = inliers
+            .iter()
+            .filter_map(|&(old, k)| {
+                let depth_old = (camera_from_map_old * self.map.points[old].position).z;
+                let depth_ours =
+                    (kf.camera_from_map * self.map.points[*current_point.get(&k)?].position).z;
+                (depth_old > 0.0 && depth_ours > 0.0).then(|| depth_old / depth_ours)
+            })
+            .collect();
+        if ratios.is_empty() || ratios.len() < config.min_inliers {
+            return Ok(None);
+        }
+        ratios.sort_by(f64::total_cmp);
+        let scale = if config.correct_scale {
+            ratios[ratios.len() / 2]
+        } else {
+            1.0
+        };
+        let similarity = Similarity3::from_isometry(camera_from_map_old.inverse(), 1.0)
+            * Similarity3::from_scaling(scale)
+            * Similarity3::from_isometry(kf.camera_from_map, 1.0);
+        let fused = inliers
+            .iter()
+            .filter_map(|&(old, k)| Some((*current_point.get(&k)?, old)))
+            .collect();
+        Ok(Some((similarity, fused)))
+    }
+
+    /// Corrects the map with a verified loop: pose graph over all keyframes, points moved with
+    /// their reference keyframe, matched points fused into the old ones, the old place brought
+    /// back into the local map.
+    fn apply_loop(
+        &mut self,
+        current: usize,
+        candidate: usize,
+        score: f32,
+        map_old_from_map_current: Similarity3<f64>,
+        pairs: &[(usize, usize)],
+    ) {
+        let poses: Vec<Similarity3<f64>> = self
+            .map
+            .keyframes
+            .iter()
+            .map(|k| Similarity3::from_isometry(k.camera_from_map.inverse(), 1.0))
+            .collect();
+        let corrected_current = map_old_from_map_current * poses[current];
+        self.loop_edges.push(GraphEdge {
+            i: candidate,
+            j: current,
+            measured: poses[candidate].inverse() * corrected_current,
+        });
+        let mut edges: Vec<GraphEdge> = (1..poses.len())
+            .map(|i| GraphEdge {
+                i: i - 1,
+                j: i,
+                measured: poses[i - 1].inverse() * poses[i],
+            })
+            .collect();
+        edges.extend(self.loop_edges.iter().copied());
+        let mut nodes = poses.clone();
+        optimise_pose_graph(
+            &mut nodes,
+            &edges,
+            self.config.loop_closure.graph_iterations,
+        );
+        for point in self.map.points.iter_mut().filter(|p| p.alive) {
+            let r = point.reference_keyframe.min(nodes.len() - 1);
+            let point_in_camera = self.map.keyframes[r].camera_from_map * point.position;
+            point.position = nodes[r] * point_in_camera;
+        }
+        for (kf, node) in self.map.keyframes.iter_mut().zip(&nodes) {
+            kf.camera_from_map = node.isometry.inverse();
+        }
+        // Fuse the current duplicates into the old points.
+        let mut merged: HashMap<usize, usize> = HashMap::new();
+        for &(ours, theirs) in pairs {
+            if ours != theirs && !merged.contains_key(&theirs) {
+                merged.insert(ours, theirs);
+            }
+        }
+        for (&ours, &theirs) in &merged {
+            let observations = self.map.points[ours].observations;
+            self.map.points[ours].alive = false;
+            self.map.points[theirs].observations += observations;
+        }
+        for kf in &mut self.map.keyframes {
+            for p in kf.point_of.iter_mut().flatten() {
+                if let Some(&theirs) = merged.get(p) {
+                    *p = theirs;
+                }
+            }
+        }
+        // The old place joins the local map, so tracking continues against it.
+        for old in candidate.saturating_sub(CANDIDATE_NEIGHBOURS)
+            ..=(candidate + CANDIDATE_NEIGHBOURS).min(current)
+        {
+            for p in self.map.keyframes[old].point_of.iter().flatten() {
+                self.map.points[*p].last_seen = self.frame_index;
+            }
+        }
+        let before = poses[current].isometry.translation.vector;
+        let after = nodes[current].isometry.translation.vector;
+        self.velocity.translation.vector *= nodes[current].scaling();
+        self.camera_from_map = self.map.keyframes[current].camera_from_map;
+        self.loop_closures.push(LoopClosure {
+            stamp: self.map.keyframes[current].stamp,
+            keyframe: current,
+            matched_keyframe: candidate,
+            matched_stamp: self.map.keyframes[candidate].stamp,
+            score,
+            inliers: pairs.len(),
+            scale: map_old_from_map_current.scaling(),
+            correction: (after - before).norm(),
+            fused_points: merged.len(),
+        });
+    }
 }
 
 #[cfg(test)]

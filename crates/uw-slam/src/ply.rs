@@ -1,11 +1,13 @@
 //! The semantic map as an ASCII PLY point cloud: position, a colour per class (unlabelled
 //! points grey) and the class id (-1 when unlabelled), readable by MeshLab, CloudCompare and
-//! Open3D.
+//! Open3D. The file is in the frame of the points given: a tracker's map frame
+//! ([`SemanticMapPoint`]) or the world ([`SemanticWorldPoint`]).
 
 use std::fmt::Write as _;
 use std::path::Path;
 
-use uw_core::SemanticMapPoint;
+use nalgebra::Point3;
+use uw_core::{ClassId, SemanticMapPoint, SemanticWorldPoint};
 
 use crate::SlamError;
 
@@ -13,7 +15,31 @@ use crate::SlamError;
 const CLASS_RGB: [[u8; 3]; 3] = [[230, 60, 40], [40, 200, 80], [60, 110, 240]];
 const UNLABELLED_RGB: [u8; 3] = [150, 150, 150];
 
-pub fn to_ply(points: &[SemanticMapPoint]) -> String {
+/// A point with a class, in some frame: what a PLY row holds.
+pub trait LabelledPoint {
+    fn position(&self) -> Point3<f64>;
+    fn class_id(&self) -> Option<ClassId>;
+}
+
+impl LabelledPoint for SemanticMapPoint {
+    fn position(&self) -> Point3<f64> {
+        self.point_in_map
+    }
+    fn class_id(&self) -> Option<ClassId> {
+        self.class_id
+    }
+}
+
+impl LabelledPoint for SemanticWorldPoint {
+    fn position(&self) -> Point3<f64> {
+        self.point_in_world
+    }
+    fn class_id(&self) -> Option<ClassId> {
+        self.class_id
+    }
+}
+
+pub fn to_ply<P: LabelledPoint>(points: &[P]) -> String {
     let mut out = format!(
         "ply\nformat ascii 1.0\ncomment uwnav semantic map\nelement vertex {}\n\
          property float x\nproperty float y\nproperty float z\n\
@@ -22,14 +48,14 @@ pub fn to_ply(points: &[SemanticMapPoint]) -> String {
         points.len()
     );
     for p in points {
-        let (rgb, class) = match p.class_id {
+        let (rgb, class) = match p.class_id() {
             Some(c) => (
                 CLASS_RGB[usize::from(c.0) % CLASS_RGB.len()],
                 i32::from(c.0),
             ),
             None => (UNLABELLED_RGB, -1),
         };
-        let q = p.point_in_world;
+        let q = p.position();
         let _ = writeln!(
             out,
             "{} {} {} {} {} {} {class}",
@@ -39,7 +65,7 @@ pub fn to_ply(points: &[SemanticMapPoint]) -> String {
     out
 }
 
-pub fn write_ply(path: &Path, points: &[SemanticMapPoint]) -> Result<(), SlamError> {
+pub fn write_ply<P: LabelledPoint>(path: &Path, points: &[P]) -> Result<(), SlamError> {
     std::fs::write(path, to_ply(points)).map_err(|source| SlamError::Io {
         path: path.to_path_buf(),
         source,
@@ -48,22 +74,19 @@ pub fn write_ply(path: &Path, points: &[SemanticMapPoint]) -> Result<(), SlamErr
 
 #[cfg(test)]
 mod tests {
-    use nalgebra::Point3;
-    use uw_core::ClassId;
-
     use super::*;
 
     #[test]
     fn header_counts_vertices_and_rows_carry_class_colours() {
         let points = [
             SemanticMapPoint {
-                point_in_world: Point3::new(1.0, 2.0, 3.0),
+                point_in_map: Point3::new(1.0, 2.0, 3.0),
                 class_id: Some(ClassId::BIO),
                 cleaning_priority: 0.0,
                 observations: 3,
             },
             SemanticMapPoint {
-                point_in_world: Point3::new(0.5, 0.0, -1.0),
+                point_in_map: Point3::new(0.5, 0.0, -1.0),
                 class_id: None,
                 cleaning_priority: 0.0,
                 observations: 2,

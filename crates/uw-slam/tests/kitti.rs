@@ -25,7 +25,7 @@ fn kitti_07_monocular() -> TestResult {
         let out = tracker.track(&frame, &[])?;
         states.push(out.state);
         if std::env::var_os("UWNAV_SLAM_DEBUG").is_some() {
-            let t = out.world_from_camera.translation.vector;
+            let t = out.map_from_camera.translation.vector;
             eprintln!(
                 "{i} {:?} inliers {} kf {} t {:.3} {:.3} {:.3}",
                 out.state, out.inliers, out.is_keyframe, t.x, t.y, t.z
@@ -34,15 +34,12 @@ fn kitti_07_monocular() -> TestResult {
         if out.state == TrackingState::Ok {
             estimate.poses.push(StampedPose {
                 stamp: out.stamp,
-                world_from_body: out.world_from_camera,
+                world_from_body: out.map_from_camera,
             });
         }
-        for (stamp, world_from_body) in tracker.take_late_poses() {
+        for pose in tracker.take_late_poses() {
             late += 1;
-            estimate.poses.push(StampedPose {
-                stamp,
-                world_from_body,
-            });
+            estimate.poses.push(pose.as_trajectory_pose());
         }
     }
     estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));

@@ -2,7 +2,7 @@
 //! detected and closed, and the keyframe trajectory ends closer to the truth than the same run
 //! without loop closure.
 
-use uw_core::{StampedPose, Timestamp};
+use uw_core::StampedMapPose;
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::{Alignment, Trajectory};
@@ -21,15 +21,12 @@ struct Outcome {
 
 fn ape(
     reference: &Trajectory,
-    keyframes: &[(Timestamp, nalgebra::Isometry3<f64>)],
+    keyframes: &[StampedMapPose],
 ) -> Result<(f64, f64), Box<dyn std::error::Error>> {
     let estimate = Trajectory {
         poses: keyframes
             .iter()
-            .map(|&(stamp, world_from_body)| StampedPose {
-                stamp,
-                world_from_body,
-            })
+            .map(StampedMapPose::as_trajectory_pose)
             .collect(),
     };
     let report = common::report(reference, &estimate, Alignment::Sim3)?;

@@ -99,7 +99,7 @@ pub fn track(
         if out.state == TrackingState::Ok {
             run.estimate.poses.push(StampedPose {
                 stamp: out.stamp,
-                world_from_body: out.world_from_camera,
+                world_from_body: out.map_from_camera,
             });
         }
     }

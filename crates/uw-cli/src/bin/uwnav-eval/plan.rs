@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::Result;
 use nalgebra::{Matrix6, Point2, Point3};
 use serde_json::{Value, json};
-use uw_core::{ClassId, GridMapper, MapObservation, PoseWithCovariance, SemanticMapPoint};
+use uw_core::{ClassId, GridMapper, MapObservation, PoseWithCovariance, SemanticWorldPoint};
 use uw_grid::{GridConfig, Overlay, SemanticGrid};
 use uw_plan::{MissionTarget, Mode, PlannerConfig, plan_mission, route_metrics};
 use uw_sim::{Preset, SimConfig, Simulation};
@@ -24,7 +24,7 @@ pub struct PlanResult {
     pub data: String,
 }
 
-fn object_points(sim: &Simulation) -> Vec<SemanticMapPoint> {
+fn object_points(sim: &Simulation) -> Vec<SemanticWorldPoint> {
     let mut points = Vec::new();
     for o in &sim.world.objects {
         let c = o.center_at(0.0);
@@ -38,7 +38,7 @@ fn object_points(sim: &Simulation) -> Vec<SemanticMapPoint> {
                     c.y + o.radius_m * el.cos() * az.sin(),
                     c.z + o.half_height_m * el.sin(),
                 );
-                points.push(SemanticMapPoint {
+                points.push(SemanticWorldPoint {
                     point_in_world: p,
                     class_id: Some(o.class_id),
                     cleaning_priority: o.cleaning_priority,
@@ -54,7 +54,7 @@ fn object_points(sim: &Simulation) -> Vec<SemanticMapPoint> {
     while x < ax {
         let mut y = 0.0;
         while y < ay {
-            points.push(SemanticMapPoint {
+            points.push(SemanticWorldPoint {
                 point_in_world: Point3::new(x, y, sim.world.seabed_z(x, y)),
                 class_id: None,
                 cleaning_priority: 0.0,
@@ -71,15 +71,7 @@ pub fn evaluate(seed: u64, out: &Path) -> Result<PlanResult> {
     let mut config = SimConfig::preset(Preset::Current, seed);
     config.duration_s = 120.0;
     let sim = Simulation::new(config)?;
-    let [ax, ay] = sim.config.area_m;
-    let grid_config = GridConfig {
-        origin_m: [-1.0, -1.0],
-        width_m: ax + 2.0,
-        height_m: ay + 2.0,
-        // Things that rise 0.8 m above the mean seabed reach the vehicle's layer.
-        obstacle_band_m: [sim.world.mean_seabed_z_m + 0.8, 0.0],
-        ..GridConfig::default()
-    };
+    let grid_config = uw_pipeline::sim::sim_grid_config(&sim, &GridConfig::default());
     let mut grid = SemanticGrid::new(grid_config.clone())?;
     let started = Instant::now();
     grid.integrate(&MapObservation::MapPoints(object_points(&sim)))?;

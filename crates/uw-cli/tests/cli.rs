@@ -50,9 +50,9 @@ fn plan_on_a_saved_grid_writes_a_route() -> TestResult {
         ..uw_grid::GridConfig::default()
     })?;
     // A rock wall across the middle with a gap at the top.
-    let wall: Vec<uw_core::SemanticMapPoint> = (0..30)
+    let wall: Vec<uw_core::SemanticWorldPoint> = (0..30)
         .flat_map(|k| {
-            (0..3).map(move |_| uw_core::SemanticMapPoint {
+            (0..3).map(move |_| uw_core::SemanticWorldPoint {
                 point_in_world: nalgebra::Point3::new(3.0, 0.05 + f64::from(k) * 0.1, -2.0),
                 class_id: None,
                 cleaning_priority: 0.0,

@@ -249,32 +249,14 @@ pub fn evaluate_sim(
 pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
-    let truth = uw_traj::read_euroc(&dir.join("mav0/gt0/data.csv"))?;
+    let truth_path = uw_pipeline::euroc::ground_truth_path(dir)
+        .ok_or_else(|| anyhow::anyhow!("{}: no ground truth in mav0/", dir.display()))?;
+    let truth = uw_traj::read_euroc(&truth_path)?;
     let imu_path = dir.join("mav0/imu0/data.csv");
-    let text = std::fs::read_to_string(&imu_path)?;
-    let mut measurements = Vec::new();
-    for (i, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.starts_with('#') && !l.trim().is_empty())
-    {
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|f| f.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|e| anyhow::anyhow!("{}:{}: {e}", imu_path.display(), i + 1))?;
-        anyhow::ensure!(
-            v.len() >= 7,
-            "{}:{}: expected 7 columns",
-            imu_path.display(),
-            i + 1
-        );
-        measurements.push(Measurement::Imu(uw_core::ImuSample {
-            stamp: uw_core::Timestamp::from_nanos(v[0] as i64),
-            angular_velocity_radps: nalgebra::Vector3::new(v[1], v[2], v[3]),
-            linear_acceleration_mps2: nalgebra::Vector3::new(v[4], v[5], v[6]),
-        }));
-    }
+    let mut measurements: Vec<Measurement> = uw_pipeline::euroc::read_imu(&imu_path)?
+        .into_iter()
+        .map(Measurement::Imu)
+        .collect();
     let (first, last) = (
         measurements.first().map(Measurement::stamp),
         measurements.last().map(Measurement::stamp),

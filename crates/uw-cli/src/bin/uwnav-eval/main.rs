@@ -146,7 +146,7 @@ fn list(
     Ok(())
 }
 
-pub use uw_pipeline::PresetArg;
+pub use uw_cli::PresetArg;
 
 fn sim(
     seed: u64,

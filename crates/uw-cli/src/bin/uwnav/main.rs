@@ -15,12 +15,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Point2;
 use opencv::core::{Point, Rect, Scalar, Vector};
 use opencv::{imgcodecs, imgproc};
+use uw_cli::PresetArg;
 use uw_core::Planner;
 use uw_detect::{DetectorConfig, YoloDetector};
 use uw_grid::{Overlay, SemanticGrid};
 use uw_pipeline::output::write_run;
 use uw_pipeline::sim::{Faults, run_mission};
-use uw_pipeline::{DetectorChoice, PipelineConfig, PresetArg};
+use uw_pipeline::{DetectorChoice, PipelineConfig};
 use uw_plan::AStarPlanner;
 
 #[derive(Parser, Debug)]

@@ -12,7 +12,9 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use uw_core::nalgebra::UnitQuaternion;
-use uw_core::{Detection, ImageFrame, ImuGravity, StampedPose, Tracker, TrackingState};
+use uw_core::{
+    Detection, ImageFrame, ImuGravity, StampedMapPose, StampedPose, Tracker, TrackingState,
+};
 use uw_slam::kitti::KittiSequence;
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::plot::{self, Series};
@@ -147,13 +149,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     }
                     right = Some(Box::new(move |i| Ok(cam1.frame(i)?)));
                 }
-                let gt = ["state_groundtruth_estimate0/data.csv", "gt0/data.csv"]
-                    .iter()
-                    .map(|p| dir.join("mav0").join(p))
-                    .find(|p| p.is_file())
-                    .ok_or_else(|| {
-                        anyhow::anyhow!("{}: no ground truth in mav0/", dir.display())
-                    })?;
+                let gt = uw_pipeline::euroc::ground_truth_path(dir).ok_or_else(|| {
+                    anyhow::anyhow!("{}: no ground truth in mav0/", dir.display())
+                })?;
                 // EuRoC's ground truth is the body: the camera is body_from_camera on it.
                 let body = uw_traj::read_euroc(&gt)?;
                 let reference = Trajectory {
@@ -289,19 +287,18 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 tracked += 1;
                 estimate.poses.push(StampedPose {
                     stamp: result.stamp,
-                    world_from_body: result.world_from_camera,
+                    // The map stands in for the world: the evaluation's Sim(3) alignment
+                    // finds world_from_map.
+                    world_from_body: result.map_from_camera,
                 });
             }
             TrackingState::Lost => lost += 1,
             TrackingState::Initializing => initialising += 1,
         }
         // Frames reported initialising, posed in the first map once it exists.
-        for (stamp, world_from_body) in tracker.take_late_poses() {
+        for late in tracker.take_late_poses() {
             posed_late += 1;
-            estimate.poses.push(StampedPose {
-                stamp,
-                world_from_body,
-            });
+            estimate.poses.push(late.as_trajectory_pose());
         }
     }
     bar.finish_and_clear();
@@ -337,11 +334,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let keyframes = Trajectory {
         poses: tracker
             .keyframe_poses()
-            .into_iter()
-            .map(|(stamp, world_from_body)| StampedPose {
-                stamp,
-                world_from_body,
-            })
+            .iter()
+            .map(StampedMapPose::as_trajectory_pose)
             .collect(),
     };
     uw_traj::write_tum(&out.join("slam_keyframes.tum"), &keyframes)?;

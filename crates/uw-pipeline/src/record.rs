@@ -1,0 +1,138 @@
+//! What a run produced, kept as it goes ([`RunRecord`]): per-frame timings, detections,
+//! plans, counts, SLAM and fused trajectories, and notes on degraded modes.
+
+use nalgebra::Isometry3;
+use serde::Serialize;
+use uw_core::{Detection, StampedMapPose, StampedPose, Timestamp, TrackingState, Waypoint};
+use uw_traj::Trajectory;
+
+use crate::MapAnchor;
+
+/// One camera frame's passage through the pipeline.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameRecord {
+    pub index: usize,
+    pub stamp_s: f64,
+    pub state: TrackingState,
+    pub inliers: usize,
+    pub keyframe: bool,
+    /// Boxes handed to the tracker and how old they were (0 in lockstep mode).
+    pub detections_used: usize,
+    pub detection_age_s: Option<f64>,
+    pub track_ms: f64,
+    pub fuse_ms: f64,
+    pub map_ms: f64,
+    pub plan_ms: f64,
+    pub total_ms: f64,
+}
+
+/// One detector result as written to `detections.jsonl`.
+#[derive(Debug, Clone, Serialize)]
+pub struct DetectionLine {
+    pub frame_index: usize,
+    pub stamp_s: f64,
+    pub detector_ms: f64,
+    pub detections: Vec<Detection>,
+}
+
+/// One (re)planning of the collection tour.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanRecord {
+    pub stamp_s: f64,
+    pub reason: String,
+    pub start_m: [f64; 2],
+    /// Targets known then: x, y, priority.
+    pub targets: Vec<[f64; 3]>,
+    /// Visiting order (indices into `targets`) and the ones with no path.
+    pub order: Vec<usize>,
+    pub unreachable: Vec<usize>,
+    pub length_m: f64,
+    pub planning_ms: f64,
+    pub waypoints: Vec<Waypoint>,
+}
+
+/// What happened, counted.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Counts {
+    pub frames: u64,
+    pub frames_tracked: u64,
+    pub frames_lost: u64,
+    pub frames_initialising: u64,
+    /// Frames a stage refused as bad input (wrong size, out of order).
+    pub frames_rejected: u64,
+    pub detection_offered: u64,
+    /// Frames the detector was busy for: skipped, tracking went on.
+    pub detection_skipped: u64,
+    pub detection_results: u64,
+    pub detection_errors: u64,
+    /// Detections that arrived before there was a fused pose to place them with.
+    pub detections_unplaced: u64,
+    pub measurements: u64,
+    /// Refused as invalid (NaN, infinity) or failed in the estimator.
+    pub measurements_invalid: u64,
+    pub slam_poses_fused: u64,
+    pub slam_poses_rejected: u64,
+    pub keyframes: u64,
+    pub map_snapshots: u64,
+    pub plans: u64,
+    pub plan_failures: u64,
+}
+
+/// Everything a run produced, kept as it goes so a run that stops early loses nothing.
+#[derive(Debug, Clone, Default)]
+pub struct RunRecord {
+    pub frames: Vec<FrameRecord>,
+    pub detections: Vec<DetectionLine>,
+    /// Tracked camera poses in the SLAM map frame (`map_from_camera`).
+    pub slam_map: Vec<StampedMapPose>,
+    /// The estimator's `world_from_body` after each frame.
+    pub fused: Trajectory,
+    pub plans: Vec<PlanRecord>,
+    pub counts: Counts,
+    /// Degraded modes and refused inputs, in words: the first note of each kind (at most
+    /// [`MAX_NOTES`] kinds).
+    pub notes: Vec<String>,
+    /// How many times each kind of note arose, the first included: repeats are counted, not
+    /// kept.
+    pub note_counts: std::collections::BTreeMap<String, usize>,
+    pub anchor: Option<MapAnchor>,
+    /// Stamp at which SLAM poses started being fused.
+    pub fusing_since: Option<Timestamp>,
+    /// Seconds spent in the estimator on non-camera measurements.
+    pub measurement_seconds: f64,
+}
+
+/// Kinds of note a run keeps the text of.
+pub const MAX_NOTES: usize = 64;
+
+impl RunRecord {
+    /// Keeps `text` if it is the first note of its `kind` (a name without times or frame
+    /// numbers, which the text may hold); counts it either way.
+    pub fn note(&mut self, kind: impl Into<String>, text: String) {
+        let count = self.note_counts.entry(kind.into()).or_insert(0);
+        *count += 1;
+        if *count == 1 && self.notes.len() < MAX_NOTES {
+            self.notes.push(text);
+        }
+    }
+
+    /// SLAM alone in the world: every tracked pose through the final anchor
+    /// (`world_from_body`).
+    pub fn slam_world(&self, body_from_camera: &Isometry3<f64>) -> Trajectory {
+        let Some(anchor) = self.anchor else {
+            return Trajectory::default();
+        };
+        let camera_from_body = body_from_camera.inverse();
+        Trajectory {
+            poses: self
+                .slam_map
+                .iter()
+                .map(|p| StampedPose {
+                    stamp: p.stamp,
+                    world_from_body: anchor.world_from_camera(&p.map_from_camera)
+                        * camera_from_body,
+                })
+                .collect(),
+        }
+    }
+}

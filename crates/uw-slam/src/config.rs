@@ -1,0 +1,74 @@
+//! [`SlamConfig`]: every setting of the tracker, with the defaults that serve KITTI, the
+//! simulator and real footage alike.
+
+use uw_core::ClassId;
+
+use crate::features::FeatureConfig;
+use crate::loop_closure::LoopConfig;
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlamConfig {
+    pub features: FeatureConfig,
+    /// Matches needed to try an initialisation.
+    pub init_min_matches: usize,
+    /// Median pixel displacement needed before initialising (parallax).
+    pub init_min_parallax_px: f64,
+    pub init_min_points: usize,
+    pub max_reprojection_px: f64,
+    /// Minimum angle between the two rays of a triangulated point, degrees.
+    pub min_parallax_deg: f64,
+    /// Projection search window, pixels (first pass; the second pass uses a third of it).
+    pub search_radius_px: f32,
+    pub max_descriptor_distance: u32,
+    pub min_inliers: usize,
+    pub keyframe_interval: usize,
+    /// A frame also becomes a keyframe when it tracks fewer than this fraction of the points
+    /// the newest keyframe holds (the view has moved on).
+    pub keyframe_tracked_ratio: f64,
+    /// Points not seen for this many frames leave the local map.
+    pub local_map_frames: usize,
+    /// Keyframes in the local bundle adjustment.
+    pub ba_window: usize,
+    /// Older keyframes observing the window's points that join the bundle adjustment, fixed
+    /// (the nearest ones first).
+    pub ba_fixed_neighbours: usize,
+    /// Classes whose boxes get no features (moving things: bio by default).
+    pub dynamic_classes: Vec<ClassId>,
+    /// A dynamic box covering more than this fraction of the image does not mask features:
+    /// a moving object is never most of the view, and masking it would lose the frame to
+    /// one false detection.
+    pub max_mask_fraction: f64,
+    pub loop_closure: LoopConfig,
+    /// Stereo initialisation: how far off the left feature's row a right match may lie,
+    /// pixels (a rectified pair puts it on the same row).
+    pub stereo_row_px: f32,
+    /// Stereo initialisation: nearest depth searched, metres (bounds the disparity).
+    pub stereo_min_depth_m: f64,
+}
+
+impl Default for SlamConfig {
+    fn default() -> Self {
+        Self {
+            features: FeatureConfig::default(),
+            init_min_matches: 100,
+            init_min_parallax_px: 5.0,
+            init_min_points: 80,
+            max_reprojection_px: 2.0,
+            min_parallax_deg: 0.5,
+            search_radius_px: 15.0,
+            max_descriptor_distance: 64,
+            min_inliers: 20,
+            keyframe_interval: 3,
+            keyframe_tracked_ratio: 0.6,
+            local_map_frames: 15,
+            ba_window: 8,
+            ba_fixed_neighbours: 4,
+            dynamic_classes: vec![ClassId::BIO],
+            max_mask_fraction: 0.25,
+            loop_closure: LoopConfig::default(),
+            stereo_row_px: 1.5,
+            stereo_min_depth_m: 0.3,
+        }
+    }
+}

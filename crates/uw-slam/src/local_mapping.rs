@@ -1,0 +1,184 @@
+//! Local mapping (ORB-SLAM3's LocalMapping): a new keyframe triangulates its unmatched
+//! features against the previous keyframe's, then the last `ba_window` keyframes and their
+//! points are bundle-adjusted (with older keyframes that see those points held fixed), and the
+//! observations that end far off are dropped. Loop detection follows ([`crate::loop_closure`]).
+
+use std::collections::HashMap;
+
+use nalgebra::Isometry3;
+use uw_core::{Detection, Timestamp};
+
+use crate::SlamError;
+use crate::bundle::{BundleConfig, Observation};
+use crate::features::{Descriptor, Features, MATCH_RATIO, match_mutual};
+use crate::map::{Keyframe, project};
+use crate::tracker::MonoTracker;
+
+/// A young map, with no older keyframes to hold it, fixes this many window keyframes (gauge
+/// and scale); otherwise the oldest alone is fixed.
+const YOUNG_MAP_FIXED_KEYFRAMES: usize = 2;
+/// Observations reprojecting farther than this many Huber widths after adjustment are dropped.
+const OUTLIER_HUBER_WIDTHS: f64 = 2.0;
+
+impl MonoTracker {
+    pub(crate) fn make_keyframe(
+        &mut self,
+        stamp: Timestamp,
+        features: &Features,
+        pose: Isometry3<f64>,
+        inliers: &[(usize, usize)],
+        detections: &[Detection],
+    ) -> Result<(), SlamError> {
+        let mut point_of = vec![None; features.len()];
+        for &(p, k) in inliers {
+            point_of[k] = Some(p);
+        }
+        if let Some(last) = self.map.keyframes.last() {
+            let free_new: Vec<usize> = (0..features.len())
+                .filter(|&k| point_of[k].is_none())
+                .collect();
+            let free_old: Vec<usize> = (0..last.features.len())
+                .filter(|&k| last.point_of[k].is_none())
+                .collect();
+            let a: Vec<Descriptor> = free_old
+                .iter()
+                .map(|&k| last.features.descriptors[k])
+                .collect();
+            let b: Vec<Descriptor> = free_new.iter().map(|&k| features.descriptors[k]).collect();
+            let matches: Vec<(usize, usize)> =
+                match_mutual(&a, &b, self.config.max_descriptor_distance, MATCH_RATIO)
+                    .into_iter()
+                    .map(|(i, j)| (free_old[i], free_new[j]))
+                    .collect();
+            let last_pose = last.camera_from_map;
+            let last_features = last.features.clone();
+            let new_points =
+                self.triangulate(&last_pose, &last_features, &pose, features, &matches, None)?;
+            let last_index = self.map.keyframes.len() - 1;
+            for (i, j, p) in new_points {
+                let index = self.add_point(
+                    p,
+                    features.descriptors[j],
+                    features.points[j],
+                    detections,
+                    last_index + 1,
+                );
+                point_of[j] = Some(index);
+                self.map.keyframes[last_index].point_of[i] = Some(index);
+            }
+        }
+        self.map.keyframes.push(Keyframe {
+            stamp,
+            camera_from_map: pose,
+            features: features.clone(),
+            point_of,
+            bow: self.bow_of(features),
+        });
+        self.frames_since_keyframe = 0;
+        self.local_bundle_adjustment();
+        self.close_loop()
+    }
+
+    /// Bundle adjustment of the last `ba_window` keyframes and their points, with up to
+    /// `ba_fixed_neighbours` older keyframes that see those points held fixed. Observations
+    /// that end far off are dropped.
+    pub(crate) fn local_bundle_adjustment(&mut self) {
+        let n = self.map.keyframes.len();
+        let window = self.config.ba_window.min(n);
+        if window < 3 {
+            return;
+        }
+        let first = n - window;
+        let mut point_slot: HashMap<usize, usize> = HashMap::new();
+        let mut points = Vec::new();
+        let mut obs = Vec::new();
+        for (w, kf) in self.map.keyframes[first..].iter().enumerate() {
+            for (f, p) in kf.point_of.iter().enumerate() {
+                let Some(p) = *p else { continue };
+                let slot = *point_slot.entry(p).or_insert_with(|| {
+                    points.push(self.map.points[p].position);
+                    points.len() - 1
+                });
+                let (x, y) = kf.features.points[f];
+                obs.push(Observation {
+                    pose: w,
+                    point: slot,
+                    pixel: (f64::from(x), f64::from(y)),
+                });
+            }
+        }
+        let mut poses: Vec<Isometry3<f64>> = self.map.keyframes[first..]
+            .iter()
+            .map(|k| k.camera_from_map)
+            .collect();
+        // Older keyframes that see the window's points join, fixed, as in ORB-SLAM's local BA:
+        // their observations tie the window to the map behind it, which holds the scale (4 of
+        // them: KITTI 07 0.31 -> 0.23 m APE, calm preset seed 3 0.061 -> 0.017 m). Then the
+        // oldest window keyframe alone is fixed; a young map, with no older keyframes, fixes
+        // two (gauge and scale).
+        let mut outside = 0;
+        for older in (0..first).rev() {
+            if outside >= self.config.ba_fixed_neighbours {
+                break;
+            }
+            let kf = &self.map.keyframes[older];
+            let pose = window + outside;
+            let seen = kf.point_of.iter().enumerate().filter_map(|(f, p)| {
+                let slot = *point_slot.get(&(*p)?)?;
+                let (x, y) = kf.features.points[f];
+                Some(Observation {
+                    pose,
+                    point: slot,
+                    pixel: (f64::from(x), f64::from(y)),
+                })
+            });
+            let before = obs.len();
+            obs.extend(seen);
+            if obs.len() > before {
+                poses.push(kf.camera_from_map);
+                outside += 1;
+            }
+        }
+        let fixed_in_window = if outside > 0 {
+            1
+        } else {
+            YOUNG_MAP_FIXED_KEYFRAMES
+        };
+        let fixed: Vec<bool> = (0..window + outside)
+            .map(|w| w < fixed_in_window || w >= window)
+            .collect();
+        crate::bundle::adjust(
+            &self.intrinsics,
+            &mut poses,
+            &fixed,
+            &mut points,
+            &obs,
+            &BundleConfig::default(),
+        );
+        for (kf, pose) in self.map.keyframes[first..].iter_mut().zip(&poses) {
+            kf.camera_from_map = *pose;
+        }
+        for (&p, &slot) in &point_slot {
+            self.map.points[p].position = points[slot];
+        }
+        let limit = OUTLIER_HUBER_WIDTHS * BundleConfig::default().huber_px;
+        for kf in &mut self.map.keyframes[first..] {
+            for (f, p) in kf.point_of.iter_mut().enumerate() {
+                let Some(index) = *p else { continue };
+                let (x, y) = kf.features.points[f];
+                let good = project(
+                    &self.intrinsics,
+                    &kf.camera_from_map,
+                    &self.map.points[index].position,
+                )
+                .is_some_and(|q| (q.x - f64::from(x)).hypot(q.y - f64::from(y)) <= limit);
+                if !good {
+                    *p = None;
+                }
+            }
+        }
+        if let Some(last) = self.map.keyframes.last() {
+            self.camera_from_map = last.camera_from_map;
+        }
+    }
+}

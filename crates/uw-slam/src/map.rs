@@ -1,0 +1,215 @@
+//! The map (ORB-SLAM3's Map, MapPoint and KeyFrame): points with their descriptor, class votes
+//! and reference keyframe; keyframes with their features and the point each one sees; and
+//! two-view triangulation with the checks every new point passes.
+
+use nalgebra::{Isometry3, Point2, Point3};
+use opencv::calib3d;
+use opencv::core::{self, Mat, Point2f, Vector};
+use opencv::prelude::*;
+use uw_core::{CameraIntrinsics, ClassId, Detection, SemanticMapPoint, Timestamp};
+
+use crate::SlamError;
+use crate::convert::projection_matrix;
+use crate::features::{Descriptor, Features};
+use crate::tracker::MonoTracker;
+use crate::vocabulary::BowVector;
+
+/// Nearest depth in front of a camera that a point may project from, metres of map scale.
+const MIN_PROJECTION_DEPTH: f64 = 1e-6;
+
+/// A triangulated point whose homogeneous weight is below this is at infinity: dropped.
+const MIN_HOMOGENEOUS_WEIGHT: f64 = 1e-12;
+
+#[derive(Debug, Clone)]
+pub(crate) struct MapPoint {
+    pub(crate) position: Point3<f64>,
+    pub(crate) descriptor: Descriptor,
+    pub(crate) observations: u32,
+    pub(crate) last_seen: usize,
+    /// Votes per class id (index), from the boxes it was seen in.
+    pub(crate) class_votes: Vec<u32>,
+    pub(crate) priority: f32,
+    /// The keyframe it was triangulated from: a loop correction moves it with that keyframe.
+    pub(crate) reference_keyframe: usize,
+    /// False once fused into an older point by a loop closure.
+    pub(crate) alive: bool,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct Keyframe {
+    pub(crate) stamp: Timestamp,
+    pub(crate) camera_from_map: Isometry3<f64>,
+    pub(crate) features: Features,
+    /// Map point of each feature.
+    pub(crate) point_of: Vec<Option<usize>>,
+    /// Bag-of-words vector (empty without loop closure).
+    pub(crate) bow: BowVector,
+}
+
+/// Every point and keyframe, indexed by position (a fused point stays, marked dead, so that
+/// indices held by keyframes stay valid).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Map {
+    pub(crate) points: Vec<MapPoint>,
+    pub(crate) keyframes: Vec<Keyframe>,
+}
+
+impl Map {
+    pub(crate) fn alive_points(&self) -> usize {
+        self.points.iter().filter(|p| p.alive).count()
+    }
+
+    /// The live points as uw-core's semantic map points: each labelled with its majority class
+    /// (none without votes), in map coordinates.
+    pub(crate) fn semantic_points(&self) -> Vec<SemanticMapPoint> {
+        self.points
+            .iter()
+            .filter(|p| p.alive)
+            .map(|p| {
+                let class = p
+                    .class_votes
+                    .iter()
+                    .enumerate()
+                    .max_by_key(|(_, v)| **v)
+                    .filter(|(_, v)| **v > 0)
+                    .map(|(c, _)| ClassId(c as u16));
+                SemanticMapPoint {
+                    point_in_map: p.position,
+                    class_id: class,
+                    cleaning_priority: p.priority,
+                    observations: p.observations,
+                }
+            })
+            .collect()
+    }
+}
+
+/// Pixel coordinates of a map point seen by a camera; `None` at or behind it.
+pub(crate) fn project(
+    k: &CameraIntrinsics,
+    camera_from_map: &Isometry3<f64>,
+    point_in_map: &Point3<f64>,
+) -> Option<Point2<f64>> {
+    let point_in_camera = camera_from_map * point_in_map;
+    if point_in_camera.z <= MIN_PROJECTION_DEPTH {
+        return None;
+    }
+    k.project(&point_in_camera)
+}
+
+/// The detection box (highest score) a pixel falls in, for labelling map points.
+pub(crate) fn class_at(detections: &[Detection], (x, y): (f32, f32)) -> Option<&Detection> {
+    detections
+        .iter()
+        .filter(|d| {
+            d.bbox.x_min <= x && x <= d.bbox.x_max && d.bbox.y_min <= y && y <= d.bbox.y_max
+        })
+        .max_by(|a, b| a.score.total_cmp(&b.score))
+}
+
+impl MonoTracker {
+    /// A new point seen at `pixel` (labelled with the box it falls in), first seen now.
+    pub(crate) fn add_point(
+        &mut self,
+        position: Point3<f64>,
+        descriptor: Descriptor,
+        pixel: (f32, f32),
+        detections: &[Detection],
+        reference_keyframe: usize,
+    ) -> usize {
+        let mut point = MapPoint {
+            position,
+            descriptor,
+            observations: 2,
+            last_seen: self.frame_index,
+            class_votes: Vec::new(),
+            priority: 0.0,
+            reference_keyframe,
+            alive: true,
+        };
+        if let Some(d) = class_at(detections, pixel) {
+            let c = usize::from(d.class_id.0);
+            point.class_votes.resize(c + 1, 0);
+            point.class_votes[c] += 1;
+            point.priority = d.cleaning_priority;
+        }
+        self.map.points.push(point);
+        self.map.points.len() - 1
+    }
+
+    /// Triangulates matches `(i in a, j in b)` between two posed views; returns those passing
+    /// cheirality, reprojection and parallax checks, with the point in the map frame.
+    pub(crate) fn triangulate(
+        &self,
+        a_pose: &Isometry3<f64>,
+        a: &Features,
+        b_pose: &Isometry3<f64>,
+        b: &Features,
+        matches: &[(usize, usize)],
+        mask: Option<&Mat>,
+    ) -> Result<Vec<(usize, usize, Point3<f64>)>, SlamError> {
+        let chosen: Vec<(usize, usize)> = matches
+            .iter()
+            .enumerate()
+            .filter(|(n, _)| mask.is_none_or(|m| m.at::<u8>(*n as i32).is_ok_and(|v| *v != 0)))
+            .map(|(_, m)| *m)
+            .collect();
+        if chosen.is_empty() {
+            return Ok(Vec::new());
+        }
+        let pa: Vector<Point2f> = chosen
+            .iter()
+            .map(|&(i, _)| Point2f::new(a.points[i].0, a.points[i].1))
+            .collect();
+        let pb: Vector<Point2f> = chosen
+            .iter()
+            .map(|&(_, j)| Point2f::new(b.points[j].0, b.points[j].1))
+            .collect();
+        let mut points4 = Mat::default();
+        calib3d::triangulate_points(
+            &projection_matrix(&self.intrinsics, a_pose)?,
+            &projection_matrix(&self.intrinsics, b_pose)?,
+            &pa,
+            &pb,
+            &mut points4,
+        )?;
+        let mut points4_f64 = Mat::default();
+        points4.convert_to(&mut points4_f64, core::CV_64F, 1.0, 0.0)?;
+        let (centre_a, centre_b) = (
+            a_pose.inverse().translation.vector,
+            b_pose.inverse().translation.vector,
+        );
+        let min_cos = self.config.min_parallax_deg.to_radians().cos();
+        let mut out = Vec::new();
+        for (n, &(i, j)) in chosen.iter().enumerate() {
+            let col = n as i32;
+            let w = *points4_f64.at_2d::<f64>(3, col)?;
+            if w.abs() < MIN_HOMOGENEOUS_WEIGHT {
+                continue;
+            }
+            let p = Point3::new(
+                *points4_f64.at_2d::<f64>(0, col)? / w,
+                *points4_f64.at_2d::<f64>(1, col)? / w,
+                *points4_f64.at_2d::<f64>(2, col)? / w,
+            );
+            let ok = |pose: &Isometry3<f64>, px: (f32, f32)| {
+                project(&self.intrinsics, pose, &p).is_some_and(|q| {
+                    (q.x - f64::from(px.0)).hypot(q.y - f64::from(px.1))
+                        <= self.config.max_reprojection_px
+                })
+            };
+            if !ok(a_pose, a.points[i]) || !ok(b_pose, b.points[j]) {
+                continue;
+            }
+            let (ra, rb) = (
+                (p.coords - centre_a).normalize(),
+                (p.coords - centre_b).normalize(),
+            );
+            if ra.dot(&rb) > min_cos {
+                continue;
+            }
+            out.push((i, j, p));
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,324 @@
+//! Frame tracking (ORB-SLAM3's Tracking, less its state machine, which is
+//! [`MonoTracker`]'s `step`): constant-velocity prediction, a guided projection search of the
+//! local map (recently seen points) in a window around each projection, PnP with RANSAC seeded
+//! by the prediction and Levenberg-Marquardt refinement on the inliers, then a second, tighter
+//! search. A failed search falls back to relocalisation: global matching against every map
+//! descriptor and PnP without a prior.
+//!
+//! The pose covariance is the inverse of the Gauss-Newton information of the inliers'
+//! reprojection errors (1 px noise), in the `[δt_world, δθ_world]` convention of uw-core,
+//! here for `map_from_camera`.
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
+use opencv::calib3d;
+use opencv::core::{self, Mat, Point2f, Point3f, TermCriteria, Vector};
+use opencv::prelude::*;
+use uw_core::Detection;
+
+use crate::SlamError;
+use crate::convert::{camera_matrix, cv_from_isometry, isometry_from_cv};
+use crate::features::{
+    Descriptor, Features, GUIDED_MATCH_RATIO, MATCH_RATIO, best_match, match_mutual,
+};
+use crate::map::{class_at, project};
+use crate::tracker::MonoTracker;
+
+/// Side of the cells that bucket features for the window search, pixels.
+const SEARCH_CELL_PX: f32 = 32.0;
+/// Fewest correspondences PnP is tried on.
+const MIN_PNP_PAIRS: usize = 6;
+/// PnP RANSAC: iterations, confidence, and the reprojection distance of an inlier, pixels (the
+/// same distance counts the inliers after refinement).
+const PNP_ITERATIONS: i32 = 200;
+const PNP_CONFIDENCE: f64 = 0.999;
+pub(crate) const PNP_INLIER_PX: f64 = 3.0;
+/// Levenberg-Marquardt refinement of a PnP pose: iterations and step size to stop at.
+const PNP_REFINE_ITERATIONS: i32 = 20;
+const PNP_REFINE_EPS: f64 = 1e-9;
+/// Step of the numerical Jacobian of the covariance, metres and radians.
+const JACOBIAN_STEP: f64 = 1e-6;
+/// Covariance scale reported when the information matrix is singular: unknown.
+pub(crate) const UNKNOWN_COVARIANCE: f64 = 1e6;
+
+/// A solved pose and its inlier `(map point, feature)` pairs.
+pub(crate) type PoseFix = (Isometry3<f64>, Vec<(usize, usize)>);
+
+impl MonoTracker {
+    /// Map points seen recently and their projections under `pose`, matched to features within
+    /// `radius`; one feature per point and point per feature (the closest descriptor wins).
+    pub(crate) fn search_local_map(
+        &self,
+        features: &Features,
+        pose: &Isometry3<f64>,
+        radius: f32,
+    ) -> Vec<(usize, usize)> {
+        let (w, h) = (
+            self.intrinsics.width_px as f64,
+            self.intrinsics.height_px as f64,
+        );
+        // A coarse grid over the features for the window search.
+        let gw = (w as f32 / SEARCH_CELL_PX).ceil() as usize + 1;
+        let gh = (h as f32 / SEARCH_CELL_PX).ceil() as usize + 1;
+        let mut grid: Vec<Vec<usize>> = vec![Vec::new(); gw * gh];
+        for (k, &(x, y)) in features.points.iter().enumerate() {
+            let (cx, cy) = (
+                ((x / SEARCH_CELL_PX) as usize).min(gw - 1),
+                ((y / SEARCH_CELL_PX) as usize).min(gh - 1),
+            );
+            grid[cy * gw + cx].push(k);
+        }
+        let mut best_for_feature: Vec<Option<(usize, u32)>> = vec![None; features.len()];
+        for (index, point) in self.map.points.iter().enumerate() {
+            if !point.alive
+                || self.frame_index.saturating_sub(point.last_seen) > self.config.local_map_frames
+            {
+                continue;
+            }
+            let Some(q) = project(&self.intrinsics, pose, &point.position) else {
+                continue;
+            };
+            let (u, v) = (q.x, q.y);
+            if u < 0.0 || v < 0.0 || u >= w || v >= h {
+                continue;
+            }
+            let (u, v) = (u as f32, v as f32);
+            let (x0, x1) = (
+                ((u - radius).max(0.0) / SEARCH_CELL_PX) as usize,
+                (((u + radius) / SEARCH_CELL_PX) as usize).min(gw - 1),
+            );
+            let (y0, y1) = (
+                ((v - radius).max(0.0) / SEARCH_CELL_PX) as usize,
+                (((v + radius) / SEARCH_CELL_PX) as usize).min(gh - 1),
+            );
+            let candidates = (y0..=y1)
+                .flat_map(|cy| (x0..=x1).map(move |cx| cy * gw + cx))
+                .flat_map(|c| grid[c].iter().copied())
+                .filter(|&k| {
+                    let (x, y) = features.points[k];
+                    (x - u).hypot(y - v) <= radius
+                });
+            if let Some((k, d)) = best_match(
+                &point.descriptor,
+                &features.descriptors,
+                candidates,
+                self.config.max_descriptor_distance,
+                GUIDED_MATCH_RATIO,
+            ) && best_for_feature[k].is_none_or(|(_, old)| d < old)
+            {
+                best_for_feature[k] = Some((index, d));
+            }
+        }
+        best_for_feature
+            .iter()
+            .enumerate()
+            .filter_map(|(k, m)| m.map(|(p, _)| (p, k)))
+            .collect()
+    }
+
+    /// OpenCV's point lists for `(map point, feature)` pairs.
+    pub(crate) fn correspondences(
+        &self,
+        features: &Features,
+        pairs: &[(usize, usize)],
+    ) -> (Vector<Point3f>, Vector<Point2f>) {
+        let object = pairs
+            .iter()
+            .map(|&(p, _)| {
+                let q = self.map.points[p].position;
+                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
+            })
+            .collect();
+        let image = pairs
+            .iter()
+            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
+            .collect();
+        (object, image)
+    }
+
+    /// PnP on `(map point, feature)` pairs; RANSAC seeded by `guess` when given, then LM on the
+    /// inliers. Returns the pose and the inlier pairs.
+    pub(crate) fn solve_pose(
+        &self,
+        features: &Features,
+        pairs: &[(usize, usize)],
+        guess: Option<&Isometry3<f64>>,
+    ) -> Result<Option<PoseFix>, SlamError> {
+        if pairs.len() < MIN_PNP_PAIRS {
+            return Ok(None);
+        }
+        let (object, image) = self.correspondences(features, pairs);
+        let k = camera_matrix(&self.intrinsics)?;
+        let (mut rvec, mut tvec) = match guess {
+            Some(g) => cv_from_isometry(g)?,
+            None => (Mat::default(), Mat::default()),
+        };
+        let mut inliers = Mat::default();
+        let found = calib3d::solve_pnp_ransac(
+            &object,
+            &image,
+            &k,
+            &core::no_array(),
+            &mut rvec,
+            &mut tvec,
+            guess.is_some(),
+            PNP_ITERATIONS,
+            PNP_INLIER_PX as f32,
+            PNP_CONFIDENCE,
+            &mut inliers,
+            calib3d::SOLVEPNP_ITERATIVE,
+        )?;
+        if !found || inliers.rows() < MIN_PNP_PAIRS as i32 {
+            return Ok(None);
+        }
+        let inlier_pairs: Vec<(usize, usize)> = (0..inliers.rows())
+            .filter_map(|r| {
+                inliers
+                    .at::<i32>(r)
+                    .ok()
+                    .and_then(|&i| pairs.get(i as usize).copied())
+            })
+            .collect();
+        let (object_in, image_in) = self.correspondences(features, &inlier_pairs);
+        let criteria = TermCriteria::new(
+            core::TermCriteria_COUNT + core::TermCriteria_EPS,
+            PNP_REFINE_ITERATIONS,
+            PNP_REFINE_EPS,
+        )?;
+        calib3d::solve_pnp_refine_lm(
+            &object_in,
+            &image_in,
+            &k,
+            &core::no_array(),
+            &mut rvec,
+            &mut tvec,
+            criteria,
+        )?;
+        Ok(Some((isometry_from_cv(&rvec, &tvec)?, inlier_pairs)))
+    }
+
+    /// Pairs whose reprojection under `pose` is within [`PNP_INLIER_PX`].
+    pub(crate) fn inliers_of(
+        &self,
+        features: &Features,
+        pose: &Isometry3<f64>,
+        pairs: &[(usize, usize)],
+    ) -> Vec<(usize, usize)> {
+        pairs
+            .iter()
+            .copied()
+            .filter(|&(p, k)| {
+                project(&self.intrinsics, pose, &self.map.points[p].position).is_some_and(|q| {
+                    let (x, y) = features.points[k];
+                    (q.x - f64::from(x)).hypot(q.y - f64::from(y)) <= PNP_INLIER_PX
+                })
+            })
+            .collect()
+    }
+
+    pub(crate) fn track_frame(
+        &mut self,
+        features: &Features,
+    ) -> Result<Option<PoseFix>, SlamError> {
+        let predicted = self.velocity * self.camera_from_map;
+        let mut pairs = self.search_local_map(features, &predicted, self.config.search_radius_px);
+        if pairs.len() < 3 * self.config.min_inliers {
+            pairs = self.search_local_map(features, &predicted, self.config.search_radius_px * 3.0);
+        }
+        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&predicted))? else {
+            return Ok(None);
+        };
+        // Second pass: a tight search with the refined pose finds the points the prediction
+        // missed.
+        let pairs = self.search_local_map(features, &pose, self.config.search_radius_px / 3.0);
+        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&pose))? else {
+            return Ok(None);
+        };
+        let inliers = self.inliers_of(features, &pose, &pairs);
+        Ok((inliers.len() >= self.config.min_inliers).then_some((pose, inliers)))
+    }
+
+    pub(crate) fn relocalise(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
+        let alive: Vec<usize> = (0..self.map.points.len())
+            .filter(|&p| self.map.points[p].alive)
+            .collect();
+        let descriptors: Vec<Descriptor> = alive
+            .iter()
+            .map(|&p| self.map.points[p].descriptor)
+            .collect();
+        let matches = match_mutual(
+            &features.descriptors,
+            &descriptors,
+            self.config.max_descriptor_distance,
+            MATCH_RATIO,
+        );
+        let pairs: Vec<(usize, usize)> = matches.iter().map(|&(k, p)| (alive[p], k)).collect();
+        let Some((pose, _)) = self.solve_pose(features, &pairs, None)? else {
+            return Ok(None);
+        };
+        let inliers = self.inliers_of(features, &pose, &pairs);
+        Ok((inliers.len() >= 2 * self.config.min_inliers).then_some((pose, inliers)))
+    }
+
+    /// Gauss-Newton information of the reprojection errors of `inliers` (1 px), inverted, in
+    /// uw-core's `[δt_world, δθ_world]` convention for `map_from_camera`.
+    pub(crate) fn covariance(
+        &self,
+        pose: &Isometry3<f64>,
+        inliers: &[(usize, usize)],
+    ) -> Matrix6<f64> {
+        let map_from_camera = pose.inverse();
+        let mut information = Matrix6::zeros();
+        const H: f64 = JACOBIAN_STEP;
+        for &(p, _) in inliers {
+            let point = self.map.points[p].position;
+            let base = project(&self.intrinsics, pose, &point);
+            let Some(q0) = base else { continue };
+            let mut jac = nalgebra::Matrix2x6::zeros();
+            for axis in 0..6 {
+                let mut delta = Vector3::zeros();
+                delta[axis % 3] = H;
+                let perturbed = if axis < 3 {
+                    Isometry3::from_parts(
+                        Translation3::from(map_from_camera.translation.vector + delta),
+                        map_from_camera.rotation,
+                    )
+                } else {
+                    Isometry3::from_parts(
+                        map_from_camera.translation,
+                        UnitQuaternion::from_scaled_axis(delta) * map_from_camera.rotation,
+                    )
+                };
+                if let Some(q) = project(&self.intrinsics, &perturbed.inverse(), &point) {
+                    jac[(0, axis)] = (q.x - q0.x) / H;
+                    jac[(1, axis)] = (q.y - q0.y) / H;
+                }
+            }
+            information += jac.transpose() * jac;
+        }
+        information.try_inverse().map_or_else(
+            || Matrix6::identity() * UNKNOWN_COVARIANCE,
+            |c| (c + c.transpose()) / 2.0,
+        )
+    }
+
+    pub(crate) fn observe(
+        &mut self,
+        inliers: &[(usize, usize)],
+        features: &Features,
+        detections: &[Detection],
+    ) {
+        for &(p, k) in inliers {
+            let point = &mut self.map.points[p];
+            point.last_seen = self.frame_index;
+            point.observations += 1;
+            if let Some(d) = class_at(detections, features.points[k]) {
+                let c = usize::from(d.class_id.0);
+                if point.class_votes.len() <= c {
+                    point.class_votes.resize(c + 1, 0);
+                }
+                point.class_votes[c] += 1;
+                point.priority = point.priority.max(d.cleaning_priority);
+            }
+        }
+    }
+}
