@@ -136,3 +136,34 @@ impl RunRecord {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn notes_are_kept_once_per_kind_and_counted() {
+        let mut record = RunRecord::default();
+        for t in 0..100 {
+            record.note("SLAM lost", format!("SLAM lost at t={t} s"));
+        }
+        record.note("IMU silent", "IMU silent since t=3.0 s".into());
+        record.note("DVL silent", "DVL silent since t=4.0 s".into());
+        assert_eq!(
+            record.notes,
+            [
+                "SLAM lost at t=0 s",
+                "IMU silent since t=3.0 s",
+                "DVL silent since t=4.0 s"
+            ]
+        );
+        assert_eq!(record.note_counts["SLAM lost"], 100);
+        assert_eq!(record.note_counts["DVL silent"], 1);
+        // Past the cap on kinds, texts are dropped but still counted.
+        for k in 0..MAX_NOTES {
+            record.note(format!("kind {k}"), format!("note {k}"));
+        }
+        assert_eq!(record.notes.len(), MAX_NOTES);
+        assert_eq!(record.note_counts.len(), MAX_NOTES + 3);
+    }
+}

@@ -42,6 +42,22 @@ fn errors_for_bad_start_goal_and_no_path() -> TestResult {
             y: 0.5
         })
     );
+    // A cell index past the edge is named as cells, not metres.
+    let cell = p.search(&m, (0, 0), (10, 3));
+    assert_eq!(
+        cell,
+        Err(PlanError::CellOutsideGrid {
+            which: "goal",
+            col: 10,
+            row: 3,
+            width: 10,
+            height: 10
+        })
+    );
+    assert!(
+        cell.as_ref()
+            .is_err_and(|e| e.to_string() == "goal cell (10, 3) is outside the 10 x 10 cell grid")
+    );
     m.blocked[m.geometry.index(5, 5)] = true;
     let blocked = p.plan_route(&m, Point2::new(0.05, 0.05), Point2::new(0.55, 0.55));
     assert_eq!(

@@ -250,14 +250,7 @@ mod tests {
     /// Three cameras looking at a cloud; perturbed poses and points return to the truth.
     #[test]
     fn recovers_perturbed_poses_and_points() {
-        let k = CameraIntrinsics {
-            fx: 500.0,
-            fy: 500.0,
-            cx: 320.0,
-            cy: 240.0,
-            width_px: 640,
-            height_px: 480,
-        };
+        let k = crate::test_scene::intrinsics();
         let truth_poses: Vec<Isometry3<f64>> = (0..4)
             .map(|i| {
                 Isometry3::from_parts(

@@ -442,6 +442,7 @@ impl MonoTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_scene::{Scene, TestResult, camera_at, stamp, tracker};
 
     #[test]
     fn level_plane_choice_needs_exactly_one_level_normal() {
@@ -466,5 +467,46 @@ mod tests {
         assert_eq!(pick(&[c('w', wall), c('f', along_motion)]), None);
         assert_eq!(pick(&two[..1]), None);
         assert_eq!(pick(&[c('e', None), c('s', seabed)]), None);
+    }
+
+    #[test]
+    fn two_views_of_a_general_scene_give_the_true_motion_and_shape() -> TestResult {
+        let scene = Scene::new(300, 1);
+        let mut t = tracker(false)?;
+        let truth = camera_at(Vector3::new(0.3, 0.02, 0.1));
+        let (first, first_index) = scene.seen_from(&Isometry3::identity());
+        let (second, _) = scene.seen_from(&truth);
+        // The first view becomes the reference, the second initialises.
+        assert!(!t.try_initialise(&first, stamp(0.0)?, &[])?);
+        assert!(t.try_initialise(&second, stamp(1.0)?, &[])?);
+        assert!(matches!(t.state, State::Tracking));
+        assert_eq!(t.map.keyframes.len(), 2);
+        assert!(t.map.alive_points() >= t.config.init_min_points);
+        // The motion up to scale.
+        let motion = t.camera_from_map;
+        assert!(motion.rotation.angle_to(&truth.rotation) < 1e-3);
+        let direction = |m: &Isometry3<f64>| m.translation.vector.normalize();
+        assert!(direction(&motion).dot(&direction(&truth)) > 0.9999);
+        // The shape up to the same scale: median depth 1 in the first camera.
+        let scale = motion.translation.vector.norm() / truth.translation.vector.norm();
+        let first_kf = &t.map.keyframes[0];
+        for (k, p) in first_kf.point_of.iter().enumerate() {
+            let Some(p) = p else { continue };
+            let truth_m = scene.points[first_index[k]];
+            assert!((t.map.points[*p].position - truth_m * scale).norm() < 1e-3 * scale);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn a_view_sharing_nothing_with_the_reference_replaces_it() -> TestResult {
+        let mut t = tracker(false)?;
+        let (first, _) = Scene::new(200, 2).seen_from(&Isometry3::identity());
+        let (other, _) = Scene::new(200, 3).seen_from(&Isometry3::identity());
+        assert!(!t.try_initialise(&first, stamp(0.0)?, &[])?);
+        assert!(!t.try_initialise(&other, stamp(1.0)?, &[])?);
+        assert!(t.is_initialisation_reference(stamp(1.0)?));
+        assert!(t.map.keyframes.is_empty());
+        Ok(())
     }
 }

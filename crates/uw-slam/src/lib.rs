@@ -46,6 +46,8 @@ mod local_mapping;
 pub mod loop_closure;
 mod map;
 pub mod ply;
+#[cfg(test)]
+mod test_scene;
 pub mod tracker;
 mod tracking;
 pub mod vocabulary;

@@ -182,3 +182,72 @@ impl MonoTracker {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::test_scene::{Scene, TestResult, add_keyframe, camera_at, stamp, tracker};
+
+    #[test]
+    fn a_keyframe_triangulates_what_the_previous_one_saw_unmapped() -> TestResult {
+        let mapped = Scene::new(200, 9);
+        let unmapped = Scene::new(200, 10);
+        let mut t = tracker(false)?;
+        let mut index = Vec::new();
+        add_keyframe(&mut t, &mapped, &mut index, Isometry3::identity(), 0.0)?;
+        let second = camera_at(Vector3::new(0.3, 0.0, 0.0));
+        add_keyframe(&mut t, &mapped, &mut index, second, 1.0)?;
+        // The second keyframe also saw the unmapped points, without map points yet.
+        let (extra, _) = unmapped.seen_from(&second);
+        let kf = t.map.keyframes.last_mut().ok_or("no keyframe")?;
+        kf.features.points.extend(extra.points);
+        kf.features.octaves.extend(extra.octaves);
+        kf.features.descriptors.extend(extra.descriptors);
+        kf.point_of.resize(kf.features.len(), None);
+        let before = t.map.points.len();
+        // A third view of both.
+        let third = camera_at(Vector3::new(0.6, 0.05, 0.1));
+        let (mut features, seen) = mapped.seen_from(&third);
+        let inliers: Vec<(usize, usize)> = seen
+            .iter()
+            .enumerate()
+            .filter_map(|(k, &s)| index[s].map(|p| (p, k)))
+            .collect();
+        let (new, new_seen) = unmapped.seen_from(&third);
+        features.points.extend(new.points);
+        features.octaves.extend(new.octaves);
+        features.descriptors.extend(new.descriptors);
+        t.make_keyframe(stamp(2.0)?, &features, third, &inliers, &[])?;
+        assert_eq!(t.map.keyframes.len(), 3);
+        let added = &t.map.points[before..];
+        assert!(
+            added.len() >= new_seen.len() * 9 / 10,
+            "{} of {}",
+            added.len(),
+            new_seen.len()
+        );
+        for p in added {
+            let truth = unmapped
+                .descriptors
+                .iter()
+                .position(|d| *d == p.descriptor)
+                .map(|i| unmapped.points[i])
+                .ok_or("a new point with an unknown descriptor")?;
+            assert!((p.position - truth).norm() < 1e-3);
+        }
+        // Exact observations: bundle adjustment leaves the true poses where they are.
+        for (kf, truth) in t
+            .map
+            .keyframes
+            .iter()
+            .zip([Isometry3::identity(), second, third])
+        {
+            assert!(
+                (kf.camera_from_map.translation.vector - truth.translation.vector).norm() < 1e-6
+            );
+        }
+        Ok(())
+    }
+}

@@ -469,7 +469,49 @@ impl MonoTracker {
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::{Isometry3, Point3};
+
     use super::*;
+    use crate::test_scene::{Scene, TestResult, add_keyframe, tracker};
+
+    /// A map that comes back to where it began: keyframe 0 sees `first`, the in-between
+    /// keyframes (no points) drift linearly, and the last sees `last` from the start pose
+    /// drifted by `drift` (so the same place looks the same through points shifted by
+    /// `drift`).
+    fn revisit(
+        first: &Scene,
+        last: &Scene,
+        drift: Vector3<f64>,
+    ) -> Result<MonoTracker, Box<dyn std::error::Error>> {
+        let mut t = tracker(true)?;
+        add_keyframe(&mut t, first, &mut Vec::new(), Isometry3::identity(), 0.0)?;
+        let n = t.config.loop_closure.min_keyframe_gap + 2;
+        let drifted = |share: f64| {
+            let back = -drift * share;
+            Isometry3::translation(back.x, back.y, back.z)
+        };
+        let empty = Scene {
+            points: Vec::new(),
+            descriptors: Vec::new(),
+        };
+        for j in 1..n {
+            add_keyframe(
+                &mut t,
+                &empty,
+                &mut Vec::new(),
+                drifted(j as f64 / n as f64),
+                j as f64,
+            )?;
+        }
+        add_keyframe(
+            &mut t,
+            &last.moved(drift),
+            &mut Vec::new(),
+            drifted(1.0),
+            n as f64,
+        )?;
+        Ok(t)
+    }
 
     fn sim(x: f64, y: f64, yaw: f64, s: f64) -> Similarity3<f64> {
         Similarity3::from_parts(
@@ -524,5 +566,46 @@ mod tests {
         let after = error(&nodes);
         assert!(final_cost.is_finite());
         assert!(after < 0.25 * before, "max error {before} -> {after}");
+    }
+
+    #[test]
+    fn a_revisit_is_found_verified_and_corrected() -> TestResult {
+        let drift = Vector3::new(0.3, 0.0, 0.1);
+        let scene = Scene::new(300, 11);
+        let mut t = revisit(&scene, &scene, drift)?;
+        let current = t.map.keyframes.len() - 1;
+        // Verification: the similarity takes the drifted points onto the old ones.
+        let (similarity, pairs) = t.verify_loop(current, 0)?.ok_or("loop not verified")?;
+        assert_eq!(pairs.len(), scene.points.len());
+        let p = Point3::new(0.5, -0.2, 6.0);
+        assert!((similarity * (p + drift) - p).norm() < 1e-3);
+        // Detection and correction, as a new keyframe runs them.
+        let points_before = t.map_point_count();
+        let error = |t: &MonoTracker| {
+            t.map.keyframes[current]
+                .camera_from_map
+                .translation
+                .vector
+                .norm()
+        };
+        let before = error(&t);
+        t.close_loop()?;
+        let closure = t.loop_closures().first().ok_or("no loop closed")?;
+        assert_eq!((closure.keyframe, closure.matched_keyframe), (current, 0));
+        assert_eq!(closure.fused_points, scene.points.len());
+        assert_eq!(t.map_point_count(), points_before - scene.points.len());
+        assert!(error(&t) < 0.1 * before, "{} -> {}", before, error(&t));
+        Ok(())
+    }
+
+    #[test]
+    fn a_place_never_seen_is_not_a_loop() -> TestResult {
+        let (start, elsewhere) = (Scene::new(300, 11), Scene::new(300, 12));
+        let mut t = revisit(&start, &elsewhere, Vector3::new(0.3, 0.0, 0.1))?;
+        let current = t.map.keyframes.len() - 1;
+        assert!(t.verify_loop(current, 0)?.is_none());
+        t.close_loop()?;
+        assert!(t.loop_closures().is_empty());
+        Ok(())
     }
 }

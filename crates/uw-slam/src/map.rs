@@ -213,3 +213,89 @@ impl MonoTracker {
         Ok(out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+    use uw_core::{BoundingBox, ClassId};
+
+    use super::*;
+    use crate::test_scene::{Scene, TestResult, camera_at, tracker};
+
+    /// Pairs of feature indices in `a` and `b` that see the same scene point.
+    fn common(a: &[usize], b: &[usize]) -> Vec<(usize, usize)> {
+        a.iter()
+            .enumerate()
+            .filter_map(|(i, s)| b.iter().position(|t| t == s).map(|j| (i, j)))
+            .collect()
+    }
+
+    #[test]
+    fn triangulation_recovers_points_and_drops_those_without_parallax() -> TestResult {
+        let t = tracker(false)?;
+        let (a_pose, b_pose) = (
+            Isometry3::identity(),
+            camera_at(Vector3::new(0.5, 0.0, 0.0)),
+        );
+        let near = Scene::new(150, 4);
+        let (a, ia) = near.seen_from(&a_pose);
+        let (b, ib) = near.seen_from(&b_pose);
+        let matches = common(&ia, &ib);
+        let points = t.triangulate(&a_pose, &a, &b_pose, &b, &matches, None)?;
+        assert_eq!(points.len(), matches.len());
+        for (i, _, p) in &points {
+            assert!((p - near.points[ia[*i]]).norm() < 1e-4);
+        }
+        // 400 m away a 0.5 m baseline sees under 0.1 degree of parallax: no point is kept.
+        let far = near.moved(Vector3::new(0.0, 0.0, 400.0));
+        let (a, ia) = far.seen_from(&a_pose);
+        let (b, ib) = far.seen_from(&b_pose);
+        let matches = common(&ia, &ib);
+        assert!(!matches.is_empty());
+        assert!(
+            t.triangulate(&a_pose, &a, &b_pose, &b, &matches, None)?
+                .is_empty()
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn points_vote_the_class_of_the_box_they_are_seen_in() -> TestResult {
+        let mut t = tracker(false)?;
+        let plastic = Detection {
+            bbox: BoundingBox::new(100.0, 100.0, 200.0, 200.0)?,
+            class_id: ClassId::PLASTIC,
+            score: 0.9,
+            cleaning_priority: 1.0,
+        };
+        let inside = t.add_point(
+            Point3::new(0.0, 0.0, 5.0),
+            [0; 4],
+            (150.0, 150.0),
+            &[plastic],
+            0,
+        );
+        let outside = t.add_point(Point3::new(1.0, 0.0, 5.0), [1; 4], (300.0, 150.0), &[], 0);
+        let labelled = t.map.semantic_points();
+        assert_eq!(labelled[inside].class_id, Some(ClassId::PLASTIC));
+        assert_eq!(labelled[inside].cleaning_priority, 1.0);
+        assert_eq!(labelled[outside].class_id, None);
+        assert_eq!(t.map.alive_points(), 2);
+        Ok(())
+    }
+
+    #[test]
+    fn projection_needs_the_point_in_front() {
+        let k = crate::test_scene::intrinsics();
+        let ahead = project(&k, &Isometry3::identity(), &Point3::new(0.0, 0.0, 2.0));
+        assert_eq!(ahead, Some(nalgebra::Point2::new(k.cx, k.cy)));
+        assert_eq!(
+            project(&k, &Isometry3::identity(), &Point3::new(0.0, 0.0, -2.0)),
+            None
+        );
+        assert_eq!(
+            project(&k, &Isometry3::identity(), &Point3::new(1.0, 0.0, 0.0)),
+            None
+        );
+    }
+}

@@ -363,3 +363,55 @@ impl Tracker for MonoTracker {
         self.map.keyframes.first().map(|k| k.stamp)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::test_scene::{Scene, TestResult, camera_at, stamp, tracker};
+
+    #[test]
+    fn the_state_machine_initialises_tracks_loses_and_relocalises() -> TestResult {
+        let scene = Scene::new(400, 13);
+        let mut t = tracker(false)?;
+        let state_at = |t: &mut MonoTracker,
+                        s: f64,
+                        features: &Features|
+         -> Result<TrackingState, SlamError> {
+            let initialising = matches!(t.state, State::Initializing { .. });
+            let frame = if initialising {
+                t.step_initialising(features, stamp(s)?, &[])?
+            } else {
+                t.step_tracking(features, stamp(s)?, &[])?
+            };
+            Ok(frame.state)
+        };
+        let view = |x: f64| scene.seen_from(&camera_at(Vector3::new(x, 0.0, 0.0))).0;
+        assert_eq!(
+            state_at(&mut t, 0.0, &view(0.0))?,
+            TrackingState::Initializing
+        );
+        // Too little parallax yet: still initialising, and this frame waits to be posed.
+        assert_eq!(
+            state_at(&mut t, 1.0, &view(0.002))?,
+            TrackingState::Initializing
+        );
+        assert_eq!(state_at(&mut t, 2.0, &view(0.3))?, TrackingState::Ok);
+        let late = t.take_late_poses();
+        assert_eq!(late.len(), 2, "the reference and the frame that waited");
+        for x in [0.35, 0.4, 0.45] {
+            assert_eq!(state_at(&mut t, 10.0 * x, &view(x))?, TrackingState::Ok);
+        }
+        assert!(matches!(t.state, State::Tracking));
+        // Somewhere the map has never been: lost, and the motion model is reset.
+        let (strange, _) = Scene::new(400, 14).seen_from(&Isometry3::identity());
+        assert_eq!(state_at(&mut t, 5.0, &strange)?, TrackingState::Lost);
+        assert!(matches!(t.state, State::Lost));
+        assert_eq!(t.velocity, Isometry3::identity());
+        // Back over the map: relocalised.
+        assert_eq!(state_at(&mut t, 6.0, &view(0.4))?, TrackingState::Ok);
+        assert!(matches!(t.state, State::Tracking));
+        Ok(())
+    }
+}

@@ -322,3 +322,80 @@ impl MonoTracker {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::test_scene::{Scene, TestResult, add_keyframe, tracker};
+    use crate::tracker::State;
+
+    /// A tracker whose map holds `scene` at its true positions, seen by a keyframe at the
+    /// origin, tracking from there.
+    fn mapped(scene: &Scene) -> Result<MonoTracker, Box<dyn std::error::Error>> {
+        let mut t = tracker(false)?;
+        add_keyframe(&mut t, scene, &mut Vec::new(), Isometry3::identity(), 0.0)?;
+        t.state = State::Tracking;
+        Ok(t)
+    }
+
+    #[test]
+    fn a_frame_near_the_prediction_is_tracked_to_its_true_pose() -> TestResult {
+        let scene = Scene::new(300, 5);
+        let mut t = mapped(&scene)?;
+        let truth = Isometry3::new(
+            Vector3::new(0.05, -0.02, -0.1),
+            Vector3::new(0.0, 0.01, 0.0),
+        );
+        let (features, _) = scene.seen_from(&truth);
+        let (pose, inliers) = t.track_frame(&features)?.ok_or("not tracked")?;
+        assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
+        assert!(pose.rotation.angle_to(&truth.rotation) < 1e-5);
+        assert_eq!(inliers.len(), features.len());
+        // The covariance is symmetric, positive and small with hundreds of exact inliers.
+        let covariance = t.covariance(&pose, &inliers);
+        assert!((covariance - covariance.transpose()).norm() < 1e-12);
+        assert!((0..6).all(|i| covariance[(i, i)] > 0.0 && covariance[(i, i)] < 1e-3));
+        Ok(())
+    }
+
+    #[test]
+    fn relocalisation_needs_no_prior_and_refuses_a_strange_place() -> TestResult {
+        let scene = Scene::new(300, 6);
+        let mut t = mapped(&scene)?;
+        // Far from the prediction (the identity): a guided search would miss it.
+        let truth = Isometry3::new(Vector3::new(0.6, 0.1, 0.8), Vector3::new(0.0, 0.15, 0.05));
+        let (features, _) = scene.seen_from(&truth);
+        let (pose, _) = t.relocalise(&features)?.ok_or("not relocalised")?;
+        assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
+        let (elsewhere, _) = Scene::new(300, 7).seen_from(&truth);
+        assert!(t.relocalise(&elsewhere)?.is_none());
+        assert!(t.track_frame(&elsewhere)?.is_none());
+        Ok(())
+    }
+
+    #[test]
+    fn pnp_keeps_the_pose_with_a_third_of_the_pairs_wrong() -> TestResult {
+        let scene = Scene::new(300, 8);
+        let t = mapped(&scene)?;
+        assert_eq!(
+            t.map.points.len(),
+            scene.points.len(),
+            "every point seen from the origin"
+        );
+        let truth = Isometry3::new(Vector3::new(0.1, 0.0, -0.2), Vector3::new(0.02, 0.0, 0.0));
+        let (features, seen) = scene.seen_from(&truth);
+        // Map point p is scene point p (one keyframe added them in order of sight).
+        let mut pairs: Vec<(usize, usize)> = (0..features.len()).map(|k| (seen[k], k)).collect();
+        let n = pairs.len();
+        for k in (0..n).step_by(3) {
+            pairs[k].0 = seen[(k + n / 2) % n];
+        }
+        let (pose, inliers) = t.solve_pose(&features, &pairs, None)?.ok_or("no pose")?;
+        assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
+        assert!(inliers.len() >= n - n.div_ceil(3));
+        assert_eq!(t.inliers_of(&features, &pose, &pairs).len(), inliers.len());
+        Ok(())
+    }
+}
