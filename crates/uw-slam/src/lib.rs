@@ -22,7 +22,7 @@
 //! - `local_mapping`: keyframes, new points, local bundle adjustment.
 //! - [`loop_closure`]: loop detection, verification and correction (Sim(3) pose graph).
 //! - `map`: points, keyframes, triangulation; `convert`: nalgebra to OpenCV and back.
-//! - [`config`]: [`SlamConfig`].
+//! - [`config`]: the tracker settings, [`SlamConfig`].
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
 //! - [`vocabulary`]: the ORB vocabulary tree (trained on our data, embedded) and tf-idf scores.

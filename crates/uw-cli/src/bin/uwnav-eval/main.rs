@@ -72,7 +72,7 @@ fn main() -> Result<()> {
         .ancestors()
         .nth(2)
         .map(PathBuf::from)
-        .context("uw-pipeline must sit at <root>/crates/uw-pipeline")?;
+        .context("uw-cli must sit at <root>/crates/uw-cli")?;
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
