@@ -67,6 +67,12 @@ fn metadata_shape_and_parameters() -> TestResult {
     Ok(())
 }
 
+/// ONNX Runtime's kernels differ by instruction set (AVX2, AVX-512, ...), and so do the last
+/// bits of its sums: the fixture was made on another CPU. A box coordinate (up to 320 px)
+/// may move by a few hundredths of a pixel; a class score (0 to 1) by far less.
+const BOX_TOLERANCE_PX: f32 = 0.05;
+const SCORE_TOLERANCE: f32 = 1e-3;
+
 #[test]
 fn raw_output_matches_onnxruntime_on_ultralytics_input() -> TestResult {
     if !runtime_available() {
@@ -88,14 +94,22 @@ fn raw_output_matches_onnxruntime_on_ultralytics_input() -> TestResult {
             serde_json::json!([1, 7, n]),
             "{name}"
         );
-        let max_diff = got
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
         assert_eq!(got.len(), want.len());
-        eprintln!("{name}: max |raw diff| {max_diff:e}");
-        assert!(max_diff <= 1e-3, "{name}: max |raw diff| {max_diff}");
+        // Row r of the [1, 7, n] output: 0-3 box (pixels of the 320 input), 4-6 class scores.
+        for (row, what, tolerance) in [
+            (0..4, "box", BOX_TOLERANCE_PX),
+            (4..7, "score", SCORE_TOLERANCE),
+        ] {
+            let max_diff = row
+                .flat_map(|r| r * n..(r + 1) * n)
+                .map(|i| (got[i] - want[i]).abs())
+                .fold(0f32, f32::max);
+            eprintln!("{name}: max |raw {what} diff| {max_diff:e}");
+            assert!(
+                max_diff <= tolerance,
+                "{name}: max |raw {what} diff| {max_diff}"
+            );
+        }
     }
     Ok(())
 }

@@ -45,6 +45,13 @@ pub struct SlamConfig {
     pub stereo_row_px: f32,
     /// Stereo initialisation: nearest depth searched, metres (bounds the disparity).
     pub stereo_min_depth_m: f64,
+    /// Follow features from frame to frame by optical flow (`flow.rs`): the initialisation's
+    /// matches, the first correspondences of tracking and the pairs a new keyframe
+    /// triangulates, instead of descriptor matching alone (which repetitive texture defeats).
+    /// Off by default until it serves every sequence: on the SUBVO pool it takes tracking from
+    /// 0 to 82 of 110 frames, but on KITTI 07 it makes a keyframe of nearly every frame and
+    /// the APE goes from 0.23 to 5.0 m (`docs/results.md`).
+    pub optical_flow: bool,
 }
 
 impl Default for SlamConfig {
@@ -69,6 +76,7 @@ impl Default for SlamConfig {
             loop_closure: LoopConfig::default(),
             stereo_row_px: 1.5,
             stereo_min_depth_m: 0.3,
+            optical_flow: false,
         }
     }
 }

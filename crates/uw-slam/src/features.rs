@@ -63,6 +63,8 @@ impl Default for FeatureConfig {
 pub struct Features {
     pub points: Vec<(f32, f32)>,
     pub octaves: Vec<i32>,
+    /// Keypoint orientation, degrees (OpenCV's convention).
+    pub angles: Vec<f32>,
     pub descriptors: Vec<Descriptor>,
 }
 
@@ -93,7 +95,7 @@ impl Extractor {
             0,
             2,
             ORB_ScoreType::HARRIS_SCORE,
-            31,
+            PATCH_SIZE_PX as i32,
             config.fast_threshold,
         )?;
         Ok(Self { config, orb })
@@ -102,6 +104,19 @@ impl Extractor {
     /// Features of an 8-bit grey image; `mask` (same size, 0 = excluded) keeps features off
     /// dynamic objects.
     pub fn extract(&mut self, grey: &Mat, mask: &Mat) -> opencv::Result<Features> {
+        Ok(self.extract_with(grey, mask, &[])?.0)
+    }
+
+    /// [`Extractor::extract`], plus a feature at each of `followed` (points followed into this
+    /// image, e.g. by optical flow) outside the mask, described where it lies with the scale
+    /// and orientation it had. Returns, for each followed point, the index of its feature
+    /// (`None` when masked, or too near the border to describe).
+    pub fn extract_with(
+        &mut self,
+        grey: &Mat,
+        mask: &Mat,
+        followed: &[Followed],
+    ) -> opencv::Result<(Features, Vec<Option<usize>>)> {
         let mut all = Vector::<KeyPoint>::new();
         self.orb.detect(grey, &mut all, mask)?;
         let (w, h) = (grey.cols().max(1) as f32, grey.rows().max(1) as f32);
@@ -135,10 +150,31 @@ impl Extractor {
             }
             kept.push(kp);
         }
+        // Detected keypoints carry class id -1, followed ones their index: description drops
+        // keypoints too near the border, and the ids say which survived.
+        for (i, f) in followed.iter().enumerate() {
+            let (x, y) = f.at;
+            let inside =
+                mask.empty() || mask.at_2d::<u8>(y as i32, x as i32).is_ok_and(|m| *m != 0);
+            if inside {
+                let id = i32::try_from(i).unwrap_or(i32::MAX);
+                let size = PATCH_SIZE_PX * self.config.scale_factor.powi(f.octave);
+                kept.push(KeyPoint::new_coords(
+                    x, y, size, f.angle, 0.0, f.octave, id,
+                )?);
+            }
+        }
         let mut descriptors = Mat::default();
         self.orb.compute(grey, &mut kept, &mut descriptors)?;
         let mut features = Features::default();
+        let mut feature_of = vec![None; followed.len()];
         for (i, kp) in kept.iter().enumerate() {
+            if let Some(slot) = usize::try_from(kp.class_id())
+                .ok()
+                .and_then(|f| feature_of.get_mut(f))
+            {
+                *slot = Some(i);
+            }
             let row = descriptors.at_row::<u8>(i as i32)?;
             let mut d = [0u64; 4];
             for (k, chunk) in row.chunks_exact(8).take(4).enumerate() {
@@ -149,9 +185,33 @@ impl Extractor {
             let p = kp.pt();
             features.points.push((p.x, p.y));
             features.octaves.push(kp.octave());
+            features.angles.push(kp.angle());
             features.descriptors.push(d);
         }
-        Ok(features)
+        Ok((features, feature_of))
+    }
+}
+
+/// ORB's patch (and keypoint size) at the finest pyramid level, pixels.
+const PATCH_SIZE_PX: f32 = 31.0;
+
+/// A feature followed into a new image: where it is now, and the pyramid level and
+/// orientation it was detected with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Followed {
+    pub at: (f32, f32),
+    pub octave: i32,
+    pub angle: f32,
+}
+
+impl Followed {
+    /// Feature `k` of `features`, now at `at`.
+    pub fn of(features: &Features, k: usize, at: (f32, f32)) -> Self {
+        Self {
+            at,
+            octave: features.octaves[k],
+            angle: features.angles.get(k).copied().unwrap_or(0.0),
+        }
     }
 }
 

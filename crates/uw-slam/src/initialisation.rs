@@ -45,6 +45,9 @@ pub(crate) struct InitReference {
     pub(crate) stamp: Timestamp,
     /// Gravity in its camera frame, when the caller gave it ([`Tracker::observe_gravity`]).
     pub(crate) down_in_camera: Option<UnitVector3<f64>>,
+    /// Where each of its features is in the latest frame, followed by optical flow (`None`
+    /// once lost).
+    pub(crate) tracked: Vec<Option<(f32, f32)>>,
 }
 
 /// Two unit-baseline motions that agree (rotation within 1 degree, direction within 5).
@@ -116,6 +119,7 @@ impl MonoTracker {
     pub(crate) fn try_initialise(
         &mut self,
         features: &Features,
+        followed: &[(usize, usize)],
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<bool, SlamError> {
@@ -124,6 +128,7 @@ impl MonoTracker {
             features: features.clone(),
             stamp,
             down_in_camera,
+            tracked: features.points.iter().copied().map(Some).collect(),
         };
         let reference = match &mut self.state {
             State::Initializing { reference: Some(r) } => r.clone(),
@@ -134,12 +139,17 @@ impl MonoTracker {
             _ => return Ok(false),
         };
         let (reference_features, reference_stamp) = (&reference.features, reference.stamp);
-        let matches = match_mutual(
-            &reference_features.descriptors,
-            &features.descriptors,
-            self.config.max_descriptor_distance,
-            MATCH_RATIO,
-        );
+        // Followed by optical flow, each reference feature is its own current feature.
+        let matches = if self.config.optical_flow {
+            followed.to_vec()
+        } else {
+            match_mutual(
+                &reference_features.descriptors,
+                &features.descriptors,
+                self.config.max_descriptor_distance,
+                MATCH_RATIO,
+            )
+        };
         if matches.len() < self.config.init_min_matches {
             // Too far from the reference to ever initialise with it: start again from here.
             if matches.len() < self.config.init_min_matches / 2 {
@@ -477,8 +487,8 @@ mod tests {
         let (first, first_index) = scene.seen_from(&Isometry3::identity());
         let (second, _) = scene.seen_from(&truth);
         // The first view becomes the reference, the second initialises.
-        assert!(!t.try_initialise(&first, stamp(0.0)?, &[])?);
-        assert!(t.try_initialise(&second, stamp(1.0)?, &[])?);
+        assert!(!t.try_initialise(&first, &[], stamp(0.0)?, &[])?);
+        assert!(t.try_initialise(&second, &[], stamp(1.0)?, &[])?);
         assert!(matches!(t.state, State::Tracking));
         assert_eq!(t.map.keyframes.len(), 2);
         assert!(t.map.alive_points() >= t.config.init_min_points);
@@ -503,8 +513,8 @@ mod tests {
         let mut t = tracker(false)?;
         let (first, _) = Scene::new(200, 2).seen_from(&Isometry3::identity());
         let (other, _) = Scene::new(200, 3).seen_from(&Isometry3::identity());
-        assert!(!t.try_initialise(&first, stamp(0.0)?, &[])?);
-        assert!(!t.try_initialise(&other, stamp(1.0)?, &[])?);
+        assert!(!t.try_initialise(&first, &[], stamp(0.0)?, &[])?);
+        assert!(!t.try_initialise(&other, &[], stamp(1.0)?, &[])?);
         assert!(t.is_initialisation_reference(stamp(1.0)?));
         assert!(t.map.keyframes.is_empty());
         Ok(())

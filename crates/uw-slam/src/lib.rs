@@ -40,6 +40,7 @@ pub mod config;
 mod convert;
 pub mod euroc;
 pub mod features;
+mod flow;
 mod initialisation;
 pub mod kitti;
 mod local_mapping;

@@ -27,6 +27,7 @@ impl MonoTracker {
         features: &Features,
         pose: Isometry3<f64>,
         inliers: &[(usize, usize)],
+        followed: Option<&[(usize, usize)]>,
         detections: &[Detection],
     ) -> Result<(), SlamError> {
         let mut point_of = vec![None; features.len()];
@@ -40,16 +41,27 @@ impl MonoTracker {
             let free_old: Vec<usize> = (0..last.features.len())
                 .filter(|&k| last.point_of[k].is_none())
                 .collect();
-            let a: Vec<Descriptor> = free_old
-                .iter()
-                .map(|&k| last.features.descriptors[k])
-                .collect();
-            let b: Vec<Descriptor> = free_new.iter().map(|&k| features.descriptors[k]).collect();
-            let matches: Vec<(usize, usize)> =
-                match_mutual(&a, &b, self.config.max_descriptor_distance, MATCH_RATIO)
-                    .into_iter()
-                    .map(|(i, j)| (free_old[i], free_new[j]))
-                    .collect();
+            // Optical flow's chains from the last keyframe where there are any (repetitive
+            // texture defeats a descriptor match), else mutual descriptor matches.
+            let matches: Vec<(usize, usize)> = match followed {
+                Some(chains) => chains
+                    .iter()
+                    .copied()
+                    .filter(|&(i, j)| last.point_of.get(i) == Some(&None) && point_of[j].is_none())
+                    .collect(),
+                None => {
+                    let a: Vec<Descriptor> = free_old
+                        .iter()
+                        .map(|&k| last.features.descriptors[k])
+                        .collect();
+                    let b: Vec<Descriptor> =
+                        free_new.iter().map(|&k| features.descriptors[k]).collect();
+                    match_mutual(&a, &b, self.config.max_descriptor_distance, MATCH_RATIO)
+                        .into_iter()
+                        .map(|(i, j)| (free_old[i], free_new[j]))
+                        .collect()
+                }
+            };
             let last_pose = last.camera_from_map;
             let last_features = last.features.clone();
             let new_points =
@@ -204,6 +216,7 @@ mod tests {
         let kf = t.map.keyframes.last_mut().ok_or("no keyframe")?;
         kf.features.points.extend(extra.points);
         kf.features.octaves.extend(extra.octaves);
+        kf.features.angles.extend(extra.angles);
         kf.features.descriptors.extend(extra.descriptors);
         kf.point_of.resize(kf.features.len(), None);
         let before = t.map.points.len();
@@ -218,8 +231,9 @@ mod tests {
         let (new, new_seen) = unmapped.seen_from(&third);
         features.points.extend(new.points);
         features.octaves.extend(new.octaves);
+        features.angles.extend(new.angles);
         features.descriptors.extend(new.descriptors);
-        t.make_keyframe(stamp(2.0)?, &features, third, &inliers, &[])?;
+        t.make_keyframe(stamp(2.0)?, &features, third, &inliers, None, &[])?;
         assert_eq!(t.map.keyframes.len(), 3);
         let added = &t.map.points[before..];
         assert!(

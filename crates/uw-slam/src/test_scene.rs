@@ -71,6 +71,7 @@ impl Scene {
             };
             features.points.push((q.x as f32, q.y as f32));
             features.octaves.push(0);
+            features.angles.push(0.0);
             features.descriptors.push(self.descriptors[i]);
             index.push(i);
         }
@@ -78,10 +79,12 @@ impl Scene {
     }
 }
 
-/// A tracker with loop closure off (no vocabulary) unless `loops` is set.
+/// A tracker with loop closure off (no vocabulary) unless `loops` is set. Without images,
+/// optical flow is off: features are matched by descriptor.
 pub(crate) fn tracker(loops: bool) -> Result<MonoTracker, crate::SlamError> {
     let mut config = SlamConfig::default();
     config.loop_closure.enabled = loops;
+    config.optical_flow = false;
     MonoTracker::new(intrinsics(), config)
 }
 

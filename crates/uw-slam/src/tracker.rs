@@ -22,12 +22,22 @@ use uw_core::{
 
 use crate::SlamError;
 use crate::config::SlamConfig;
-use crate::features::{Extractor, Features};
+use crate::features::{Extractor, Features, Followed};
+use crate::flow;
 use crate::initialisation::{InitReference, MAX_PENDING_FRAMES};
 use crate::loop_closure::{GraphEdge, LoopClosure};
 use crate::map::Map;
 use crate::tracking::UNKNOWN_COVARIANCE;
 use crate::vocabulary::{BowVector, Vocabulary};
+
+/// What a point optical flow follows stands for.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Source {
+    /// A map point (while tracking) or a reference feature (while initialising), by index.
+    Point(usize),
+    /// A feature of the newest keyframe that has no map point yet.
+    KeyframeFeature(usize),
+}
 
 /// Where the tracker is in its life; every frame goes through [`MonoTracker`]'s `step`, which
 /// runs the stage this state calls for and moves to the next state.
@@ -66,6 +76,17 @@ pub struct MonoTracker {
     pub(crate) late_poses: Vec<StampedMapPose>,
     /// The latest gravity hint, for the next frame.
     pub(crate) down_in_camera: Option<UnitVector3<f64>>,
+    /// The previous frame's grey image, for optical flow.
+    pub(crate) previous_grey: Option<Mat>,
+    /// The previous frame's features and, of those it tracked, `(map point, feature)`
+    /// (empty unless it was tracked).
+    pub(crate) previous_features: Features,
+    pub(crate) previous_tracks: Vec<(usize, usize)>,
+    /// Features of the newest keyframe without a map point, followed by optical flow:
+    /// `(keyframe feature, previous frame's feature)`; the next keyframe triangulates them.
+    pub(crate) keyframe_chains: Vec<(usize, usize)>,
+    /// Seconds between the two frames the motion model was measured on.
+    pub(crate) velocity_interval_s: Option<f64>,
 }
 
 impl MonoTracker {
@@ -83,6 +104,11 @@ impl MonoTracker {
             pending_initialisation: Vec::new(),
             late_poses: Vec::new(),
             down_in_camera: None,
+            previous_grey: None,
+            previous_features: Features::default(),
+            previous_tracks: Vec::new(),
+            keyframe_chains: Vec::new(),
+            velocity_interval_s: None,
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -233,26 +259,105 @@ impl MonoTracker {
     ) -> Result<TrackedFrame, SlamError> {
         self.check_frame(frame)?;
         let (grey, mask) = self.grey_and_mask(frame, detections)?;
-        let features = self.extractor.extract(&grey, &mask)?;
+        let (followed, sources) = self.follow(&grey)?;
+        let (features, feature_of) = self.extractor.extract_with(&grey, &mask, &followed)?;
+        let (mut links, mut chains) = (Vec::new(), Vec::new());
+        for (source, k) in sources.into_iter().zip(feature_of) {
+            match (source, k) {
+                (Source::Point(p), Some(k)) => links.push((p, k)),
+                (Source::KeyframeFeature(i), Some(k)) => chains.push((i, k)),
+                (_, None) => {}
+            }
+        }
+        let interval_s = self.last_stamp.map(|last| frame.stamp - last);
         self.last_stamp = Some(frame.stamp);
         self.frame_index += 1;
-        match self.state {
+        let result = match self.state {
             State::Initializing { .. } => {
-                self.step_initialising(&features, frame.stamp, detections)
+                self.step_initialising(&features, &links, frame.stamp, detections)
             }
-            State::Tracking | State::Lost => self.step_tracking(&features, frame.stamp, detections),
+            State::Tracking | State::Lost => self.step_tracking(
+                &features,
+                &links,
+                &chains,
+                frame.stamp,
+                interval_s,
+                detections,
+            ),
+        };
+        self.previous_grey = Some(grey);
+        self.previous_features = features;
+        result
+    }
+
+    /// Where optical flow finds, in `grey`, what the last frame had: the initialisation
+    /// reference's features while initialising, the tracked features while tracking. Returns
+    /// them as features to describe here, with their sources (reference feature or map point).
+    fn follow(&mut self, grey: &Mat) -> Result<(Vec<Followed>, Vec<Source>), SlamError> {
+        let (true, Some(previous)) = (self.config.optical_flow, &self.previous_grey) else {
+            return Ok((Vec::new(), Vec::new()));
+        };
+        let (mut followed, mut sources) = (Vec::new(), Vec::new());
+        match &mut self.state {
+            State::Initializing {
+                reference: Some(reference),
+            } => {
+                let alive: Vec<usize> = (0..reference.tracked.len())
+                    .filter(|&i| reference.tracked[i].is_some())
+                    .collect();
+                let from: Vec<(f32, f32)> =
+                    alive.iter().filter_map(|&i| reference.tracked[i]).collect();
+                for (i, at) in alive.into_iter().zip(flow::track(previous, grey, &from)?) {
+                    reference.tracked[i] = at;
+                    if let Some(at) = at {
+                        followed.push(Followed::of(&reference.features, i, at));
+                        sources.push(Source::Point(i));
+                    }
+                }
+            }
+            State::Tracking => {
+                let tracked = self
+                    .previous_tracks
+                    .iter()
+                    .map(|&(p, k)| (Source::Point(p), k));
+                let chained = self
+                    .keyframe_chains
+                    .iter()
+                    .map(|&(i, k)| (Source::KeyframeFeature(i), k));
+                let all: Vec<(Source, usize)> = tracked.chain(chained).collect();
+                let from: Vec<(f32, f32)> = all
+                    .iter()
+                    .map(|&(_, k)| self.previous_features.points[k])
+                    .collect();
+                let to = flow::track(previous, grey, &from)?;
+                for (&(source, k), at) in all.iter().zip(to) {
+                    let alive = match source {
+                        Source::Point(p) => self.map.points[p].alive,
+                        Source::KeyframeFeature(_) => true,
+                    };
+                    if let Some(at) = at
+                        && alive
+                    {
+                        followed.push(Followed::of(&self.previous_features, k, at));
+                        sources.push(source);
+                    }
+                }
+            }
+            State::Initializing { reference: None } | State::Lost => {}
         }
+        Ok((followed, sources))
     }
 
     /// `Initializing`: tries the two-view start; frames between the reference and the
     /// initialising one wait (a bounded number) to be posed once the map exists.
-    fn step_initialising(
+    pub(crate) fn step_initialising(
         &mut self,
         features: &Features,
+        followed: &[(usize, usize)],
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<TrackedFrame, SlamError> {
-        let initialised = self.try_initialise(features, stamp, detections)?;
+        let initialised = self.try_initialise(features, followed, stamp, detections)?;
         if initialised {
             self.pose_initialisation_frames()?;
         } else if self.is_initialisation_reference(stamp) {
@@ -280,22 +385,45 @@ impl MonoTracker {
                     .collect()
             })
             .unwrap_or_default();
+        if initialised {
+            self.remember_tracks(&inliers);
+            self.chain_from_newest_keyframe();
+        }
         Ok(self.frame_result(stamp, state, &inliers, initialised))
+    }
+
+    /// Starts the flow chains at the newest keyframe's features that have no map point (this
+    /// frame is that keyframe).
+    fn chain_from_newest_keyframe(&mut self) {
+        self.keyframe_chains = self.map.keyframes.last().map_or_else(Vec::new, |kf| {
+            (0..kf.point_of.len())
+                .filter(|&k| kf.point_of[k].is_none())
+                .map(|k| (k, k))
+                .collect()
+        });
+    }
+
+    /// The `(map point, feature)` pairs this frame tracked, for optical flow into the next.
+    fn remember_tracks(&mut self, inliers: &[(usize, usize)]) {
+        self.previous_tracks = inliers.to_vec();
     }
 
     /// `Tracking` or `Lost`: poses the frame (tracking, else relocalisation), updates the
     /// motion model and makes a keyframe when the view has moved on.
-    fn step_tracking(
+    pub(crate) fn step_tracking(
         &mut self,
         features: &Features,
+        followed: &[(usize, usize)],
+        chains: &[(usize, usize)],
         stamp: Timestamp,
+        interval_s: Option<f64>,
         detections: &[Detection],
     ) -> Result<TrackedFrame, SlamError> {
         let tracked = match self.state {
             State::Lost => self.relocalise(features)?,
             // A failed projection search (a jerk the motion model missed) gets a global match
             // on the same frame before it counts as lost.
-            _ => match self.track_frame(features)? {
+            _ => match self.track_frame(features, followed, interval_s)? {
                 Some(t) => Some(t),
                 None => self.relocalise(features)?,
             },
@@ -303,14 +431,18 @@ impl MonoTracker {
         let Some((pose, inliers)) = tracked else {
             self.state = State::Lost;
             self.velocity = Isometry3::identity();
+            self.velocity_interval_s = None;
+            self.previous_tracks.clear();
+            self.keyframe_chains.clear();
             return Ok(self.frame_result(stamp, TrackingState::Lost, &[], false));
         };
         let was_lost = matches!(self.state, State::Lost);
-        self.velocity = if was_lost {
-            Isometry3::identity()
+        (self.velocity, self.velocity_interval_s) = if was_lost {
+            (Isometry3::identity(), None)
         } else {
-            pose * self.camera_from_map.inverse()
+            (pose * self.camera_from_map.inverse(), interval_s)
         };
+        self.remember_tracks(&inliers);
         self.camera_from_map = pose;
         self.state = State::Tracking;
         self.observe(&inliers, features, detections);
@@ -323,7 +455,11 @@ impl MonoTracker {
         let is_keyframe = self.frames_since_keyframe >= self.config.keyframe_interval
             || (inliers.len() as f64) < self.config.keyframe_tracked_ratio * reference as f64;
         if is_keyframe {
-            self.make_keyframe(stamp, features, pose, &inliers, detections)?;
+            let chains = self.config.optical_flow.then_some(chains);
+            self.make_keyframe(stamp, features, pose, &inliers, chains, detections)?;
+            self.chain_from_newest_keyframe();
+        } else {
+            self.keyframe_chains = chains.to_vec();
         }
         Ok(self.frame_result(stamp, TrackingState::Ok, &inliers, is_keyframe))
     }
@@ -381,9 +517,9 @@ mod tests {
          -> Result<TrackingState, SlamError> {
             let initialising = matches!(t.state, State::Initializing { .. });
             let frame = if initialising {
-                t.step_initialising(features, stamp(s)?, &[])?
+                t.step_initialising(features, &[], stamp(s)?, &[])?
             } else {
-                t.step_tracking(features, stamp(s)?, &[])?
+                t.step_tracking(features, &[], &[], stamp(s)?, None, &[])?
             };
             Ok(frame.state)
         };

@@ -25,6 +25,10 @@ use crate::tracker::MonoTracker;
 
 /// Side of the cells that bucket features for the window search, pixels.
 const SEARCH_CELL_PX: f32 = 32.0;
+/// Intervals within this fraction of the motion model's own count as the same rate.
+const RATE_JITTER: f64 = 0.05;
+/// The motion model is stretched over at most this many of its own intervals.
+const MAX_MOTION_EXTRAPOLATION: f64 = 3.0;
 /// Fewest correspondences PnP is tried on.
 const MIN_PNP_PAIRS: usize = 6;
 /// PnP RANSAC: iterations, confidence, and the reprojection distance of an inlier, pixels (the
@@ -218,9 +222,16 @@ impl MonoTracker {
     pub(crate) fn track_frame(
         &mut self,
         features: &Features,
+        followed: &[(usize, usize)],
+        interval_s: Option<f64>,
     ) -> Result<Option<PoseFix>, SlamError> {
-        let predicted = self.velocity * self.camera_from_map;
-        let mut pairs = self.search_local_map(features, &predicted, self.config.search_radius_px);
+        let predicted = self.predicted_motion(interval_s) * self.camera_from_map;
+        // The points optical flow followed first: flow finds the right tile corner where a
+        // window search around the prediction finds its neighbours too.
+        let mut pairs = followed.to_vec();
+        if pairs.len() < 3 * self.config.min_inliers {
+            pairs = self.search_local_map(features, &predicted, self.config.search_radius_px);
+        }
         if pairs.len() < 3 * self.config.min_inliers {
             pairs = self.search_local_map(features, &predicted, self.config.search_radius_px * 3.0);
         }
@@ -235,6 +246,26 @@ impl MonoTracker {
         };
         let inliers = self.inliers_of(features, &pose, &pairs);
         Ok((inliers.len() >= self.config.min_inliers).then_some((pose, inliers)))
+    }
+
+    /// The constant-velocity model over `interval_s`: the last frame-to-frame motion, scaled
+    /// (rotation angle and translation alike) by how much longer or shorter this interval is
+    /// than the one it was measured over. Cameras that log at a low rate skip frames: a 2 s gap
+    /// after 1 s steps is twice the motion.
+    pub(crate) fn predicted_motion(&self, interval_s: Option<f64>) -> Isometry3<f64> {
+        let ratio = match (interval_s, self.velocity_interval_s) {
+            (Some(now), Some(then)) if then > 0.0 => now / then,
+            _ => return self.velocity,
+        };
+        // Jitter of a steady frame rate is not a change of motion.
+        if (ratio - 1.0).abs() <= RATE_JITTER {
+            return self.velocity;
+        }
+        let ratio = ratio.min(MAX_MOTION_EXTRAPOLATION);
+        Isometry3::from_parts(
+            Translation3::from(self.velocity.translation.vector * ratio),
+            self.velocity.rotation.powf(ratio),
+        )
     }
 
     pub(crate) fn relocalise(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
@@ -349,7 +380,7 @@ mod tests {
             Vector3::new(0.0, 0.01, 0.0),
         );
         let (features, _) = scene.seen_from(&truth);
-        let (pose, inliers) = t.track_frame(&features)?.ok_or("not tracked")?;
+        let (pose, inliers) = t.track_frame(&features, &[], None)?.ok_or("not tracked")?;
         assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         assert!(pose.rotation.angle_to(&truth.rotation) < 1e-5);
         assert_eq!(inliers.len(), features.len());
@@ -371,7 +402,7 @@ mod tests {
         assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         let (elsewhere, _) = Scene::new(300, 7).seen_from(&truth);
         assert!(t.relocalise(&elsewhere)?.is_none());
-        assert!(t.track_frame(&elsewhere)?.is_none());
+        assert!(t.track_frame(&elsewhere, &[], None)?.is_none());
         Ok(())
     }
 
