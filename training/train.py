@@ -53,14 +53,22 @@ def resume_checkpoint(run: Path, committed: Path) -> Path:
 
 
 def save_checkpoint(last: Path, out: Path) -> None:
-    """A resumable copy of the run's `last.pt` to commit. ultralytics already writes it compact
-    (EMA weights and SGD momentum in half precision, no second copy of the model): about 6 MB
-    for yolov8n."""
+    """A resumable copy of the run's `last.pt` small enough to commit: the optimizer's
+    full-precision moment buffers (AdamW's exp_avg and exp_avg_sq, which ultralytics keeps in
+    float32) stored as bfloat16, whose range is float32's, so nothing underflows. torch casts
+    them back to the parameters' dtype on resume. For yolov8n: 30 MB to about 18 MB."""
+    import torch
+
     if not last.is_file():
         raise SystemExit(f"--save-checkpoint: no {last} yet")
+    ckpt = torch.load(last, map_location="cpu", weights_only=False)
+    for buffers in (ckpt.get("optimizer") or {}).get("state", {}).values():
+        for key, value in buffers.items():
+            if key != "step" and torch.is_tensor(value) and value.dtype == torch.float32:
+                buffers[key] = value.to(torch.bfloat16)
     out.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copy(last, out)
-    print(f"train.py: wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    torch.save(ckpt, out)
+    print(f"train.py: wrote {out} ({out.stat().st_size / 1e6:.1f} MB, epoch {ckpt.get('epoch')})")
 
 
 def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:

@@ -79,3 +79,27 @@ def test_runs_live_outside_the_clone(monkeypatch, tmp_path):
     monkeypatch.delenv("UWNAV_TRAIN_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     assert runs_dir() == tmp_path / "cache" / "uwnav" / "train"
+
+
+def test_saved_checkpoint_is_smaller_and_still_resumes(tmp_path):
+    import torch
+    from train import save_checkpoint
+
+    weight = torch.nn.Parameter(torch.randn(64, 64))
+    optimizer = torch.optim.AdamW([weight], lr=1e-3)
+    weight.grad = torch.randn(64, 64)
+    optimizer.step()
+    last, out = tmp_path / "last.pt", tmp_path / "committed" / "run.pt"
+    torch.save({"epoch": 3, "optimizer": optimizer.state_dict()}, last)
+    save_checkpoint(last, out)
+    assert out.stat().st_size < last.stat().st_size
+    saved = torch.load(out, weights_only=False)
+    assert saved["epoch"] == 3
+    state = saved["optimizer"]["state"][0]
+    assert state["exp_avg"].dtype == torch.bfloat16
+    # torch casts the moments back to the parameter's dtype when an optimizer loads them.
+    resumed = torch.optim.AdamW([weight], lr=1e-3)
+    resumed.load_state_dict(saved["optimizer"])
+    moment = resumed.state[weight]["exp_avg"]
+    assert moment.dtype == torch.float32
+    assert torch.allclose(moment, optimizer.state[weight]["exp_avg"], rtol=1e-2, atol=1e-6)
