@@ -66,7 +66,7 @@ def test_uw_yolov8n_exports_and_runs_through_uw_detect(tmp_path, monkeypatch):
         pytest.skip("ORT_DYLIB_PATH not set: run through `cargo xtask test`")
     out = tmp_path / "eval"
     subprocess.run(
-        ["cargo", "run", "--quiet", "-p", "uw-pipeline", "--bin", "uwnav-eval", "--",
+        ["cargo", "run", "--quiet", "-p", "uw-cli", "--bin", "uwnav-eval", "--",
          "eval", "detect", "--model", str(onnx), "--data", str(ROOT / "fixtures" / "trash_icra19_sample"),
          "--limit", "3", "--out", str(out)],
         check=True, cwd=ROOT,
