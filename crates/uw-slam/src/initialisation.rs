@@ -38,6 +38,35 @@ const CLEAR_WIN_RATIO: f64 = 1.3;
 /// initialisation keeps only the latest).
 pub(crate) const MAX_PENDING_FRAMES: usize = 30;
 
+/// How far the monocular initialisation attempts got: the best of each test a second view
+/// must pass (matches with the reference, then their median parallax, then the points the
+/// chosen geometry triangulates), for saying why a tracker never initialised.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct InitialisationAttempts {
+    pub attempts: usize,
+    pub most_matches: usize,
+    /// Over attempts with enough matches.
+    pub most_parallax_px: f64,
+    /// Over attempts with enough parallax; 0 when no geometry was clear.
+    pub most_points: usize,
+}
+
+impl InitialisationAttempts {
+    /// The tests and their thresholds, in words.
+    pub fn describe(&self, config: &crate::SlamConfig) -> String {
+        format!(
+            "at most {} matches with the reference (an initialisation needs {}), median \
+             parallax at most {:.1} px (needs {}), at most {} points triangulated (needs {})",
+            self.most_matches,
+            config.init_min_matches,
+            self.most_parallax_px,
+            config.init_min_parallax_px,
+            self.most_points,
+            config.init_min_points
+        )
+    }
+}
+
 /// The first view of a monocular initialisation.
 #[derive(Debug, Clone)]
 pub(crate) struct InitReference {
@@ -150,6 +179,9 @@ impl MonoTracker {
                 MATCH_RATIO,
             )
         };
+        let attempts = &mut self.initialisation_attempts;
+        attempts.attempts += 1;
+        attempts.most_matches = attempts.most_matches.max(matches.len());
         if matches.len() < self.config.init_min_matches {
             // Too far from the reference to ever initialise with it: start again from here.
             if matches.len() < self.config.init_min_matches / 2 {
@@ -167,7 +199,10 @@ impl MonoTracker {
             })
             .collect();
         shifts.sort_by(f64::total_cmp);
-        if shifts[shifts.len() / 2] < self.config.init_min_parallax_px {
+        let parallax_px = shifts[shifts.len() / 2];
+        let attempts = &mut self.initialisation_attempts;
+        attempts.most_parallax_px = attempts.most_parallax_px.max(parallax_px);
+        if parallax_px < self.config.init_min_parallax_px {
             return Ok(false);
         }
         let p1: Vector<Point2f> = matches
@@ -304,6 +339,8 @@ impl MonoTracker {
         else {
             return Ok(false);
         };
+        let attempts = &mut self.initialisation_attempts;
+        attempts.most_points = attempts.most_points.max(kept.len());
         if kept.len() < self.config.init_min_points {
             return Ok(false);
         }
@@ -489,6 +526,10 @@ mod tests {
         // The first view becomes the reference, the second initialises.
         assert!(!t.try_initialise(&first, &[], stamp(0.0)?, &[])?);
         assert!(t.try_initialise(&second, &[], stamp(1.0)?, &[])?);
+        let attempts = t.initialisation_attempts();
+        assert!(
+            attempts.most_points >= t.config.init_min_points && attempts.most_parallax_px > 5.0
+        );
         assert!(matches!(t.state, State::Tracking));
         assert_eq!(t.map.keyframes.len(), 2);
         assert!(t.map.alive_points() >= t.config.init_min_points);
@@ -517,6 +558,13 @@ mod tests {
         assert!(!t.try_initialise(&other, &[], stamp(1.0)?, &[])?);
         assert!(t.is_initialisation_reference(stamp(1.0)?));
         assert!(t.map.keyframes.is_empty());
+        let attempts = t.initialisation_attempts();
+        assert_eq!((attempts.attempts, attempts.most_matches), (1, 0));
+        assert!(
+            attempts
+                .describe(&t.config)
+                .starts_with("at most 0 matches with the reference")
+        );
         Ok(())
     }
 }

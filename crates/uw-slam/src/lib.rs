@@ -54,6 +54,7 @@ mod tracking;
 pub mod vocabulary;
 
 pub use config::SlamConfig;
+pub use initialisation::InitialisationAttempts;
 pub use tracker::MonoTracker;
 
 /// Errors of the SLAM crate.

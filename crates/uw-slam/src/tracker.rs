@@ -24,7 +24,7 @@ use crate::SlamError;
 use crate::config::SlamConfig;
 use crate::features::{Extractor, Features, Followed};
 use crate::flow;
-use crate::initialisation::{InitReference, MAX_PENDING_FRAMES};
+use crate::initialisation::{InitReference, InitialisationAttempts, MAX_PENDING_FRAMES};
 use crate::loop_closure::{GraphEdge, LoopClosure};
 use crate::map::Map;
 use crate::tracking::UNKNOWN_COVARIANCE;
@@ -87,6 +87,8 @@ pub struct MonoTracker {
     pub(crate) keyframe_chains: Vec<(usize, usize)>,
     /// Seconds between the two frames the motion model was measured on.
     pub(crate) velocity_interval_s: Option<f64>,
+    /// How far the monocular initialisation got.
+    pub(crate) initialisation_attempts: InitialisationAttempts,
 }
 
 impl MonoTracker {
@@ -109,6 +111,7 @@ impl MonoTracker {
             previous_tracks: Vec::new(),
             keyframe_chains: Vec::new(),
             velocity_interval_s: None,
+            initialisation_attempts: InitialisationAttempts::default(),
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -127,6 +130,16 @@ impl MonoTracker {
 
     pub fn map_point_count(&self) -> usize {
         self.map.alive_points()
+    }
+
+    /// How far the monocular initialisation attempts got: why a tracker that never
+    /// initialised did not.
+    pub fn initialisation_attempts(&self) -> InitialisationAttempts {
+        self.initialisation_attempts
+    }
+
+    pub fn config(&self) -> &SlamConfig {
+        &self.config
     }
 
     /// The loops closed so far, in order.

@@ -259,6 +259,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut tracking_s = 0.0;
+    // Each frame's state as the tracker reported it (frames posed later become "ok").
+    let mut states: Vec<&'static str> = Vec::with_capacity(n);
+    let mut stamps = Vec::with_capacity(n);
     for i in 0..n {
         bar.inc(1);
         let (frame, detections) = frames(i)?;
@@ -269,6 +272,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             }
             tracking_s += started.elapsed().as_secs_f64();
             tracked += 1;
+            stamps.push(frame.stamp);
+            states.push("ok");
             estimate.poses.push(StampedPose {
                 stamp: frame.stamp,
                 world_from_body: nalgebra::Isometry3::identity(),
@@ -282,6 +287,12 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         }
         let result = tracker.track(&frame, &detections)?;
         tracking_s += started.elapsed().as_secs_f64();
+        stamps.push(frame.stamp);
+        states.push(match result.state {
+            TrackingState::Ok => "ok",
+            TrackingState::Lost => "lost",
+            TrackingState::Initializing => "initialising",
+        });
         match result.state {
             TrackingState::Ok => {
                 tracked += 1;
@@ -298,6 +309,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         // Frames reported initialising, posed in the first map once it exists.
         for late in tracker.take_late_poses() {
             posed_late += 1;
+            if let Some(k) = stamps.iter().position(|s| *s == late.stamp) {
+                states[k] = "ok";
+            }
             estimate.poses.push(late.as_trajectory_pose());
         }
     }
@@ -305,6 +319,23 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     let initialising = initialising - posed_late;
     let tracked = tracked + posed_late;
+    if estimate.poses.is_empty() {
+        let reason = format!(
+            "never initialised on {n} frames: {}",
+            tracker.initialisation_attempts().describe(tracker.config())
+        );
+        let json = json!({
+            "data": data,
+            "frames": n,
+            "tracked_frames": 0,
+            "initialising_frames": initialising,
+            "lost_frames": lost,
+            "states": states,
+            "failure": reason,
+        });
+        crate::report::write_json(&out.join("slam.json"), &json)?;
+        bail!("{reason} (wrote {})", out.join("slam.json").display());
+    }
     let eval = EvalConfig {
         alignment: Alignment::Sim3,
         association: Some(uw_traj::Association {
@@ -382,6 +413,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "loop_closures": tracker.loop_closures(),
         "stereo_baseline_m": args.stereo,
         "se3_ape_rmse_m": metric_ape_m,
+        "states": states,
     });
     Ok(SlamResult { json, data })
 }
