@@ -136,3 +136,21 @@ fn detect_draws_boxes_for_every_image_and_reports_bad_ones() -> TestResult {
     std::fs::remove_dir_all(out_dir)?;
     Ok(())
 }
+
+#[test]
+fn a_full_standard_output_is_an_error_not_a_panic() -> TestResult {
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full");
+    let Ok(full) = full else {
+        eprintln!("skipped: no /dev/full on this system");
+        return Ok(());
+    };
+    let out = uwnav()
+        .args(["config", "--print-default"])
+        .stdout(full)
+        .output()?;
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("writing to standard output"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    Ok(())
+}

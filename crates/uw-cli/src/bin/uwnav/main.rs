@@ -24,6 +24,28 @@ use uw_pipeline::sim::{Faults, run_mission};
 use uw_pipeline::{DetectorChoice, PipelineConfig};
 use uw_plan::AStarPlanner;
 
+/// `println!` and `print!` that return an error naming standard output instead of panicking
+/// when it is closed or full (`uwnav detect ... | head -c1`, `> /dev/full`).
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut stdout = std::io::stdout().lock();
+        writeln!(stdout, $($arg)*)
+            .and_then(|()| stdout.flush())
+            .context("writing to standard output")?
+    }};
+}
+
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut stdout = std::io::stdout().lock();
+        write!(stdout, $($arg)*)
+            .and_then(|()| stdout.flush())
+            .context("writing to standard output")?
+    }};
+}
+
 #[derive(Parser, Debug)]
 #[command(
     name = "uwnav",
@@ -206,7 +228,7 @@ fn main() -> Result<()> {
             if !print_default {
                 bail!("nothing to do: try `uwnav config --print-default`");
             }
-            print!("{}", PipelineConfig::default().to_toml()?);
+            out!("{}", PipelineConfig::default().to_toml()?);
             Ok(())
         }
     }
@@ -278,40 +300,46 @@ fn finish_run(
         .with_context(|| path.display().to_string())?;
     let m = &outcome.metrics;
     let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
-    println!("{}", outcome.data);
-    println!(
+    outln!("{}", outcome.data);
+    outln!(
         "  frames                {} ({} tracked, {} lost)",
-        m.frames, outcome.record.counts.frames_tracked, outcome.record.counts.frames_lost
+        m.frames,
+        outcome.record.counts.frames_tracked,
+        outcome.record.counts.frames_lost
     );
-    println!(
+    outln!(
         "  throughput            {:.1} frames/s wall, {:.1} frames/s pipeline",
-        m.frames_per_s, m.pipeline_frames_per_s
+        m.frames_per_s,
+        m.pipeline_frames_per_s
     );
-    println!(
+    outln!(
         "  detection             {} results, {} frames skipped",
-        outcome.record.counts.detection_results, outcome.record.counts.detection_skipped
+        outcome.record.counts.detection_results,
+        outcome.record.counts.detection_skipped
     );
-    println!(
+    outln!(
         "  map scale             {} fitted, {} fused (true {})",
         f(m.map_scale),
         f(m.estimator_map_scale),
         f(m.true_scale)
     );
-    println!(
+    outln!(
         "  RMSE SLAM alone [m]   {}   drift {} %",
         f(m.slam_rmse_m),
         f(m.slam_drift_pct)
     );
-    println!(
+    outln!(
         "  RMSE fused [m]        {}   drift {} %",
         f(m.fused_rmse_m),
         f(m.fused_drift_pct)
     );
-    println!(
+    outln!(
         "  targets collected     {}/{}, route {:.1} m",
-        m.targets_collected, m.targets, m.route_length_m
+        m.targets_collected,
+        m.targets,
+        m.route_length_m
     );
-    println!(
+    outln!(
         "  bio avoidance         {}",
         m.bio_avoidance_ok.map_or("-".into(), |ok| if ok {
             "100 %".to_string()
@@ -320,9 +348,9 @@ fn finish_run(
         })
     );
     for note in &outcome.record.notes {
-        println!("  note: {note}");
+        outln!("  note: {note}");
     }
-    println!(
+    outln!(
         "wrote {} files and run.json to {}",
         written.len(),
         out.display()
@@ -415,7 +443,7 @@ fn detect(input: &Path, model: &Path, conf: f32, tta: bool, out: &Path) -> Resul
             if !imgcodecs::imwrite(png.to_string_lossy().as_ref(), &bgr, &Vector::new())? {
                 bail!("{}: could not write", png.display());
             }
-            println!(
+            outln!(
                 "{}",
                 serde_json::json!({ "image": path, "png": png, "detections": detections })
             );
@@ -466,7 +494,7 @@ fn plan(
             rgb: (230, 20, 200),
         }],
     )?;
-    println!(
+    outln!(
         "route of {:.2} m, {} waypoints, {} nodes expanded, {ms:.1} ms; wrote {} and route.png",
         route.length_m,
         route.waypoints.len(),
