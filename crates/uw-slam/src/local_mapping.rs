@@ -35,14 +35,8 @@ impl MonoTracker {
             point_of[k] = Some(p);
         }
         if let Some(last) = self.map.keyframes.last() {
-            let free_new: Vec<usize> = (0..features.len())
-                .filter(|&k| point_of[k].is_none())
-                .collect();
-            let free_old: Vec<usize> = (0..last.features.len())
-                .filter(|&k| last.point_of[k].is_none())
-                .collect();
-            // Optical flow's chains from the last keyframe where there are any (repetitive
-            // texture defeats a descriptor match), else mutual descriptor matches.
+            // With optical flow, its chains from the last keyframe (repetitive texture defeats
+            // a descriptor match); without, mutual descriptor matches of the free features.
             let matches: Vec<(usize, usize)> = match followed {
                 Some(chains) => chains
                     .iter()
@@ -50,6 +44,12 @@ impl MonoTracker {
                     .filter(|&(i, j)| last.point_of.get(i) == Some(&None) && point_of[j].is_none())
                     .collect(),
                 None => {
+                    let free_new: Vec<usize> = (0..features.len())
+                        .filter(|&k| point_of[k].is_none())
+                        .collect();
+                    let free_old: Vec<usize> = (0..last.features.len())
+                        .filter(|&k| last.point_of[k].is_none())
+                        .collect();
                     let a: Vec<Descriptor> = free_old
                         .iter()
                         .map(|&k| last.features.descriptors[k])
