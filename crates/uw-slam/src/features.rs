@@ -117,52 +117,67 @@ impl Extractor {
         mask: &Mat,
         followed: &[Followed],
     ) -> opencv::Result<(Features, Vec<Option<usize>>)> {
-        let mut all = Vector::<KeyPoint>::new();
-        self.orb.detect(grey, &mut all, mask)?;
+        let mut detected = Vector::<KeyPoint>::new();
+        self.orb.detect(grey, &mut detected, mask)?;
+        let mut detected = detected.to_vec();
         let (w, h) = (grey.cols().max(1) as f32, grey.rows().max(1) as f32);
+        // A followed point with a detected corner at its pixel becomes that corner (class id:
+        // the followed index), so each corner is held once and at the detector's position;
+        // the others are added where flow put them. Detected keypoints carry class id -1:
+        // description drops keypoints too near the border, and the ids say which survived.
+        let corners = Occupancy::of(detected.iter().map(|kp| (kp.pt().x, kp.pt().y)), w, h);
+        let mut kept = Vector::<KeyPoint>::new();
+        let mut claimed = vec![false; detected.len()];
+        for (i, f) in followed.iter().enumerate() {
+            let (x, y) = f.at;
+            let inside =
+                mask.empty() || mask.at_2d::<u8>(y as i32, x as i32).is_ok_and(|m| *m != 0);
+            if !inside {
+                continue;
+            }
+            let id = i32::try_from(i).unwrap_or(i32::MAX);
+            match corners.nearest(f.at, |j| !claimed[j]) {
+                Some(j) => {
+                    claimed[j] = true;
+                    detected[j].set_class_id(id);
+                    kept.push(detected[j].clone());
+                }
+                None => {
+                    let size = PATCH_SIZE_PX * self.config.scale_factor.powi(f.octave);
+                    kept.push(KeyPoint::new_coords(
+                        x, y, size, f.angle, 0.0, f.octave, id,
+                    )?);
+                }
+            }
+        }
+        let budget = self.config.features.saturating_sub(kept.len());
         let (gx, gy) = self.config.grid;
         let cells = (gx * gy).max(1);
         let mut buckets: Vec<Vec<KeyPoint>> = vec![Vec::new(); cells];
-        for kp in all {
+        for (kp, _) in detected.into_iter().zip(claimed).filter(|(_, c)| !c) {
             let p = kp.pt();
             let cx = ((p.x / w * gx as f32) as usize).min(gx - 1);
             let cy = ((p.y / h * gy as f32) as usize).min(gy - 1);
             buckets[cy * gx + cx].push(kp);
         }
         // Each cell its share; cells with fewer leave their share to the strongest rest.
-        let share = self.config.features.div_ceil(cells);
-        let mut kept = Vector::<KeyPoint>::new();
+        let share = budget.div_ceil(cells);
         let mut rest = Vec::new();
+        let mut fresh = 0;
         for bucket in &mut buckets {
             bucket.sort_by(|a, b| b.response().total_cmp(&a.response()));
             for (i, kp) in bucket.drain(..).enumerate() {
                 if i < share {
                     kept.push(kp);
+                    fresh += 1;
                 } else {
                     rest.push(kp);
                 }
             }
         }
         rest.sort_by(|a, b| b.response().total_cmp(&a.response()));
-        for kp in rest {
-            if kept.len() >= self.config.features {
-                break;
-            }
+        for kp in rest.into_iter().take(budget.saturating_sub(fresh)) {
             kept.push(kp);
-        }
-        // Detected keypoints carry class id -1, followed ones their index: description drops
-        // keypoints too near the border, and the ids say which survived.
-        for (i, f) in followed.iter().enumerate() {
-            let (x, y) = f.at;
-            let inside =
-                mask.empty() || mask.at_2d::<u8>(y as i32, x as i32).is_ok_and(|m| *m != 0);
-            if inside {
-                let id = i32::try_from(i).unwrap_or(i32::MAX);
-                let size = PATCH_SIZE_PX * self.config.scale_factor.powi(f.octave);
-                kept.push(KeyPoint::new_coords(
-                    x, y, size, f.angle, 0.0, f.octave, id,
-                )?);
-            }
         }
         let mut descriptors = Mat::default();
         self.orb.compute(grey, &mut kept, &mut descriptors)?;
@@ -189,6 +204,58 @@ impl Extractor {
             features.descriptors.push(d);
         }
         Ok((features, feature_of))
+    }
+}
+
+/// A detected corner this close to a followed point is the same corner: it is dropped, so a
+/// frame holds each corner once, pixels.
+const SAME_CORNER_PX: f32 = 3.0;
+
+/// Points bucketed in cells of [`SAME_CORNER_PX`], to find the nearest to a pixel.
+struct Occupancy {
+    columns: usize,
+    rows: usize,
+    cells: Vec<Vec<(usize, (f32, f32))>>,
+}
+
+impl Occupancy {
+    fn of(points: impl Iterator<Item = (f32, f32)>, w: f32, h: f32) -> Self {
+        let columns = (w / SAME_CORNER_PX) as usize + 1;
+        let rows = (h / SAME_CORNER_PX) as usize + 1;
+        let mut grid = Self {
+            columns,
+            rows,
+            cells: vec![Vec::new(); columns * rows],
+        };
+        for (i, p) in points.enumerate() {
+            if let Some((cx, cy)) = grid.cell(p) {
+                grid.cells[cy * columns + cx].push((i, p));
+            }
+        }
+        grid
+    }
+
+    fn cell(&self, (x, y): (f32, f32)) -> Option<(usize, usize)> {
+        let (cx, cy) = ((x / SAME_CORNER_PX).floor(), (y / SAME_CORNER_PX).floor());
+        (cx >= 0.0 && cy >= 0.0 && (cx as usize) < self.columns && (cy as usize) < self.rows)
+            .then_some((cx as usize, cy as usize))
+    }
+
+    /// The nearest point within [`SAME_CORNER_PX`] of `p` that `free` allows.
+    fn nearest(&self, p: (f32, f32), free: impl Fn(usize) -> bool) -> Option<usize> {
+        let (cx, cy) = self.cell(p)?;
+        let mut best: Option<(usize, f32)> = None;
+        for y in cy.saturating_sub(1)..=(cy + 1).min(self.rows - 1) {
+            for x in cx.saturating_sub(1)..=(cx + 1).min(self.columns - 1) {
+                for &(i, q) in &self.cells[y * self.columns + x] {
+                    let d = (q.0 - p.0).hypot(q.1 - p.1);
+                    if d <= SAME_CORNER_PX && free(i) && best.is_none_or(|(_, b)| d < b) {
+                        best = Some((i, d));
+                    }
+                }
+            }
+        }
+        best.map(|(i, _)| i)
     }
 }
 

@@ -386,18 +386,7 @@ impl MonoTracker {
         } else {
             TrackingState::Initializing
         };
-        let inliers: Vec<(usize, usize)> = self
-            .map
-            .keyframes
-            .last()
-            .map(|k| {
-                k.point_of
-                    .iter()
-                    .enumerate()
-                    .filter_map(|(i, p)| p.map(|p| (p, i)))
-                    .collect()
-            })
-            .unwrap_or_default();
+        let inliers = self.newest_keyframe_points();
         if initialised {
             self.remember_tracks(&inliers);
             self.chain_from_newest_keyframe();
@@ -414,6 +403,17 @@ impl MonoTracker {
                 .map(|k| (k, k))
                 .collect()
         });
+    }
+
+    /// The newest keyframe's `(map point, feature)` pairs.
+    fn newest_keyframe_points(&self) -> Vec<(usize, usize)> {
+        self.map.keyframes.last().map_or_else(Vec::new, |k| {
+            k.point_of
+                .iter()
+                .enumerate()
+                .filter_map(|(i, p)| p.map(|p| (p, i)))
+                .collect()
+        })
     }
 
     /// The `(map point, feature)` pairs this frame tracked, for optical flow into the next.
@@ -470,6 +470,10 @@ impl MonoTracker {
         if is_keyframe {
             let chains = self.config.optical_flow.then_some(chains);
             self.make_keyframe(stamp, features, pose, &inliers, chains, detections)?;
+            // Flow follows the points this keyframe has just triangulated too, not only those
+            // it tracked: else the next frame finds the new points only by descriptor, which
+            // repetitive texture defeats, and counts them as lost.
+            self.remember_tracks(&self.newest_keyframe_points());
             self.chain_from_newest_keyframe();
         } else {
             self.keyframe_chains = chains.to_vec();
