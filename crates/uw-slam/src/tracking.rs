@@ -9,6 +9,8 @@
 //! reprojection errors (1 px noise), in the `[δt_world, δθ_world]` convention of uw-core,
 //! here for `map_from_camera`.
 
+use std::collections::HashSet;
+
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
 use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Point3f, TermCriteria, Vector};
@@ -240,7 +242,18 @@ impl MonoTracker {
         };
         // Second pass: a tight search with the refined pose finds the points the prediction
         // missed.
-        let pairs = self.search_local_map(features, &pose, self.config.search_radius_px / 3.0);
+        let mut pairs = self.search_local_map(features, &pose, self.config.search_radius_px / 3.0);
+        // Flow's pairs that the refined pose confirms stay, where the search found nothing for
+        // their point or feature: on repetitive texture its window holds the wrong twin too.
+        let mut point_taken: HashSet<usize> = pairs.iter().map(|&(p, _)| p).collect();
+        let mut feature_taken: HashSet<usize> = pairs.iter().map(|&(_, k)| k).collect();
+        for (p, k) in self.inliers_of(features, &pose, followed) {
+            if !point_taken.contains(&p) && !feature_taken.contains(&k) {
+                point_taken.insert(p);
+                feature_taken.insert(k);
+                pairs.push((p, k));
+            }
+        }
         let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&pose))? else {
             return Ok(None);
         };
