@@ -26,19 +26,27 @@ const FLOW_ITERATIONS: i32 = 30;
 const FLOW_EPS: f64 = 0.01;
 
 /// Where each of `points` (pixels in `previous`) is in `next`, or `None` where flow lost it or
-/// its round trip did not come back.
+/// its round trip did not come back. `guesses`, one per point, are where the motion model puts
+/// each in `next`: flow starts its search there. On repetitive texture a turn of 70 px between
+/// frames is more than a tile period at every pyramid level, and flow started at the old pixel
+/// settles on a tile next to the right one.
 pub(crate) fn track(
     previous: &Mat,
     next: &Mat,
     points: &[(f32, f32)],
+    guesses: Option<&[(f32, f32)]>,
 ) -> opencv::Result<Vec<Option<(f32, f32)>>> {
     if points.is_empty() {
         return Ok(Vec::new());
     }
     let start: Vector<Point2f> = points.iter().map(|&(x, y)| Point2f::new(x, y)).collect();
-    let forward = lucas_kanade(previous, next, &start)?;
+    let guess: Option<Vector<Point2f>> =
+        guesses.map(|g| g.iter().map(|&(x, y)| Point2f::new(x, y)).collect());
+    let forward = lucas_kanade(previous, next, &start, guess.as_ref())?;
     let ahead: Vector<Point2f> = forward.iter().map(|(p, _)| *p).collect();
-    let backward = lucas_kanade(next, previous, &ahead)?;
+    // The way back starts at the old pixels: a point that returns there was followed.
+    let back_guess = guess.is_some().then_some(&start);
+    let backward = lucas_kanade(next, previous, &ahead, back_guess)?;
     let (w, h) = (next.cols() as f32, next.rows() as f32);
     Ok(start
         .iter()
@@ -52,12 +60,18 @@ pub(crate) fn track(
         .collect())
 }
 
+/// OpenCV's pyramidal Lucas-Kanade from `points` in `from` to `to`, starting at `guess` when
+/// given (else at the same pixels).
 fn lucas_kanade(
     from: &Mat,
     to: &Mat,
     points: &Vector<Point2f>,
+    guess: Option<&Vector<Point2f>>,
 ) -> opencv::Result<Vec<(Point2f, bool)>> {
-    let mut found = Vector::<Point2f>::new();
+    let (mut found, flags) = match guess {
+        Some(g) => (g.clone(), video::OPTFLOW_USE_INITIAL_FLOW),
+        None => (Vector::<Point2f>::new(), 0),
+    };
     let mut status = Vector::<u8>::new();
     let mut error = Vector::<f32>::new();
     video::calc_optical_flow_pyr_lk(
@@ -74,7 +88,7 @@ fn lucas_kanade(
             FLOW_ITERATIONS,
             FLOW_EPS,
         )?,
-        0,
+        flags,
         1e-4,
     )?;
     Ok(found
@@ -151,7 +165,7 @@ mod tests {
         let corners: Vec<(f32, f32)> = (2..18)
             .flat_map(|i| (2..13).map(move |j| (16.0 * i as f32 + 1.0, 16.0 * j as f32 + 1.0)))
             .collect();
-        let found = track(&before, &after, &corners)?;
+        let found = track(&before, &after, &corners, None)?;
         let right = corners
             .iter()
             .zip(&found)
@@ -175,9 +189,9 @@ mod tests {
         let flat = Mat::new_rows_cols_with_default(240, 320, core::CV_8UC1, Scalar::all(90.0))?;
         let textured = tiles(16, 0.0, 0.0)?;
         // A textureless image gives flow nothing to follow; a point outside the image neither.
-        let lost = track(&textured, &flat, &[(100.0, 100.0), (400.0, 100.0)])?;
+        let lost = track(&textured, &flat, &[(100.0, 100.0), (400.0, 100.0)], None)?;
         assert!(lost.iter().all(Option::is_none), "{lost:?}");
-        assert!(track(&textured, &flat, &[])?.is_empty());
+        assert!(track(&textured, &flat, &[], None)?.is_empty());
         Ok(())
     }
 }

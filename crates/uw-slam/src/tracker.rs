@@ -12,7 +12,7 @@
 //! Poses inside the tracker are `camera_from_map`: the map frame is the first keyframe's
 //! camera, with the monocular scale of the initialisation. uw-pipeline ties it to the world.
 
-use nalgebra::{Isometry3, Matrix6, UnitVector3};
+use nalgebra::{Isometry3, Matrix6, Point2, UnitVector3};
 use opencv::core::{self, Mat};
 use opencv::imgproc;
 use uw_core::{
@@ -26,7 +26,7 @@ use crate::features::{Extractor, Features, Followed};
 use crate::flow;
 use crate::initialisation::{InitReference, InitialisationAttempts, MAX_PENDING_FRAMES};
 use crate::loop_closure::{GraphEdge, LoopClosure};
-use crate::map::Map;
+use crate::map::{Map, project};
 use crate::tracking::UNKNOWN_COVARIANCE;
 use crate::vocabulary::{BowVector, Vocabulary};
 
@@ -272,7 +272,8 @@ impl MonoTracker {
     ) -> Result<TrackedFrame, SlamError> {
         self.check_frame(frame)?;
         let (grey, mask) = self.grey_and_mask(frame, detections)?;
-        let (followed, sources) = self.follow(&grey)?;
+        let interval_s = self.last_stamp.map(|last| frame.stamp - last);
+        let (followed, sources) = self.follow(&grey, interval_s)?;
         let (features, feature_of) = self.extractor.extract_with(&grey, &mask, &followed)?;
         let (mut links, mut chains) = (Vec::new(), Vec::new());
         for (source, k) in sources.into_iter().zip(feature_of) {
@@ -282,7 +283,6 @@ impl MonoTracker {
                 (_, None) => {}
             }
         }
-        let interval_s = self.last_stamp.map(|last| frame.stamp - last);
         self.last_stamp = Some(frame.stamp);
         self.frame_index += 1;
         let result = match self.state {
@@ -306,7 +306,13 @@ impl MonoTracker {
     /// Where optical flow finds, in `grey`, what the last frame had: the initialisation
     /// reference's features while initialising, the tracked features while tracking. Returns
     /// them as features to describe here, with their sources (reference feature or map point).
-    fn follow(&mut self, grey: &Mat) -> Result<(Vec<Followed>, Vec<Source>), SlamError> {
+    /// While tracking, flow starts where the motion model over `interval_s` puts each point:
+    /// its projection for a map point, the predicted rotation's for a keyframe feature.
+    fn follow(
+        &mut self,
+        grey: &Mat,
+        interval_s: Option<f64>,
+    ) -> Result<(Vec<Followed>, Vec<Source>), SlamError> {
         let (true, Some(previous)) = (self.config.optical_flow, &self.previous_grey) else {
             return Ok((Vec::new(), Vec::new()));
         };
@@ -320,7 +326,10 @@ impl MonoTracker {
                     .collect();
                 let from: Vec<(f32, f32)> =
                     alive.iter().filter_map(|&i| reference.tracked[i]).collect();
-                for (i, at) in alive.into_iter().zip(flow::track(previous, grey, &from)?) {
+                for (i, at) in alive
+                    .into_iter()
+                    .zip(flow::track(previous, grey, &from, None)?)
+                {
                     reference.tracked[i] = at;
                     if let Some(at) = at {
                         followed.push(Followed::of(&reference.features, i, at));
@@ -342,7 +351,29 @@ impl MonoTracker {
                     .iter()
                     .map(|&(_, k)| self.previous_features.points[k])
                     .collect();
-                let to = flow::track(previous, grey, &from)?;
+                let motion = self.predicted_motion(interval_s);
+                let predicted = motion * self.camera_from_map;
+                let guesses: Vec<(f32, f32)> = all
+                    .iter()
+                    .zip(&from)
+                    .map(|(&(source, _), &pixel)| {
+                        let projected = match source {
+                            Source::Point(p) => {
+                                project(&self.intrinsics, &predicted, &self.map.points[p].position)
+                            }
+                            Source::KeyframeFeature(_) => None,
+                        };
+                        projected
+                            .map(|q| (q.x as f32, q.y as f32))
+                            .unwrap_or_else(|| rotated(&self.intrinsics, &motion, pixel))
+                    })
+                    .collect();
+                let to = flow::track(previous, grey, &from, Some(&guesses))?;
+                if std::env::var_os("UW_DEBUG").is_some() {
+                    let ok = to.iter().filter(|t| t.is_some()).count();
+                    let alive = self.previous_tracks.iter().filter(|&&(p, _)| self.map.points[p].alive).count();
+                    eprintln!("DBG follow tracks {} alive {} chains {} flow-ok {}", self.previous_tracks.len(), alive, self.keyframe_chains.len(), ok);
+                }
                 for (&(source, k), at) in all.iter().zip(to) {
                     let alive = match source {
                         Source::Point(p) => self.map.points[p].alive,
@@ -441,6 +472,9 @@ impl MonoTracker {
                 None => self.relocalise(features)?,
             },
         };
+        if std::env::var_os("UW_DEBUG").is_some() {
+            eprintln!("DBG frame {} followed {} chains {} feats {} tracked {:?} state {:?}", self.frame_index, followed.len(), chains.len(), features.len(), tracked.as_ref().map(|t| t.1.len()), self.state);
+        }
         let Some((pose, inliers)) = tracked else {
             self.state = State::Lost;
             self.velocity = Isometry3::identity();
@@ -515,6 +549,19 @@ impl Tracker for MonoTracker {
         // The first keyframe is the map frame and stays fixed in bundle adjustment.
         self.map.keyframes.first().map(|k| k.stamp)
     }
+}
+
+/// Where `pixel` moves under the rotation of `motion` alone (`camera_new_from_camera_old`):
+/// the prediction for a point of unknown depth, right for far points and for turns.
+fn rotated(
+    intrinsics: &CameraIntrinsics,
+    motion: &Isometry3<f64>,
+    (x, y): (f32, f32),
+) -> (f32, f32) {
+    let ray = intrinsics.unproject(&Point2::new(f64::from(x), f64::from(y)), 1.0);
+    intrinsics
+        .project(&(motion.rotation * ray))
+        .map_or((x, y), |q| (q.x as f32, q.y as f32))
 }
 
 #[cfg(test)]
