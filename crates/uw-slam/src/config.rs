@@ -49,8 +49,9 @@ pub struct SlamConfig {
     /// matches, the first correspondences of tracking and the pairs a new keyframe
     /// triangulates, instead of descriptor matching alone (which repetitive texture defeats).
     /// Off by default until it serves every sequence: on the SUBVO pool it takes tracking from
-    /// 0 to 82 of 110 frames, but on KITTI 07 it makes a keyframe of nearly every frame and
-    /// the APE goes from 0.23 to 5.0 m (`docs/results.md`).
+    /// 0 to 77 of 110 frames (0.07 m APE on those), lost in the first turn; on KITTI 07 it
+    /// tracks every frame at 0.259 m against the descriptor path's 0.232 m
+    /// (`docs/results.md`).
     pub optical_flow: bool,
 }
 

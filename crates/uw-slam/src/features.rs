@@ -345,6 +345,87 @@ pub fn match_mutual(
 mod tests {
     use super::*;
 
+    /// White squares on black: corners ORB finds at known pixels.
+    fn squares() -> opencv::Result<Mat> {
+        use opencv::core::{CV_8UC1, Rect, Scalar};
+        let mut image = Mat::new_rows_cols_with_default(240, 320, CV_8UC1, Scalar::all(20.0))?;
+        for i in 0..6 {
+            for j in 0..4 {
+                let rect = Rect::new(40 + 40 * i, 40 + 45 * j, 18, 22);
+                opencv::imgproc::rectangle(
+                    &mut image,
+                    rect,
+                    Scalar::all(230.0),
+                    opencv::imgproc::FILLED,
+                    opencv::imgproc::LINE_8,
+                    0,
+                )?;
+            }
+        }
+        Ok(image)
+    }
+
+    #[test]
+    fn a_followed_point_at_a_detected_corner_becomes_that_corner() -> opencv::Result<()> {
+        let image = squares()?;
+        let config = FeatureConfig {
+            features: 60,
+            ..FeatureConfig::default()
+        };
+        let mut extractor = Extractor::new(config)?;
+        let detected = extractor.extract(&image, &Mat::default())?;
+        assert!(detected.len() >= 20, "{} corners", detected.len());
+        // Flow puts each of 20 detected corners 1.5 px off; a point far from any corner stays
+        // where flow put it.
+        let mut followed: Vec<Followed> = (0..20)
+            .map(|k| {
+                let (x, y) = detected.points[k];
+                Followed::of(&detected, k, (x + 1.5, y - 0.5))
+            })
+            .collect();
+        followed.push(Followed::of(&detected, 0, (69.0, 73.5)));
+        let (features, feature_of) = extractor.extract_with(&image, &Mat::default(), &followed)?;
+        assert!(
+            features.len() <= 60,
+            "{} features, budget 60",
+            features.len()
+        );
+        for (k, of) in feature_of.iter().take(20).enumerate() {
+            let (x, y) = features.points[of.expect("a corner is described")];
+            let (cx, cy) = detected.points[k];
+            assert!(
+                (x - cx).hypot(y - cy) <= SAME_CORNER_PX,
+                "followed {k} at ({x}, {y})"
+            );
+            assert!(
+                (x - cx - 1.5).hypot(y - cy + 0.5) > 0.1,
+                "followed {k} kept flow's pixel"
+            );
+        }
+        let lone = feature_of[20].map(|k| features.points[k]);
+        assert_eq!(lone, Some((69.0, 73.5)));
+        // Each detected corner is held once: no feature within a pixel of another's twin.
+        let twins = features
+            .points
+            .iter()
+            .enumerate()
+            .flat_map(|(i, a)| features.points[i + 1..].iter().map(move |b| (a, b)))
+            .filter(|(a, b)| (a.0 - b.0).hypot(a.1 - b.1) < 0.01)
+            .count();
+        let detected_twins = detected
+            .points
+            .iter()
+            .enumerate()
+            .flat_map(|(i, a)| detected.points[i + 1..].iter().map(move |b| (a, b)))
+            .filter(|(a, b)| (a.0 - b.0).hypot(a.1 - b.1) < 0.01)
+            .count();
+        assert!(
+            twins <= detected_twins,
+            "{twins} twins, detection alone {detected_twins}"
+        );
+        Ok(())
+    }
+
     #[test]
     fn hamming_counts_bits() {
         assert_eq!(hamming(&[0; 4], &[u64::MAX; 4]), 256);

@@ -185,6 +185,42 @@ mod tests {
     }
 
     #[test]
+    fn flow_started_at_a_prediction_follows_a_turn_of_several_tiles() -> opencv::Result<()> {
+        // Two and a half tiles between frames, as in a turn at one frame a second: from the
+        // old pixels flow settles on the wrong tiles, from a prediction 3 px off the right ones.
+        let (dx, dy) = (40.4, -2.2);
+        let (before, after) = (tiles(16, 0.0, 0.0)?, tiles(16, dx, dy)?);
+        let corners: Vec<(f32, f32)> = (4..15)
+            .flat_map(|i| (2..13).map(move |j| (16.0 * i as f32 + 1.0, 16.0 * j as f32 + 1.0)))
+            .collect();
+        let right = |found: &[Option<(f32, f32)>]| {
+            corners
+                .iter()
+                .zip(found)
+                .filter(|(c, f)| {
+                    f.is_some_and(|(x, y)| (x - c.0 - dx as f32).hypot(y - c.1 - dy as f32) < 0.3)
+                })
+                .count()
+        };
+        let guesses: Vec<(f32, f32)> = corners
+            .iter()
+            .map(|&(x, y)| (x + dx as f32 - 3.0, y + dy as f32 + 2.0))
+            .collect();
+        let guided = right(&track(&before, &after, &corners, Some(&guesses))?);
+        let unguided = right(&track(&before, &after, &corners, None)?);
+        assert!(
+            guided * 4 >= corners.len() * 3,
+            "{guided} of {} followed",
+            corners.len()
+        );
+        assert!(
+            unguided * 4 < corners.len(),
+            "{unguided} followed without a prediction"
+        );
+        Ok(())
+    }
+
+    #[test]
     fn points_flow_loses_are_none() -> opencv::Result<()> {
         let flat = Mat::new_rows_cols_with_default(240, 320, core::CV_8UC1, Scalar::all(90.0))?;
         let textured = tiles(16, 0.0, 0.0)?;

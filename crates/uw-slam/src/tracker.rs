@@ -369,11 +369,6 @@ impl MonoTracker {
                     })
                     .collect();
                 let to = flow::track(previous, grey, &from, Some(&guesses))?;
-                if std::env::var_os("UW_DEBUG").is_some() {
-                    let ok = to.iter().filter(|t| t.is_some()).count();
-                    let alive = self.previous_tracks.iter().filter(|&&(p, _)| self.map.points[p].alive).count();
-                    eprintln!("DBG follow tracks {} alive {} chains {} flow-ok {}", self.previous_tracks.len(), alive, self.keyframe_chains.len(), ok);
-                }
                 for (&(source, k), at) in all.iter().zip(to) {
                     let alive = match source {
                         Source::Point(p) => self.map.points[p].alive,
@@ -472,9 +467,6 @@ impl MonoTracker {
                 None => self.relocalise(features)?,
             },
         };
-        if std::env::var_os("UW_DEBUG").is_some() {
-            eprintln!("DBG frame {} followed {} chains {} feats {} tracked {:?} state {:?}", self.frame_index, followed.len(), chains.len(), features.len(), tracked.as_ref().map(|t| t.1.len()), self.state);
-        }
         let Some((pose, inliers)) = tracked else {
             self.state = State::Lost;
             self.velocity = Isometry3::identity();
