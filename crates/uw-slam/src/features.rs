@@ -391,7 +391,9 @@ mod tests {
             features.len()
         );
         for (k, of) in feature_of.iter().take(20).enumerate() {
-            let (x, y) = features.points[of.expect("a corner is described")];
+            assert!(of.is_some(), "followed {k} was not described");
+            let Some(of) = *of else { continue };
+            let (x, y) = features.points[of];
             let (cx, cy) = detected.points[k];
             assert!(
                 (x - cx).hypot(y - cy) <= SAME_CORNER_PX,
