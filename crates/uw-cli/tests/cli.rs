@@ -128,8 +128,8 @@ fn detect_draws_boxes_for_every_image_and_reports_bad_ones() -> TestResult {
         stderr.contains("broken.jpg") && stderr.contains("2 images drawn"),
         "{stderr}"
     );
-    for stem in ["obj0236_frame0000025", "bio0002_frame0000106"] {
-        assert!(out_dir.join(format!("{stem}.png")).is_file());
+    for name in ["obj0236_frame0000025.jpg", "bio0002_frame0000106.jpg"] {
+        assert!(out_dir.join(format!("{name}.png")).is_file());
     }
     assert_eq!(String::from_utf8(out.stdout)?.lines().count(), 2);
     std::fs::remove_dir_all(input)?;

@@ -37,6 +37,16 @@ impl CameraIntrinsics {
                 return Err(CoreError::NonFinite { what, value: v });
             }
         }
+        // A camera with no pixels sees nothing: every frame would be refused later, one by one.
+        for (what, v) in [("image width", width_px), ("image height", height_px)] {
+            if v == 0 {
+                return Err(CoreError::OutOfRange {
+                    what,
+                    value: 0.0,
+                    expected: ">= 1 pixel",
+                });
+            }
+        }
         Ok(Self {
             fx,
             fy,

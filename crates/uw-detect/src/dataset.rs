@@ -389,6 +389,14 @@ fn parse_row(row: &str, classes: usize, width: u32, height: u32) -> Result<GtBox
         (((v[1] + v[3] / 2.0) * h).min(h)) as f32,
     )
     .map_err(|e| e.to_string())?;
+    // A box without area matches nothing (IoU 0) and would count as a missed object.
+    if !(bbox.width() > 0.0 && bbox.height() > 0.0) {
+        return Err(format!(
+            "box has no area ({} x {} px in the {width} x {height} image)",
+            bbox.width(),
+            bbox.height()
+        ));
+    }
     // `class` < number of classes, which fits u16.
     Ok(GtBox {
         class_id: ClassId(class as u16),

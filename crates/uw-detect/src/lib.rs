@@ -62,6 +62,13 @@ pub enum DetectError {
     Model { path: PathBuf, reason: String },
     #[error("{path}: {reason}")]
     Image { path: PathBuf, reason: String },
+    /// A setting outside its range, named with its value.
+    #[error("detector setting {name} = {value}: {expected}")]
+    Config {
+        name: &'static str,
+        value: String,
+        expected: &'static str,
+    },
     #[error("opencv: {0}")]
     OpenCv(#[from] opencv::Error),
 }

@@ -97,7 +97,26 @@ impl DetectorConfig {
             ..Self::default()
         }
     }
+
+    /// The thresholds are fractions: a NaN or one outside 0..=1 is refused by name (a score
+    /// threshold of 2 would silently keep nothing, NaN everything or nothing).
+    pub fn validate(&self) -> Result<(), DetectError> {
+        for (name, value) in [("conf", self.conf), ("iou", self.iou)] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(DetectError::Config {
+                    name,
+                    value: value.to_string(),
+                    expected: "a fraction from 0 to 1",
+                });
+            }
+        }
+        Ok(())
+    }
 }
+
+/// Most pixels an image file may have: 100 million (a 10000 x 10000 colour image decodes to
+/// 300 MB). A larger one is refused by name before it is decoded.
+pub const MAX_IMAGE_PIXELS: u64 = 100_000_000;
 
 /// Wall time of the three steps of one image, in milliseconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -205,6 +224,7 @@ fn model_error(path: &Path, reason: impl std::fmt::Display) -> DetectError {
 
 impl YoloDetector {
     pub fn load(model: &Path, config: DetectorConfig) -> Result<Self, DetectError> {
+        config.validate()?;
         let env = init_backend(config.backend)?;
         let bytes = std::fs::read(model).map_err(|source| DetectError::Io {
             path: model.to_path_buf(),
@@ -493,10 +513,30 @@ pub fn read_bgr(path: &Path) -> Result<Mat, DetectError> {
         path: path.to_path_buf(),
         source,
     })?;
+    let bad = |reason: String| DetectError::Image {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if bytes.is_empty() {
+        return Err(bad("an empty file".into()));
+    }
+    // The header says the size (PNG, JPEG) before anything is decoded.
+    if let Ok((w, h)) = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .map_err(|e| bad(e.to_string()))?
+        .into_dimensions()
+        && u64::from(w) * u64::from(h) > MAX_IMAGE_PIXELS
+    {
+        return Err(bad(format!(
+            "{w} x {h} pixels; at most {MAX_IMAGE_PIXELS} are decoded"
+        )));
+    }
+    // OpenCV's own message for a broken file is an assertion text: say what it means.
     let image = opencv::imgcodecs::imdecode(
         &core::Vector::<u8>::from_slice(&bytes),
         opencv::imgcodecs::IMREAD_COLOR,
-    )?;
+    )
+    .map_err(|_| bad("not a decodable image".into()))?;
     if image.empty() {
         return Err(DetectError::Image {
             path: path.to_path_buf(),

@@ -5,7 +5,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::grid::{GridError, SemanticGrid};
+use uw_core::GridGeometry;
+
+use crate::grid::{GridError, MAX_CELLS, SemanticGrid};
 
 /// The format of `grid.json` that [`SemanticGrid::save`] writes. Raise it when a saved field
 /// changes meaning or a new one is required; [`SemanticGrid::load`] refuses newer files.
@@ -67,7 +69,29 @@ impl SemanticGrid {
             path: path.into(),
             source,
         })?;
-        let n = grid.geometry.len();
+        let g = grid.geometry;
+        let corrupt = |reason: String| GridError::Corrupt {
+            path: path.into(),
+            reason,
+        };
+        GridGeometry::new(g.origin_m, g.resolution_m, g.width, g.height)
+            .map_err(|e| corrupt(e.to_string()))?;
+        let n = g
+            .width
+            .checked_mul(g.height)
+            .filter(|&n| n <= MAX_CELLS)
+            .ok_or_else(|| {
+                corrupt(format!(
+                    "{} x {} cells; at most {MAX_CELLS} are allowed",
+                    g.width, g.height
+                ))
+            })?;
+        if (grid.config.resolution_m - g.resolution_m).abs() > 1e-12 * g.resolution_m {
+            return Err(corrupt(format!(
+                "config resolution_m {} differs from the geometry's {}",
+                grid.config.resolution_m, g.resolution_m
+            )));
+        }
         let k = usize::from(grid.config.num_classes);
         let sizes = [
             grid.obstacle_hits.len() == n,
@@ -77,10 +101,7 @@ impl SemanticGrid {
             grid.err_loc_m.len() == n,
         ];
         if sizes.contains(&false) {
-            return Err(GridError::Corrupt {
-                path: path.into(),
-                reason: format!("{n} cells expected"),
-            });
+            return Err(corrupt(format!("{n} cells expected")));
         }
         Ok(grid)
     }

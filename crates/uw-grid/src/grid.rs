@@ -2,6 +2,7 @@ use std::path::PathBuf;
 
 use nalgebra::{Point2, Point3};
 use serde::{Deserialize, Serialize};
+use crate::distance;
 use uw_core::{
     ClassId, CostMap, GridGeometry, GridMapper, MapObservation, PoseWithCovariance,
     SemanticWorldPoint, StageError, StageErrorKind, Target,
@@ -24,7 +25,7 @@ pub enum GridError {
         #[source]
         source: serde_json::Error,
     },
-    #[error("{path}: layers do not match the grid size ({reason})")]
+    #[error("{path}: not a valid grid file ({reason})")]
     Corrupt { path: PathBuf, reason: String },
     /// A grid file written by a newer uwnav, in a format this one does not know.
     #[error(
@@ -51,6 +52,10 @@ impl From<GridError> for StageError {
         StageError::new("grid", kind, e)
     }
 }
+
+/// Most cells a grid may have: 25 million (500 m x 500 m at 10 cm, about 700 MB of layers). A
+/// larger one is refused by name rather than allocated.
+pub const MAX_CELLS: usize = 25_000_000;
 
 /// Everything that shapes the grid; the defaults are the paper's 10 cm grid with a 0.3 m
 /// vehicle radius.
@@ -109,6 +114,51 @@ impl Default for GridConfig {
     }
 }
 
+impl GridConfig {
+    /// Every size and distance finite and in range, and the grid within [`MAX_CELLS`].
+    pub fn validate(&self) -> Result<(), GridError> {
+        let bad = |what: &str| GridError::Config(what.to_string());
+        for (name, v) in [
+            ("width_m", self.width_m),
+            ("height_m", self.height_m),
+            ("resolution_m", self.resolution_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(GridError::Config(format!(
+                    "{name} must be finite and > 0, got {v}"
+                )));
+            }
+        }
+        let cells = (self.width_m / self.resolution_m).ceil()
+            * (self.height_m / self.resolution_m).ceil();
+        if cells > MAX_CELLS as f64 {
+            return Err(GridError::Config(format!(
+                "{} m x {} m at {} m is {cells:.3e} cells; at most {MAX_CELLS} are allowed \
+                 (a coarser resolution_m or a smaller area)",
+                self.width_m, self.height_m, self.resolution_m
+            )));
+        }
+        for (name, v) in [
+            ("vehicle_radius_m", self.vehicle_radius_m),
+            ("bio_clearance_m", self.bio_clearance_m),
+            ("bio_soft_margin_m", self.bio_soft_margin_m),
+            ("err_growth_per_m", self.err_growth_per_m),
+            ("err_loc_max_m", self.err_loc_max_m),
+            ("bio_clear_range_m", self.bio_clear_range_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(GridError::Config(format!(
+                    "{name} must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        if self.num_classes == 0 {
+            return Err(bad("num_classes must be > 0"));
+        }
+        Ok(())
+    }
+}
+
 /// The semantic grid; see the crate docs for what each layer means.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SemanticGrid {
@@ -132,27 +182,7 @@ pub struct SemanticGrid {
 
 impl SemanticGrid {
     pub fn new(config: GridConfig) -> Result<Self, GridError> {
-        let bad = |what: &str| GridError::Config(what.to_string());
-        if !(config.width_m > 0.0 && config.height_m > 0.0) {
-            return Err(bad("width_m and height_m must be > 0"));
-        }
-        for (name, v) in [
-            ("vehicle_radius_m", config.vehicle_radius_m),
-            ("bio_clearance_m", config.bio_clearance_m),
-            ("bio_soft_margin_m", config.bio_soft_margin_m),
-            ("err_growth_per_m", config.err_growth_per_m),
-            ("err_loc_max_m", config.err_loc_max_m),
-            ("bio_clear_range_m", config.bio_clear_range_m),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(GridError::Config(format!(
-                    "{name} must be finite and >= 0, got {v}"
-                )));
-            }
-        }
-        if config.num_classes == 0 {
-            return Err(bad("num_classes must be > 0"));
-        }
+        config.validate()?;
         let width = (config.width_m / config.resolution_m).ceil() as usize;
         let height = (config.height_m / config.resolution_m).ceil() as usize;
         let geometry = GridGeometry::new(
@@ -183,6 +213,59 @@ impl SemanticGrid {
 
     pub fn config(&self) -> &GridConfig {
         &self.config
+    }
+
+    /// Takes from `config` the settings the cost map reads when it is made (inflation radius,
+    /// biological clearance, obstacle evidence, which classes are what), so a saved grid can be
+    /// planned on with other ones; only the fields `given` names (those a user wrote) count.
+    /// Returns the names of those that changed, and of the others that differ but cannot
+    /// apply: the saved layers were built with them.
+    pub fn apply_planning_settings(
+        &mut self,
+        config: &GridConfig,
+        given: impl Fn(&str) -> bool,
+    ) -> Result<(Vec<&'static str>, Vec<&'static str>), GridError> {
+        config.validate()?;
+        let c = &mut self.config;
+        let mut changed = Vec::new();
+        macro_rules! take {
+            ($($field:ident),*) => {$(
+                if given(stringify!($field)) && c.$field != config.$field {
+                    c.$field = config.$field.clone();
+                    changed.push(stringify!($field));
+                }
+            )*};
+        }
+        take!(
+            vehicle_radius_m,
+            bio_clearance_m,
+            bio_soft_margin_m,
+            min_obstacle_hits,
+            obstacle_classes,
+            bio_classes,
+            target_classes
+        );
+        let mut fixed = Vec::new();
+        macro_rules! differs {
+            ($($field:ident),*) => {$(
+                if given(stringify!($field)) && c.$field != config.$field {
+                    fixed.push(stringify!($field));
+                }
+            )*};
+        }
+        differs!(
+            resolution_m,
+            origin_m,
+            width_m,
+            height_m,
+            obstacle_band_m,
+            err_growth_per_m,
+            err_loc_max_m,
+            num_classes,
+            min_points_in_box,
+            bio_clear_range_m
+        );
+        Ok((changed, fixed))
     }
 
     /// Majority class of a cell, `None` when never labelled.
@@ -345,9 +428,7 @@ impl SemanticGrid {
         let mut map = CostMap::free(g);
         map.err_loc_m.clone_from(&self.err_loc_m);
         let res = g.resolution_m;
-        let vehicle = disc_offsets(self.config.vehicle_radius_m / res);
-        let bio_outer_m = self.config.bio_clearance_m + self.config.bio_soft_margin_m;
-        let bio_disc = disc_offsets(bio_outer_m / res);
+        let (mut obstacle, mut bio) = (vec![false; g.len()], vec![false; g.len()]);
         for row in 0..g.height {
             for col in 0..g.width {
                 let i = g.index(col, row);
@@ -356,28 +437,37 @@ impl SemanticGrid {
                 let is_bio = class.is_some_and(|c| self.config.bio_classes.contains(&c));
                 let is_obstacle = class.is_some_and(|c| self.config.obstacle_classes.contains(&c))
                     || (!is_target && self.obstacle_hits[i] >= self.config.min_obstacle_hits);
-                if is_bio {
-                    for &(dx, dy, d_cells) in &bio_disc {
-                        let Some(j) = offset_index(&g, col, row, dx, dy) else {
-                            continue;
-                        };
-                        let d_m = d_cells * res;
-                        if d_m <= self.config.bio_clearance_m {
-                            map.blocked[j] = true;
-                            map.bio_weight[j] = 1.0;
-                        } else {
-                            let w = 1.0
-                                - (d_m - self.config.bio_clearance_m)
-                                    / self.config.bio_soft_margin_m.max(1e-9);
-                            map.bio_weight[j] = map.bio_weight[j].max(w.clamp(0.0, 1.0) as f32);
-                        }
-                    }
-                } else if is_obstacle {
-                    for &(dx, dy, _) in &vehicle {
-                        if let Some(j) = offset_index(&g, col, row, dx, dy) {
-                            map.blocked[j] = true;
-                        }
-                    }
+                bio[i] = is_bio;
+                obstacle[i] = is_obstacle && !is_bio;
+            }
+        }
+        // Distances by transform, not by stamping discs: the time does not grow with the
+        // radius. The 1e-9 cells keep a cell exactly on the radius inside.
+        if let Some(d2) = distance::squared_distances(&obstacle, g.width, g.height) {
+            let radius_cells = self.config.vehicle_radius_m / res;
+            for (blocked, &d2) in map.blocked.iter_mut().zip(&d2) {
+                if distance::is_near(d2) && d2.sqrt() <= radius_cells + 1e-9 {
+                    *blocked = true;
+                }
+            }
+        }
+        if let Some(d2) = distance::squared_distances(&bio, g.width, g.height) {
+            let outer_cells =
+                (self.config.bio_clearance_m + self.config.bio_soft_margin_m) / res;
+            for (j, &d2) in d2.iter().enumerate() {
+                let d_cells = d2.sqrt();
+                if !distance::is_near(d2) || d_cells > outer_cells + 1e-9 {
+                    continue;
+                }
+                let d_m = d_cells * res;
+                if d_m <= self.config.bio_clearance_m {
+                    map.blocked[j] = true;
+                    map.bio_weight[j] = 1.0;
+                } else {
+                    let w = 1.0
+                        - (d_m - self.config.bio_clearance_m)
+                            / self.config.bio_soft_margin_m.max(1e-9);
+                    map.bio_weight[j] = map.bio_weight[j].max(w.clamp(0.0, 1.0) as f32);
                 }
             }
         }
@@ -431,21 +521,6 @@ impl SemanticGrid {
         targets.sort_by(|a, b| b.priority.total_cmp(&a.priority));
         targets
     }
-}
-
-/// Offsets within `radius_cells` with their distance in cells.
-fn disc_offsets(radius_cells: f64) -> Vec<(i64, i64, f64)> {
-    let r = radius_cells.ceil() as i64;
-    let mut v = Vec::new();
-    for dy in -r..=r {
-        for dx in -r..=r {
-            let d = ((dx * dx + dy * dy) as f64).sqrt();
-            if d <= radius_cells + 1e-9 {
-                v.push((dx, dy, d));
-            }
-        }
-    }
-    v
 }
 
 pub(crate) fn offset_index(

@@ -25,11 +25,12 @@
 //! render with a legend, pure Rust), `thiserror` (the crate's error).
 
 mod detections;
+mod distance;
 mod file;
 mod grid;
 mod render;
 
 pub use file::GRID_FORMAT_VERSION;
-pub use grid::{GridConfig, GridError, SemanticGrid};
+pub use grid::{GridConfig, GridError, MAX_CELLS, SemanticGrid};
 pub use render::Overlay;
 pub use uw_core::Target;

@@ -160,17 +160,50 @@ impl PipelineConfig {
         toml::to_string(self).map_err(|e| PipelineError::Config(e.to_string()))
     }
 
+    /// Parses a TOML document and [`validates`](Self::validate) it.
     pub fn from_toml(text: &str) -> Result<Self, PipelineError> {
-        toml::from_str(text).map_err(|e| PipelineError::Config(e.to_string()))
+        let config: Self =
+            toml::from_str(text).map_err(|e| PipelineError::Config(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
     }
 
-    /// Reads a TOML file; unknown keys are errors naming the key.
+    /// Reads a TOML file; unknown keys, non-finite numbers and out-of-range grid settings are
+    /// errors naming the key.
     pub fn load(path: &Path) -> Result<Self, PipelineError> {
         let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io {
             path: path.into(),
             source,
         })?;
-        toml::from_str(&text).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))
+        Self::from_toml(&text).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))
+    }
+
+    /// No parameter is NaN or infinite (TOML writes them as `nan` and `inf`; none of ours
+    /// means anything then), and the grid's sizes are in range.
+    pub fn validate(&self) -> Result<(), PipelineError> {
+        let value = toml::Value::try_from(self).map_err(|e| PipelineError::Config(e.to_string()))?;
+        if let Some((key, v)) = first_non_finite(&value, String::new()) {
+            return Err(PipelineError::Config(format!("{key} = {v}: must be a finite number")));
+        }
+        self.grid
+            .validate()
+            .map_err(|e| PipelineError::Config(format!("[grid] {e}")))
+    }
+}
+
+/// The dotted key of the first NaN or infinite number in a TOML value.
+fn first_non_finite(value: &toml::Value, key: String) -> Option<(String, f64)> {
+    match value {
+        toml::Value::Float(v) if !v.is_finite() => Some((key, *v)),
+        toml::Value::Table(table) => table.iter().find_map(|(k, v)| {
+            let key = if key.is_empty() { k.clone() } else { format!("{key}.{k}") };
+            first_non_finite(v, key)
+        }),
+        toml::Value::Array(items) => items
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| first_non_finite(v, format!("{key}[{i}]"))),
+        _ => None,
     }
 }
 

@@ -77,17 +77,31 @@ fn stamp(path: &Path, line: usize, ns: f64) -> Result<Timestamp, PipelineError> 
 }
 
 /// EuRoC's `imu0/data.csv`: stamp (ns), angular velocity (rad/s), linear acceleration (m/s²).
+///
+/// A stamp that repeats the line before is refused, naming both lines: an IMU gives one sample
+/// per instant, so a repeat is a logging fault, and neither keeping both (a doubled, possibly
+/// wild sample integrated twice) nor choosing one silently is safe. Stamps that go back are
+/// kept; the pipeline counts and notes them.
 pub fn read_imu(path: &Path) -> Result<Vec<ImuSample>, PipelineError> {
-    rows(path, 7)?
-        .into_iter()
-        .map(|(line, v)| {
-            Ok(ImuSample {
-                stamp: stamp(path, line, v[0])?,
-                angular_velocity_radps: Vector3::new(v[1], v[2], v[3]),
-                linear_acceleration_mps2: Vector3::new(v[4], v[5], v[6]),
-            })
-        })
-        .collect()
+    let mut samples: Vec<(usize, ImuSample)> = Vec::new();
+    for (line, v) in rows(path, 7)? {
+        let sample = ImuSample {
+            stamp: stamp(path, line, v[0])?,
+            angular_velocity_radps: Vector3::new(v[1], v[2], v[3]),
+            linear_acceleration_mps2: Vector3::new(v[4], v[5], v[6]),
+        };
+        if let Some((previous, last)) = samples.last()
+            && last.stamp == sample.stamp
+        {
+            return Err(bad(
+                path,
+                line,
+                format!("time {} ns repeats line {previous}", v[0]),
+            ));
+        }
+        samples.push((line, sample));
+    }
+    Ok(samples.into_iter().map(|(_, s)| s).collect())
 }
 
 /// The ground-truth file of a sequence folder (holding `mav0/`): EuRoC's

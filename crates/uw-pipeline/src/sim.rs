@@ -243,6 +243,23 @@ pub fn run_mission(
         body_from_camera,
         Some(fix),
     )?;
+    let default = GridConfig::default();
+    let [ax, ay] = sim.config.area_m;
+    let (configured, used) = (&config.grid, sim_grid_config(&sim, &config.grid));
+    if configured.origin_m != default.origin_m
+        || configured.width_m != default.width_m
+        || configured.height_m != default.height_m
+        || configured.obstacle_band_m != default.obstacle_band_m
+    {
+        pipeline.record.note(
+            "grid placement",
+            format!(
+                "grid: the simulated {ax} x {ay} m survey sets origin_m {:?}, width_m {}, \
+                 height_m {} and obstacle_band_m {:?}; the configured ones are not used",
+                used.origin_m, used.width_m, used.height_m, used.obstacle_band_m
+            ),
+        );
+    }
     let n = sim.frame_count();
     // The renderer runs ahead on its own thread.
     let (tx, rx) = mpsc::sync_channel::<Result<(usize, ImageFrame), String>>(4);

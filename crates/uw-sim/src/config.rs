@@ -5,6 +5,11 @@ use uw_core::CameraIntrinsics;
 use crate::SimError;
 
 /// Named scenarios.
+
+/// Most samples of the fastest sensor a simulation holds: 2 million (2.8 h of a 200 Hz IMU,
+/// about 512 MB of ground truth).
+pub const MAX_STEPS: usize = 2_000_000;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
@@ -235,6 +240,8 @@ impl SimConfig {
         c
     }
 
+    /// Checks every field; a mission longer than [`MAX_STEPS`] samples of its fastest sensor
+    /// is refused by name before anything is allocated.
     pub fn validate(&self) -> Result<(), SimError> {
         let positive = [
             ("duration_s", self.duration_s),
@@ -257,6 +264,25 @@ impl SimConfig {
                     "{name} must be finite and > 0, got {v}"
                 )));
             }
+        }
+        let fastest_hz = [
+            self.imu_rate_hz,
+            self.camera_rate_hz,
+            self.depth_rate_hz,
+            self.dvl_rate_hz,
+            self.pose_rate_hz,
+        ]
+        .into_iter()
+        .fold(0.0, f64::max);
+        let steps = self.duration_s * fastest_hz;
+        if steps > MAX_STEPS as f64 {
+            return Err(SimError::Config(format!(
+                "duration_s {} at {fastest_hz} Hz is {steps:.3e} samples; the simulation holds \
+                 its whole ground truth in memory (about 256 bytes a sample) and takes at most \
+                 {MAX_STEPS} (at 200 Hz, {:.1} h)",
+                self.duration_s,
+                MAX_STEPS as f64 / 200.0 / 3600.0
+            )));
         }
         if self.altitude_m >= self.seabed_depth_m {
             return Err(SimError::Config(

@@ -39,7 +39,7 @@ mod sensors;
 mod vehicle;
 mod world;
 
-pub use config::{CurrentConfig, NoiseConfig, Preset, SimConfig, WaterConfig};
+pub use config::{CurrentConfig, MAX_STEPS, NoiseConfig, Preset, SimConfig, WaterConfig};
 pub use output::write_sequence;
 pub use render::RenderedFrame;
 pub use sensors::GroundTruthState;

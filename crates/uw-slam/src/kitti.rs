@@ -11,8 +11,11 @@ use crate::SlamError;
 #[derive(Debug, Clone)]
 pub struct KittiSequence {
     pub intrinsics: CameraIntrinsics,
+    /// Each image's time: the line of `times.txt` its file number names.
     pub stamps: Vec<Timestamp>,
     pub images: Vec<PathBuf>,
+    /// Frame numbers below the last image that have no file (a gap in the sequence).
+    pub missing_frames: Vec<usize>,
 }
 
 fn read(path: &Path) -> Result<String, SlamError> {
@@ -70,18 +73,48 @@ impl KittiSequence {
             })?);
         }
         let image_dir = dir.join("image_0");
-        let mut images: Vec<PathBuf> = std::fs::read_dir(&image_dir)
-            .map_err(|source| SlamError::Io {
-                path: image_dir.clone(),
-                source,
-            })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "png"))
-            .collect();
-        images.sort();
-        let n = images.len().min(stamps.len());
-        images.truncate(n);
-        stamps.truncate(n);
+        let mut numbered: Vec<(usize, PathBuf)> = Vec::new();
+        let entries = std::fs::read_dir(&image_dir).map_err(|source| SlamError::Io {
+            path: image_dir.clone(),
+            source,
+        })?;
+        for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+            if !path.extension().is_some_and(|x| x == "png") {
+                continue;
+            }
+            // The file's number is its line in times.txt: a missing file must not shift
+            // every later frame onto the next frame's time.
+            let index = path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.parse::<usize>().ok())
+                .ok_or_else(|| SlamError::Parse {
+                    path: path.clone(),
+                    line: 0,
+                    reason: "a KITTI frame is named by its number (000000.png)".into(),
+                })?;
+            if index >= stamps.len() {
+                return Err(SlamError::Parse {
+                    path,
+                    line: 0,
+                    reason: format!(
+                        "frame {index} has no time: {} has {} lines",
+                        times_path.display(),
+                        stamps.len()
+                    ),
+                });
+            }
+            numbered.push((index, path));
+        }
+        numbered.sort();
+        let missing_frames: Vec<usize> = {
+            let present: std::collections::HashSet<usize> =
+                numbered.iter().map(|(i, _)| *i).collect();
+            let last = numbered.last().map_or(0, |(i, _)| *i);
+            (0..last).filter(|i| !present.contains(i)).collect()
+        };
+        let stamps: Vec<Timestamp> = numbered.iter().map(|(i, _)| stamps[*i]).collect();
+        let images: Vec<PathBuf> = numbered.into_iter().map(|(_, p)| p).collect();
         let first = images.first().ok_or_else(|| SlamError::Parse {
             path: image_dir.clone(),
             line: 0,
@@ -100,6 +133,7 @@ impl KittiSequence {
             intrinsics,
             stamps,
             images,
+            missing_frames,
         })
     }
 
@@ -114,10 +148,14 @@ pub fn load_grey(path: &Path, stamp: Timestamp) -> Result<ImageFrame, SlamError>
         path: path.to_path_buf(),
         source,
     })?;
+    // OpenCV answers an empty or broken file with an assertion text: name the file instead.
     let m = opencv::imgcodecs::imdecode(
         &opencv::core::Vector::<u8>::from_slice(&bytes),
         opencv::imgcodecs::IMREAD_GRAYSCALE,
-    )?;
+    )
+    .map_err(|_| SlamError::Image {
+        path: path.to_path_buf(),
+    })?;
     if m.empty() {
         return Err(SlamError::Image {
             path: path.to_path_buf(),

@@ -28,8 +28,14 @@ pub enum TrajError {
     TooFewPoses { needed: usize, got: usize },
     #[error("alignment is degenerate: {0}")]
     Degenerate(&'static str),
-    #[error("RPE with delta {delta} {unit} found no pose pairs; try a smaller delta")]
-    NoPairs { delta: f64, unit: &'static str },
+    #[error("RPE with delta {delta} {unit} found no pose pairs; {hint}")]
+    NoPairs {
+        delta: f64,
+        unit: &'static str,
+        hint: &'static str,
+    },
+    #[error("RPE delta must be finite and > 0, got {delta} {unit}")]
+    BadDelta { delta: f64, unit: &'static str },
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
 }

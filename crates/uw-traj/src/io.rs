@@ -26,7 +26,8 @@ pub enum TrajectoryFormat {
 ///
 /// The default accepts a repeated time but not a decreasing one: real files, including evo's
 /// own test data (`fr2_desk_groundtruth.txt` line 10863, `V102.txt` line 433), repeat stamps, and
-/// evo reads them.
+/// evo reads them. In every order a repeated time must not jump farther than the trajectory
+/// moves around it: two different poses at one instant are refused, naming the line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TimeOrder {
     /// A time smaller than the previous one is an error naming the line.
@@ -191,7 +192,15 @@ pub fn parse(
                 };
                 let m = Matrix3::new(r00, r01, r02, r10, r11, r12, r20, r21, r22);
                 let orthonormality = (m.transpose() * m - Matrix3::identity()).abs().max();
-                if orthonormality > options.quaternion_tolerance * 10.0 || m.determinant() <= 0.0 {
+                let det = m.determinant();
+                if det <= 0.0 {
+                    return Err(parse_error(
+                        path,
+                        line,
+                        format!("not a rotation matrix: det = {det:.3} (a reflection)"),
+                    ));
+                }
+                if orthonormality > options.quaternion_tolerance * 10.0 {
                     return Err(parse_error(
                         path,
                         line,
@@ -224,12 +233,82 @@ pub fn parse(
         }
         rows.push((line, pose));
     }
+    if rows.is_empty() {
+        return Err(parse_error(
+            path,
+            0,
+            "no poses: the file is empty or holds only comments".into(),
+        ));
+    }
     if options.order == TimeOrder::Sort {
         rows.sort_by(|a, b| a.1.stamp.total_cmp(&b.1.stamp));
     }
+    check_repeats(&rows, path)?;
     Ok(Trajectory {
         poses: rows.into_iter().map(|(_, p)| p).collect(),
     })
+}
+
+/// A repeated time is kept when its two poses are no farther apart than the trajectory moves
+/// around them (twice the larger neighbouring step, and at least these): real files repeat a
+/// stamp, evo's V102 estimate with poses 0.12 m apart where it moves 0.1 m a step, and evo
+/// reads them. A pose that jumps farther at one instant is two trajectories mixed, an error
+/// naming both lines.
+const REPEAT_MIN_M: f64 = 0.05;
+const REPEAT_MIN_RAD: f64 = 0.087;
+
+fn check_repeats(rows: &[(usize, StampedPose)], path: &Path) -> Result<(), TrajError> {
+    let apart = |a: &StampedPose, b: &StampedPose| {
+        let (a, b) = (&a.world_from_body, &b.world_from_body);
+        (
+            (a.translation.vector - b.translation.vector).norm(),
+            a.rotation.angle_to(&b.rotation),
+        )
+    };
+    for j in 1..rows.len() {
+        let ((first, a), (line, b)) = (&rows[j - 1], &rows[j]);
+        if a.stamp != b.stamp {
+            continue;
+        }
+        let (apart_m, apart_rad) = apart(a, b);
+        let neighbours = [
+            j.checked_sub(2).map(|i| apart(&rows[i].1, a)),
+            rows.get(j + 1).map(|(_, c)| apart(b, c)),
+        ];
+        let (step_m, step_rad) = neighbours
+            .into_iter()
+            .flatten()
+            .fold((0.0_f64, 0.0_f64), |(m, r), (dm, dr)| (m.max(dm), r.max(dr)));
+        let (max_m, max_rad) = (
+            (2.0 * step_m).max(REPEAT_MIN_M),
+            (2.0 * step_rad).max(REPEAT_MIN_RAD),
+        );
+        if apart_m > max_m || apart_rad > max_rad {
+            return Err(parse_error(
+                path,
+                *line,
+                format!(
+                    "time {} repeats line {first} with a pose {apart_m:.3} m and {:.1} deg away, \
+                     farther than the trajectory moves around it ({max_m:.3} m, {:.1} deg)",
+                    b.stamp.as_secs(),
+                    apart_rad.to_degrees(),
+                    max_rad.to_degrees()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Longest piece of a bad field quoted in an error, characters.
+const QUOTED_CHARS: usize = 40;
+
+/// `field`, or its start and length when it is longer than [`QUOTED_CHARS`].
+fn cut(field: &str) -> String {
+    match field.char_indices().nth(QUOTED_CHARS) {
+        None => field.to_string(),
+        Some((end, _)) => format!("{}... ({} bytes)", &field[..end], field.len()),
+    }
 }
 
 /// Non-blank, non-comment lines with their 1-based numbers.
@@ -257,7 +336,7 @@ fn parse_error(path: &Path, line: usize, reason: String) -> TrajError {
 fn number(path: &Path, line: usize, field: &str) -> Result<f64, TrajError> {
     let value: f64 = field
         .parse()
-        .map_err(|_| parse_error(path, line, format!("'{field}' is not a number")))?;
+        .map_err(|_| parse_error(path, line, format!("'{}' is not a number", cut(field))))?;
     if !value.is_finite() {
         return Err(parse_error(path, line, format!("'{field}' is not finite")));
     }
@@ -397,8 +476,15 @@ mod tests {
             sort,
         )?;
         assert_eq!(t.poses[0].stamp.as_secs(), 1.0);
-        let repeated = "2 1 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n";
+        // A repeated time with the same pose (to millimetres) is kept, as evo keeps it; with
+        // a pose a metre away it is two trajectories mixed.
+        let repeated = "2 1 0 0 0 0 0 1\n2 1.002 0 0 0 0 0 1\n";
         assert_eq!(tum(repeated)?.len(), 2);
+        let mixed = error_of(tum("2 1 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n"));
+        assert!(
+            mixed.starts_with("t.txt:2: time 2 repeats line 1 with a pose 1.000 m"),
+            "{mixed}"
+        );
         let strict = ReadOptions {
             order: TimeOrder::StrictlyIncreasing,
             ..ReadOptions::default()

@@ -183,15 +183,27 @@ pub fn rpe(matches: &Matches, config: &RpeConfig) -> Result<Vec<f64>, TrajError>
     } else {
         &matches.estimate
     };
+    let unit = match config.unit {
+        DeltaUnit::Frames => "frames",
+        DeltaUnit::Meters => "m",
+    };
+    if !(config.delta.is_finite() && config.delta > 0.0) {
+        return Err(TrajError::BadDelta {
+            delta: config.delta,
+            unit,
+        });
+    }
     let pairs = rpe_pairs(chooser, config);
     if pairs.is_empty() {
-        let unit = match config.unit {
-            DeltaUnit::Frames => "frames",
-            DeltaUnit::Meters => "m",
-        };
+        let shortest = config.unit == DeltaUnit::Frames && config.delta.round() <= 1.0;
         return Err(TrajError::NoPairs {
             delta: config.delta,
             unit,
+            hint: if shortest {
+                "the matched trajectory has fewer than two poses"
+            } else {
+                "try a smaller delta"
+            },
         });
     }
     let r = &matches.reference.poses;

@@ -82,6 +82,7 @@ pub fn evaluate(
         } else {
             "frames"
         },
+        hint: "try a smaller delta",
     })?;
     let length_m = path_length_m(&matches.reference);
     let segments = if length_m >= 800.0 {

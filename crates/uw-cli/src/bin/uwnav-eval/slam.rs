@@ -185,7 +185,23 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     uw_traj::read_kitti(&dir.join("poses.txt"), Some(&dir.join("times.txt")))?;
                 let n = seq.images.len();
                 let intrinsics = seq.intrinsics;
-                let data = format!("KITTI odometry {} ({n} frames)", dir.display());
+                let gaps = match seq.missing_frames.as_slice() {
+                    [] => String::new(),
+                    missing => {
+                        let listed: Vec<String> =
+                            missing.iter().take(5).map(usize::to_string).collect();
+                        let more = if missing.len() > 5 { ", ..." } else { "" };
+                        format!(
+                            "; {} numbered frames have no image and are skipped: {}{more}",
+                            missing.len(),
+                            listed.join(", ")
+                        )
+                    }
+                };
+                let data = format!("KITTI odometry {} ({n} frames{gaps})", dir.display());
+                if !gaps.is_empty() {
+                    eprintln!("note: {data}");
+                }
                 (
                     Box::new(move |i| Ok((seq.frame(i)?, Vec::new()))),
                     n,

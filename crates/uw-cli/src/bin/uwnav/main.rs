@@ -125,10 +125,11 @@ enum Command {
     Plan {
         #[arg(long)]
         grid: PathBuf,
-        /// Start, world metres: x,y
-        #[arg(long, value_parser = parse_xy)]
+        /// Start, world metres: x,y (negative values too: `--from -50,1`)
+        #[arg(long, value_parser = parse_xy, allow_hyphen_values = true)]
         from: Point2<f64>,
-        #[arg(long, value_parser = parse_xy)]
+        /// Goal, world metres: x,y
+        #[arg(long, value_parser = parse_xy, allow_hyphen_values = true)]
         to: Point2<f64>,
         #[arg(long)]
         config: Option<PathBuf>,
@@ -387,6 +388,20 @@ fn image_files(input: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// Where the drawing of `image` goes: its path below `input` (a folder) or its name, with
+/// `.png` added to the whole name, so `x.jpg`, `x.png` and `sub/x.jpg` stay three files.
+fn drawn_path(input: &Path, image: &Path, out: &Path) -> PathBuf {
+    let relative = image
+        .strip_prefix(input)
+        .ok()
+        .filter(|r| !r.as_os_str().is_empty())
+        .or_else(|| image.file_name().map(Path::new))
+        .unwrap_or(Path::new("image"));
+    let mut name = relative.as_os_str().to_owned();
+    name.push(".png");
+    out.join(name)
+}
+
 fn detect(input: &Path, model: &Path, conf: f32, tta: bool, out: &Path) -> Result<()> {
     let mut detector = YoloDetector::load(
         model,
@@ -438,15 +453,23 @@ fn detect(input: &Path, model: &Path, conf: f32, tta: bool, out: &Path) -> Resul
                     false,
                 )?;
             }
-            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("image");
-            let png = out.join(format!("{stem}.png"));
-            if !imgcodecs::imwrite(png.to_string_lossy().as_ref(), &bgr, &Vector::new())? {
-                bail!("{}: could not write", png.display());
+            let png = drawn_path(input, &path, out);
+            let mut encoded = Vector::<u8>::new();
+            if !imgcodecs::imencode(".png", &bgr, &mut encoded, &Vector::new())? {
+                bail!("{}: could not encode the drawing", png.display());
             }
-            outln!(
-                "{}",
-                serde_json::json!({ "image": path, "png": png, "detections": detections })
-            );
+            if let Some(parent) = png.parent() {
+                std::fs::create_dir_all(parent).with_context(|| parent.display().to_string())?;
+            }
+            std::fs::write(&png, encoded.as_slice()).with_context(|| png.display().to_string())?;
+            // JSON holds text: a file name that is not UTF-8 is written with U+FFFD in place
+            // of its bad bytes (the drawing itself keeps the exact name).
+            let line = serde_json::json!({
+                "image": path.to_string_lossy(),
+                "png": png.to_string_lossy(),
+                "detections": detections,
+            });
+            outln!("{line}");
             Ok(())
         })();
         match result {
@@ -464,6 +487,22 @@ fn detect(input: &Path, model: &Path, conf: f32, tta: bool, out: &Path) -> Resul
     Ok(())
 }
 
+/// The keys of the `[grid]` table a config file sets.
+fn grid_keys(config: Option<&Path>) -> Result<Vec<String>> {
+    let Some(path) = config else {
+        return Ok(Vec::new());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let value: toml::Table = text
+        .parse()
+        .with_context(|| format!("{}: not TOML", path.display()))?;
+    Ok(value
+        .get("grid")
+        .and_then(toml::Value::as_table)
+        .map(|t| t.keys().cloned().collect())
+        .unwrap_or_default())
+}
+
 fn plan(
     grid_path: &Path,
     from: Point2<f64>,
@@ -471,8 +510,23 @@ fn plan(
     config: Option<&Path>,
     out: &Path,
 ) -> Result<()> {
+    let written = grid_keys(config)?;
     let config = load_config(config)?;
-    let grid = SemanticGrid::load(grid_path)?;
+    let mut grid = SemanticGrid::load(grid_path)?;
+    if !written.is_empty() {
+        let (changed, fixed) =
+            grid.apply_planning_settings(&config.grid, |k| written.iter().any(|w| w == k))?;
+        if !changed.is_empty() {
+            eprintln!("[grid] from --config: {}", changed.join(", "));
+        }
+        if !fixed.is_empty() {
+            eprintln!(
+                "note: [grid] {} of --config not used: {} was built with its own",
+                fixed.join(", "),
+                grid_path.display()
+            );
+        }
+    }
     let map = grid.cost_map();
     let mut planner = AStarPlanner::new(config.planner);
     let started = std::time::Instant::now();
@@ -496,7 +550,8 @@ fn plan(
     )?;
     outln!(
         "route of {:.2} m, {} waypoints, {} nodes expanded, {ms:.1} ms; wrote {} and route.png",
-        route.length_m,
+        // Adding 0 turns a -0 length (start == goal) into 0.
+        route.length_m + 0.0,
         route.waypoints.len(),
         route.expanded_nodes,
         path.display()
