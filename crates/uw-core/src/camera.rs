@@ -91,6 +91,12 @@ mod tests {
 
     use super::*;
 
+    #[test]
+    fn a_camera_without_pixels_is_refused() {
+        assert!(CameraIntrinsics::new(500.0, 500.0, 0.0, 0.0, 0, 0).is_err());
+        assert!(CameraIntrinsics::new(500.0, 500.0, 0.0, 0.0, 640, 0).is_err());
+    }
+
     proptest! {
         #[test]
         fn unproject_inverts_project(u in 0.0f64..640.0, v in 0.0f64..480.0, d in 0.1f64..50.0) {

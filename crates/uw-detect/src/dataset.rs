@@ -284,6 +284,21 @@ pub fn read(root: &Path, split: Split, options: &ReadOptions) -> Result<Dataset,
             .filter(|(_, l)| !l.trim().is_empty())
         {
             match parse_row(row, options.class_names.len(), width, height) {
+                // A box without area matches nothing (IoU 0) and would count as a missed
+                // object: it is dropped with a warning, the image's other boxes kept.
+                Ok(b) if !(b.bbox.width() > 0.0 && b.bbox.height() > 0.0) => push(
+                    &mut data,
+                    Problem {
+                        severity: Severity::Warning,
+                        path: label_path.clone(),
+                        line: Some(i + 1),
+                        message: format!(
+                            "box has no area ({} x {} px in the {width} x {height} image): dropped",
+                            b.bbox.width(),
+                            b.bbox.height()
+                        ),
+                    },
+                )?,
                 Ok(b) => boxes.push(b),
                 Err(message) => {
                     bad = true;
@@ -389,14 +404,6 @@ fn parse_row(row: &str, classes: usize, width: u32, height: u32) -> Result<GtBox
         (((v[1] + v[3] / 2.0) * h).min(h)) as f32,
     )
     .map_err(|e| e.to_string())?;
-    // A box without area matches nothing (IoU 0) and would count as a missed object.
-    if !(bbox.width() > 0.0 && bbox.height() > 0.0) {
-        return Err(format!(
-            "box has no area ({} x {} px in the {width} x {height} image)",
-            bbox.width(),
-            bbox.height()
-        ));
-    }
     // `class` < number of classes, which fits u16.
     Ok(GtBox {
         class_id: ClassId(class as u16),

@@ -685,6 +685,41 @@ mod tests {
     use super::*;
 
     #[test]
+    fn thresholds_must_be_fractions() {
+        for conf in [f32::NAN, 2.0, -0.1] {
+            let config = DetectorConfig {
+                conf,
+                ..DetectorConfig::default()
+            };
+            assert!(matches!(
+                config.validate(),
+                Err(DetectError::Config { name: "conf", .. })
+            ));
+        }
+        assert!(DetectorConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn empty_and_undecodable_image_files_are_named() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = std::env::temp_dir().join(format!("uw-detect-read-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        for (name, bytes, says) in [
+            ("empty.jpg", &b""[..], "empty file"),
+            ("text.jpg", &b"not an image"[..], "not a decodable image"),
+        ] {
+            let path = dir.join(name);
+            std::fs::write(&path, bytes)?;
+            let message = read_bgr(&path).map_or_else(|e| e.to_string(), |_| String::new());
+            assert!(
+                message.contains(name) && message.contains(says),
+                "{message}"
+            );
+        }
+        std::fs::remove_dir_all(dir)?;
+        Ok(())
+    }
+
+    #[test]
     fn names_metadata_parses_in_id_order() {
         assert_eq!(
             parse_names("{1: 'bio', 0: 'plastic', 2: \"rov\"}"),

@@ -22,7 +22,14 @@ fn released_splits_read_with_their_quirks() -> TestResult {
     assert_eq!((test.images.len(), boxes), (1144, 1668));
     let train = read(&root, Split::Train, &options)?;
     let boxes: usize = train.images.iter().map(|i| i.boxes.len()).sum();
-    assert_eq!((train.images.len(), boxes), (5720, 8330));
+    // 8,330 rows, less one box of no height (obj1616_frame0000005.txt line 2: h = 0 at the
+    // image's bottom edge), dropped with a warning.
+    assert_eq!((train.images.len(), boxes), (5720, 8329));
+    assert!(train.problems.iter().any(|p| {
+        p.path.ends_with("obj1616_frame0000005.txt")
+            && p.line == Some(2)
+            && p.message.starts_with("box has no area")
+    }));
     let stray: Vec<String> = test
         .problems
         .iter()
@@ -136,6 +143,8 @@ fn edge_cases_are_reported_exactly() -> TestResult {
             ("e_frame1.txt", b"1 1.2 0.5 0.1 0.1\n"),
             ("f_frame1.jpg", &good),
             ("f_frame1.txt", b"2 0.5 0.5\n"),
+            ("g_frame1.jpg", &good),
+            ("g_frame1.txt", b"0 0.5 0.5 0.0 0.2\n"),
         ],
     )?;
     let (d, p) = problems(&root)?;
@@ -144,6 +153,7 @@ fn edge_cases_are_reported_exactly() -> TestResult {
         "error: ROOT/dataset/test/d_frame1.txt:2: unknown class id 7 (classes: 3)",
         "error: ROOT/dataset/test/e_frame1.txt:1: coordinate 1.2 outside [0, 1]",
         "error: ROOT/dataset/test/f_frame1.txt:1: expected 5 fields (class cx cy w h), got 3",
+        "warning: ROOT/dataset/test/g_frame1.txt:1: box has no area (0 x 6 px in the 40 x 30 image): dropped",
     ];
     for e in expected {
         assert!(p.iter().any(|x| x == e), "missing {e:?} in {p:#?}");
@@ -159,7 +169,7 @@ fn edge_cases_are_reported_exactly() -> TestResult {
         .iter()
         .filter_map(|i| i.path.file_name()?.to_str())
         .collect();
-    assert_eq!(kept, vec!["a_frame1.jpg", "b_frame1.jpg"]);
+    assert_eq!(kept, vec!["a_frame1.jpg", "b_frame1.jpg", "g_frame1.jpg"]);
     assert_eq!(d.excluded.len(), 4);
     // The empty label is an image without objects; the VOC flags reach the darknet box.
     assert!(d.images[1].boxes.is_empty());

@@ -92,6 +92,17 @@ impl SemanticGrid {
                 grid.config.resolution_m, g.resolution_m
             )));
         }
+        let (w_m, h_m) = (grid.config.width_m, grid.config.height_m);
+        let covers = |cells: usize, metres: f64| {
+            let span = cells as f64 * g.resolution_m;
+            span >= metres * (1.0 - 1e-9) && span < metres + g.resolution_m * (1.0 + 1e-9)
+        };
+        if !(covers(g.width, w_m) && covers(g.height, h_m)) {
+            return Err(corrupt(format!(
+                "{} x {} cells at resolution_m {} do not make the configured {w_m} x {h_m} m",
+                g.width, g.height, g.resolution_m
+            )));
+        }
         let k = usize::from(grid.config.num_classes);
         let sizes = [
             grid.obstacle_hits.len() == n,

@@ -1,8 +1,8 @@
 use std::path::PathBuf;
 
+use crate::distance;
 use nalgebra::{Point2, Point3};
 use serde::{Deserialize, Serialize};
-use crate::distance;
 use uw_core::{
     ClassId, CostMap, GridGeometry, GridMapper, MapObservation, PoseWithCovariance,
     SemanticWorldPoint, StageError, StageErrorKind, Target,
@@ -129,8 +129,8 @@ impl GridConfig {
                 )));
             }
         }
-        let cells = (self.width_m / self.resolution_m).ceil()
-            * (self.height_m / self.resolution_m).ceil();
+        let cells =
+            (self.width_m / self.resolution_m).ceil() * (self.height_m / self.resolution_m).ceil();
         if cells > MAX_CELLS as f64 {
             return Err(GridError::Config(format!(
                 "{} m x {} m at {} m is {cells:.3e} cells; at most {MAX_CELLS} are allowed \
@@ -452,8 +452,7 @@ impl SemanticGrid {
             }
         }
         if let Some(d2) = distance::squared_distances(&bio, g.width, g.height) {
-            let outer_cells =
-                (self.config.bio_clearance_m + self.config.bio_soft_margin_m) / res;
+            let outer_cells = (self.config.bio_clearance_m + self.config.bio_soft_margin_m) / res;
             for (j, &d2) in d2.iter().enumerate() {
                 let d_cells = d2.sqrt();
                 if !distance::is_near(d2) || d_cells > outer_cells + 1e-9 {

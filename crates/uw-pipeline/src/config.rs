@@ -175,15 +175,26 @@ impl PipelineConfig {
             path: path.into(),
             source,
         })?;
-        Self::from_toml(&text).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))
+        let config: Self = toml::from_str(&text)
+            .map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?;
+        config.validate().map_err(|e| match e {
+            PipelineError::Config(reason) => {
+                PipelineError::Config(format!("{}: {reason}", path.display()))
+            }
+            other => other,
+        })?;
+        Ok(config)
     }
 
     /// No parameter is NaN or infinite (TOML writes them as `nan` and `inf`; none of ours
     /// means anything then), and the grid's sizes are in range.
     pub fn validate(&self) -> Result<(), PipelineError> {
-        let value = toml::Value::try_from(self).map_err(|e| PipelineError::Config(e.to_string()))?;
+        let value =
+            toml::Value::try_from(self).map_err(|e| PipelineError::Config(e.to_string()))?;
         if let Some((key, v)) = first_non_finite(&value, String::new()) {
-            return Err(PipelineError::Config(format!("{key} = {v}: must be a finite number")));
+            return Err(PipelineError::Config(format!(
+                "{key} = {v}: must be a finite number"
+            )));
         }
         self.grid
             .validate()
@@ -196,7 +207,11 @@ fn first_non_finite(value: &toml::Value, key: String) -> Option<(String, f64)> {
     match value {
         toml::Value::Float(v) if !v.is_finite() => Some((key, *v)),
         toml::Value::Table(table) => table.iter().find_map(|(k, v)| {
-            let key = if key.is_empty() { k.clone() } else { format!("{key}.{k}") };
+            let key = if key.is_empty() {
+                k.clone()
+            } else {
+                format!("{key}.{k}")
+            };
             first_non_finite(v, key)
         }),
         toml::Value::Array(items) => items

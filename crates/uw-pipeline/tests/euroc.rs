@@ -85,6 +85,30 @@ fn a_broken_csv_line_is_named() -> Result<(), PipelineError> {
     let seq = EurocSequence::open(&dir)?;
     assert_eq!(seq.camera.intrinsics.width_px, 752);
     assert!((seq.camera.distortion[0] + 0.28340811).abs() < 1e-12);
+    // A repeated IMU stamp (here with a wild 500 m/s² sample) is refused, naming both lines.
+    write(
+        "imu0/data.csv",
+        "#t,wx,wy,wz,ax,ay,az\n1000,0,0,0,0,0,9.8\n1000,0,0,0,500,0,9.8\n",
+    )?;
+    let text = EurocSequence::open(&dir).map_or_else(|e| e.to_string(), |_| String::new());
+    assert!(
+        text.contains("line 3") && text.contains("repeats line 2"),
+        "{text}"
+    );
+    write(
+        "imu0/data.csv",
+        "#t,wx,wy,wz,ax,ay,az\n1000,0,0,0,0,0,9.8\n",
+    )?;
+    // A camera of 0 x 0 pixels would skip every frame: refused when the sequence opens.
+    write(
+        "cam0/sensor.yaml",
+        "intrinsics: [458.654, 457.296, 367.215, 248.375]\nresolution: [0, 0]\n",
+    )?;
+    let text = EurocSequence::open(&dir).map_or_else(|e| e.to_string(), |_| String::new());
+    assert!(
+        text.contains("sensor.yaml") && text.contains("image width"),
+        "{text}"
+    );
     std::fs::remove_dir_all(&dir).map_err(|source| PipelineError::Io { path: dir, source })?;
     Ok(())
 }

@@ -4,12 +4,11 @@ use uw_core::CameraIntrinsics;
 
 use crate::SimError;
 
-/// Named scenarios.
-
 /// Most samples of the fastest sensor a simulation holds: 2 million (2.8 h of a 200 Hz IMU,
 /// about 512 MB of ground truth).
 pub const MAX_STEPS: usize = 2_000_000;
 
+/// Named scenarios.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {

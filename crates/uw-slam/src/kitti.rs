@@ -79,7 +79,7 @@ impl KittiSequence {
             source,
         })?;
         for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
-            if !path.extension().is_some_and(|x| x == "png") {
+            if path.extension().is_none_or(|x| x != "png") {
                 continue;
             }
             // The file's number is its line in times.txt: a missing file must not shift

@@ -76,3 +76,38 @@ fn kitti_07_monocular() -> TestResult {
     assert!(report.ape.rmse <= 0.5, "APE rmse {} m", report.ape.rmse);
     Ok(())
 }
+
+#[test]
+fn frames_are_paired_with_times_by_their_number_and_gaps_are_listed() -> TestResult {
+    let Some(dir) = uw_core::data::shared_dataset("kitti_odometry_07")? else {
+        return Ok(());
+    };
+    let copy = std::env::temp_dir().join(format!("uw-slam-kitti-gap-{}", std::process::id()));
+    std::fs::create_dir_all(copy.join("image_0"))?;
+    for file in ["calib.txt", "times.txt"] {
+        std::fs::copy(dir.join(file), copy.join(file))?;
+    }
+    // Frame 3 of 0-5 is missing: frames 4 and 5 keep their own times.
+    for i in [0, 1, 2, 4, 5] {
+        let name = format!("image_0/{i:06}.png");
+        std::fs::copy(dir.join(&name), copy.join(&name))?;
+    }
+    let full = KittiSequence::open(&dir)?;
+    let gap = KittiSequence::open(&copy)?;
+    assert_eq!(gap.images.len(), 5);
+    assert_eq!(gap.missing_frames, vec![3]);
+    assert_eq!(gap.stamps[3], full.stamps[4]);
+    assert_eq!(gap.stamps[4], full.stamps[5]);
+    // A frame whose number has no line in times.txt is refused by name.
+    std::fs::copy(
+        dir.join("image_0/000000.png"),
+        copy.join("image_0/999999.png"),
+    )?;
+    let message = KittiSequence::open(&copy).map_or_else(|e| e.to_string(), |_| String::new());
+    assert!(
+        message.contains("999999.png") && message.contains("no time"),
+        "{message}"
+    );
+    std::fs::remove_dir_all(copy)?;
+    Ok(())
+}

@@ -278,7 +278,9 @@ fn check_repeats(rows: &[(usize, StampedPose)], path: &Path) -> Result<(), TrajE
         let (step_m, step_rad) = neighbours
             .into_iter()
             .flatten()
-            .fold((0.0_f64, 0.0_f64), |(m, r), (dm, dr)| (m.max(dm), r.max(dr)));
+            .fold((0.0_f64, 0.0_f64), |(m, r), (dm, dr)| {
+                (m.max(dm), r.max(dr))
+            });
         let (max_m, max_rad) = (
             (2.0 * step_m).max(REPEAT_MIN_M),
             (2.0 * step_rad).max(REPEAT_MIN_RAD),
@@ -517,7 +519,30 @@ mod tests {
             ReadOptions::default(),
         );
         assert!(error_of(bad).starts_with("k:1: not a rotation matrix"));
+        // A mirror is named as one, not by its (zero) orthonormality error.
+        let mirror = parse(
+            "-1 0 0 5 0 1 0 6 0 0 1 7\n",
+            Path::new("k"),
+            TrajectoryFormat::Kitti,
+            ReadOptions::default(),
+        );
+        assert_eq!(
+            error_of(mirror),
+            "k:1: not a rotation matrix: det = -1.000 (a reflection)"
+        );
         Ok(())
+    }
+
+    #[test]
+    fn empty_files_and_huge_tokens_give_short_errors_naming_the_file() {
+        assert_eq!(
+            error_of(tum("# only a comment\n\n")),
+            "t.txt:0: no poses: the file is empty or holds only comments"
+        );
+        let token = "x".repeat(1_000_000);
+        let message = error_of(tum(&format!("{token} 0 0 0 0 0 0 1\n")));
+        assert!(message.len() < 120, "{} bytes", message.len());
+        assert!(message.contains("(1000000 bytes)"), "{message}");
     }
 
     #[test]

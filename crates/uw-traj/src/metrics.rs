@@ -303,6 +303,35 @@ mod tests {
 
     use super::*;
 
+    #[test]
+    fn rpe_refuses_a_delta_that_is_not_positive_and_explains_no_pairs() {
+        let m = straight(1.0);
+        for delta in [0.0, -1.0, f64::NAN] {
+            let config = RpeConfig {
+                delta,
+                ..RpeConfig::default()
+            };
+            assert!(
+                matches!(rpe(&m, &config), Err(TrajError::BadDelta { .. })),
+                "{delta}"
+            );
+        }
+        let one = Matches {
+            reference: Trajectory {
+                poses: m.reference.poses[..1].to_vec(),
+            },
+            estimate: Trajectory {
+                poses: m.estimate.poses[..1].to_vec(),
+            },
+        };
+        let config = RpeConfig {
+            delta: 1.0,
+            ..RpeConfig::default()
+        };
+        let message = rpe(&one, &config).map_or_else(|e| e.to_string(), |_| String::new());
+        assert!(message.ends_with("fewer than two poses"), "{message}");
+    }
+
     /// A straight 1000 m run along x, one pose per metre; the estimate stretched by `scale`.
     fn straight(scale: f64) -> Matches {
         let make = |s: f64| Trajectory {

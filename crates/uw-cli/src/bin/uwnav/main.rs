@@ -112,7 +112,8 @@ enum Command {
         input: PathBuf,
         #[arg(long)]
         model: PathBuf,
-        #[arg(long, default_value_t = 0.25)]
+        /// Lowest class score kept, a fraction.
+        #[arg(long, default_value_t = 0.25, allow_negative_numbers = true)]
         conf: f32,
         /// Test-time augmentation (three passes per image; slower, usually more accurate with
         /// a well-trained model: see docs/results.md).
