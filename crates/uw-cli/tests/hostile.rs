@@ -272,3 +272,80 @@ fn detect_names_every_drawing_apart_and_refuses_giant_and_empty_images() -> Test
     std::fs::remove_dir_all(out_dir)?;
     Ok(())
 }
+
+#[test]
+fn a_run_never_mixes_into_another_and_checks_its_folder_first() -> TestResult {
+    let dir = temp("mix")?;
+    let out = dir.join("run");
+    std::fs::create_dir_all(&out)?;
+    std::fs::write(out.join("notes.txt"), "mine")?;
+    std::fs::write(out.join("run.json"), "{\"stale\": true}")?;
+    let run = |extra: &[&str]| {
+        uwnav()
+            .args(["run", "--sim", "1", "--duration", "2", "--out"])
+            .arg(&out)
+            .args(extra)
+            .output()
+    };
+    refused(&run(&[])?, "--force");
+    let forced = run(&["--force"])?;
+    assert!(forced.status.success(), "{}", stderr(&forced));
+    assert_eq!(std::fs::read_to_string(out.join("notes.txt"))?, "mine");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json"))?)?;
+    assert!(
+        json.get("stale").is_none(),
+        "run.json kept the earlier run's"
+    );
+    // An output folder that cannot be made is refused before the mission runs.
+    let blocked = dir.join("a-file");
+    std::fs::write(&blocked, "")?;
+    let out = uwnav()
+        .args(["run", "--sim", "1", "--duration", "2", "--out"])
+        .arg(blocked.join("run"))
+        .output()?;
+    refused(&out, "a-file");
+    assert!(out.stdout.is_empty(), "the mission ran first");
+    std::fs::remove_dir_all(dir)?;
+    Ok(())
+}
+
+#[cfg(unix)]
+#[test]
+fn a_run_killed_part_way_leaves_its_trajectory_and_detections() -> TestResult {
+    let dir = temp("kill")?;
+    let mut child = uwnav()
+        .args(["run", "--sim", "1", "--duration", "60", "--out"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()?;
+    let fused = dir.join("trajectory_fused.tum");
+    let poses = |path: &Path| {
+        std::fs::read_to_string(path)
+            .map(|t| t.lines().filter(|l| !l.starts_with('#')).count())
+            .unwrap_or(0)
+    };
+    let started = std::time::Instant::now();
+    while poses(&fused) < 20 && started.elapsed().as_secs() < 300 {
+        if child.try_wait()?.is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    child.kill()?; // SIGKILL: no chance to write anything more
+    child.wait()?;
+    let trajectory = uw_traj::read_tum(&fused)?;
+    assert!(trajectory.len() >= 20, "{} poses", trajectory.len());
+    let detections = std::fs::read_to_string(dir.join("detections.jsonl"))?;
+    for line in detections.lines() {
+        serde_json::from_str::<serde_json::Value>(line)?;
+    }
+    // SLAM may not have initialised yet; what it wrote is whole lines.
+    let slam = dir.join("trajectory_slam_map.tum");
+    if poses(&slam) > 0 {
+        uw_traj::read_tum(&slam)?;
+    }
+    std::fs::remove_dir_all(dir)?;
+    Ok(())
+}

@@ -177,6 +177,7 @@ impl EurocSequence {
 pub fn run_sequence(
     seq: &EurocSequence,
     config: &crate::PipelineConfig,
+    stream: Option<&mut crate::output::RunStream>,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<crate::sim::SimOutcome, PipelineError> {
     let first = seq
@@ -231,7 +232,7 @@ pub fn run_sequence(
             .map(|f| (i, f))
             .map_err(|e| e.to_string())
     });
-    let error = crate::sim::drive(&mut pipeline, &seq.measurements, frames, &mut |i| {
+    let error = crate::sim::drive(&mut pipeline, &seq.measurements, frames, stream, &mut |i| {
         progress(i + 1, n)
     });
     let (record, stages) = pipeline.finish();

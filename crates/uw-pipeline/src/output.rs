@@ -10,9 +10,21 @@
 //! | `map.ply` | the semantic map in the world, class colours |
 //! | `grid.json`, `grid.png` | the semantic grid (`SemanticGrid::load` reads it back) |
 //! | `route.json`, `route.png` | every (re)plan and the last route over the grid |
+//!
+//! While a run goes, [`RunStream`] appends the fused and raw SLAM trajectories and the
+//! detections to their files, whole lines, flushed at least once a second: a run killed part
+//! way leaves them up to its last second. At the end [`write_run`] writes every file whole,
+//! each under a temporary name renamed into place, so a kill or a full disk never leaves a
+//! truncated summary (`grid.json`, `route.json`, `map.ply`) beside complete ones. What a kill
+//! loses: the summaries and the world-frame SLAM trajectory (`trajectory_slam.tum` needs the
+//! map anchor, which a run fixes as it goes), and up to a second of the streamed lines.
+//!
+//! [`prepare_folder`] refuses a folder that already holds files unless told to replace a
+//! run's files, so two runs' outputs never mix.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Point2};
 use uw_core::SemanticWorldPoint;
@@ -28,8 +40,178 @@ fn out_err(path: &Path, reason: impl ToString) -> PipelineError {
     }
 }
 
+/// Every file a run writes, `run.json` included: what [`prepare_folder`] replaces.
+pub const RUN_FILES: [&str; 12] = [
+    "trajectory_fused.tum",
+    "trajectory_slam.tum",
+    "trajectory_slam_map.tum",
+    "ground_truth.tum",
+    "detections.jsonl",
+    "map.ply",
+    "grid.json",
+    "grid.png",
+    "route.json",
+    "route.png",
+    "cost_map.json",
+    "run.json",
+];
+
+/// Makes `dir` ready for a run: created if missing; if it holds files, refused unless
+/// `replace`, which removes an earlier run's files (only [`RUN_FILES`] and temporaries left by
+/// a killed write; anything else stays).
+pub fn prepare_folder(dir: &Path, replace: bool) -> Result<(), PipelineError> {
+    let io = |source| PipelineError::Io {
+        path: dir.into(),
+        source,
+    };
+    if dir.is_dir() {
+        let entries: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(io)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
+        if !entries.is_empty() && !replace {
+            return Err(out_err(
+                dir,
+                format!(
+                    "holds {} files already (an earlier run?); choose another output folder, \
+                     or --force to replace a run's files there",
+                    entries.len()
+                ),
+            ));
+        }
+        for path in entries {
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            let ours = RUN_FILES.contains(&name) || name.starts_with(TEMPORARY_PREFIX);
+            if ours && path.is_file() {
+                std::fs::remove_file(&path).map_err(|source| PipelineError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+            }
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(io)
+}
+
+/// The start of a temporary file's name while [`atomically`] writes it (the end stays the
+/// file's own, so writers that choose the format by extension still do).
+const TEMPORARY_PREFIX: &str = ".partial-";
+
+/// Runs `write` on a temporary path beside `path`, then renames it to `path`: readers see the
+/// old file or the whole new one, never a part.
+fn atomically<E: ToString>(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), PipelineError> {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let temporary = path.with_file_name(format!("{TEMPORARY_PREFIX}{name}"));
+    if let Err(e) = write(&temporary) {
+        let _ = std::fs::remove_file(&temporary);
+        return Err(out_err(path, e));
+    }
+    std::fs::rename(&temporary, path).map_err(|source| PipelineError::Io {
+        path: path.into(),
+        source,
+    })
+}
+
+/// Writes `bytes` to `path` through a temporary file (see [`atomically`]).
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PipelineError> {
+    atomically(path, |t| std::fs::write(t, bytes))
+}
+
+/// Longest a streamed line waits in memory before it is written.
+const STREAM_FLUSH: Duration = Duration::from_secs(1);
+
+/// The run files that grow while a run goes (see the module docs).
+#[derive(Debug)]
+pub struct RunStream {
+    files: [(PathBuf, std::fs::File, String); 3],
+    /// Poses and detections already written: fused, SLAM map, detections.
+    written: [usize; 3],
+    last_flush: Instant,
+    /// Why streaming stopped, if it did (the record still holds everything).
+    pub failed: Option<String>,
+}
+
+impl RunStream {
+    /// Creates the streamed files in `dir` (which [`prepare_folder`] made ready): a folder
+    /// that cannot be written fails here, before the run.
+    pub fn create(dir: &Path) -> Result<Self, PipelineError> {
+        let open = |name: &str, header: &str| -> Result<_, PipelineError> {
+            let path = dir.join(name);
+            let mut file = std::fs::File::create(&path).map_err(|source| PipelineError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            file.write_all(header.as_bytes())
+                .map_err(|source| PipelineError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+            Ok((path, file, String::new()))
+        };
+        Ok(Self {
+            files: [
+                open("trajectory_fused.tum", uw_traj::TUM_HEADER)?,
+                open("trajectory_slam_map.tum", uw_traj::TUM_HEADER)?,
+                open("detections.jsonl", "")?,
+            ],
+            written: [0; 3],
+            last_flush: Instant::now(),
+            failed: None,
+        })
+    }
+
+    /// Takes what `record` gained since the last call; writes it when a second has passed.
+    pub fn append(&mut self, record: &RunRecord) {
+        if self.failed.is_some() {
+            return;
+        }
+        let [fused, slam, detections] = &mut self.files;
+        for pose in &record.fused.poses[self.written[0].min(record.fused.poses.len())..] {
+            uw_traj::push_tum_line(&mut fused.2, pose);
+        }
+        for pose in &record.slam_map[self.written[1].min(record.slam_map.len())..] {
+            uw_traj::push_tum_line(&mut slam.2, &pose.as_trajectory_pose());
+        }
+        for d in &record.detections[self.written[2].min(record.detections.len())..] {
+            match serde_json::to_string(d) {
+                Ok(line) => {
+                    detections.2.push_str(&line);
+                    detections.2.push('\n');
+                }
+                Err(e) => self.failed = Some(e.to_string()),
+            }
+        }
+        self.written = [
+            record.fused.poses.len(),
+            record.slam_map.len(),
+            record.detections.len(),
+        ];
+        if self.last_flush.elapsed() >= STREAM_FLUSH {
+            self.flush();
+        }
+    }
+
+    /// Writes every pending line.
+    pub fn flush(&mut self) {
+        self.last_flush = Instant::now();
+        for (path, file, pending) in &mut self.files {
+            if pending.is_empty() {
+                continue;
+            }
+            if let Err(e) = file.write_all(pending.as_bytes()) {
+                self.failed = Some(format!("{}: {e}", path.display()));
+                return;
+            }
+            pending.clear();
+        }
+    }
+}
+
 /// Writes everything but `run.json` (the caller adds its own figures to that) and returns the
-/// paths written.
+/// paths written. Each file is written whole under a temporary name, then renamed.
 pub fn write_run(
     dir: &Path,
     record: &RunRecord,
@@ -58,7 +240,7 @@ pub fn write_run(
     ] {
         if let Some(t) = t {
             let path = dir.join(name);
-            uw_traj::write_tum(&path, t)?;
+            atomically(&path, |p| uw_traj::write_tum(p, t))?;
             written.push(path);
         }
     }
@@ -68,12 +250,7 @@ pub fn write_run(
         serde_json::to_writer(&mut lines, d).map_err(|e| out_err(&path, e))?;
         lines.push(b'\n');
     }
-    std::fs::File::create(&path)
-        .and_then(|mut f| f.write_all(&lines))
-        .map_err(|source| PipelineError::Io {
-            path: path.clone(),
-            source,
-        })?;
+    write_atomically(&path, &lines)?;
     written.push(path);
     if let Some(anchor) = record.anchor {
         let points: Vec<SemanticWorldPoint> = stages
@@ -83,7 +260,7 @@ pub fn write_run(
             .map(|p| SemanticWorldPoint::from_map_point(p, anchor.point_in_world(&p.point_in_map)))
             .collect();
         let path = dir.join("map.ply");
-        uw_slam::ply::write_ply(&path, &points).map_err(|e| out_err(&path, e))?;
+        atomically(&path, |p| uw_slam::ply::write_ply(p, &points))?;
         written.push(path);
     }
     let path = dir.join("route.json");
@@ -91,22 +268,16 @@ pub fn write_run(
         "plans": record.plans,
         "last": record.plans.last(),
     });
-    std::fs::write(
-        &path,
-        serde_json::to_string_pretty(&routes).map_err(|e| out_err(&path, e))? + "\n",
-    )
-    .map_err(|source| PipelineError::Io {
-        path: path.clone(),
-        source,
-    })?;
+    let text = serde_json::to_string_pretty(&routes).map_err(|e| out_err(&path, e))? + "\n";
+    write_atomically(&path, text.as_bytes())?;
     written.push(path);
     match stages.mapper.as_any().downcast_ref::<SemanticGrid>() {
         Some(grid) => {
             let path = dir.join("grid.json");
-            grid.save(&path).map_err(|e| out_err(&path, e))?;
+            atomically(&path, |p| grid.save(p))?;
             written.push(path);
             let path = dir.join("grid.png");
-            grid.render_png(&path, &[]).map_err(|e| out_err(&path, e))?;
+            atomically(&path, |p| grid.render_png(p, &[]))?;
             written.push(path);
             let mut overlays = vec![Overlay {
                 label: "fused trajectory".into(),
@@ -121,21 +292,14 @@ pub fn write_run(
                 });
             }
             let path = dir.join("route.png");
-            grid.render_png(&path, &overlays)
-                .map_err(|e| out_err(&path, e))?;
+            atomically(&path, |p| grid.render_png(p, &overlays))?;
             written.push(path);
         }
         None => {
             let path = dir.join("cost_map.json");
             let map = stages.mapper.cost_map();
-            std::fs::write(
-                &path,
-                serde_json::to_string(&map).map_err(|e| out_err(&path, e))?,
-            )
-            .map_err(|source| PipelineError::Io {
-                path: path.clone(),
-                source,
-            })?;
+            let text = serde_json::to_string(&map).map_err(|e| out_err(&path, e))?;
+            write_atomically(&path, text.as_bytes())?;
             written.push(path);
         }
     }

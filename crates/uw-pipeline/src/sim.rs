@@ -19,6 +19,7 @@ use uw_sim::Simulation;
 use uw_slam::MonoTracker;
 use uw_traj::{Alignment, Association, EvalConfig, Trajectory};
 
+use crate::output::RunStream;
 use crate::{
     DetectorChoice, EstimatorChoice, Pipeline, PipelineConfig, PipelineError, RunRecord, Stages,
 };
@@ -129,11 +130,13 @@ pub fn build_stages(
 }
 
 /// Feeds measurements and frames in timestamp order: every measurement up to a frame's stamp,
-/// then the frame, then what is left. Returns why it stopped early, if it did.
+/// then the frame, then what is left; `stream`, when given, gets the record after each frame.
+/// Returns why it stopped early, if it did.
 pub fn drive(
     pipeline: &mut Pipeline,
     measurements: &[Measurement],
     frames: impl Iterator<Item = Result<(usize, ImageFrame), String>>,
+    mut stream: Option<&mut RunStream>,
     progress: &mut dyn FnMut(usize),
 ) -> Option<String> {
     let mut measurements = measurements.iter().peekable();
@@ -145,13 +148,27 @@ pub fn drive(
         while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs()) {
             pipeline.process_measurement(m);
         }
-        if let Err(e) = pipeline.process_frame(i, &frame) {
+        let result = pipeline.process_frame(i, &frame);
+        if let Some(s) = stream.as_deref_mut() {
+            s.append(&pipeline.record);
+        }
+        if let Err(e) = result {
             return Some(e.to_string());
         }
         progress(i);
     }
     for m in measurements {
         pipeline.process_measurement(m);
+    }
+    if let Some(s) = stream {
+        s.append(&pipeline.record);
+        s.flush();
+        if let Some(why) = &s.failed {
+            pipeline.record.note(
+                "streaming stopped",
+                format!("streaming the run files stopped: {why}"),
+            );
+        }
     }
     None
 }
@@ -215,10 +232,13 @@ pub struct Faults {
 
 /// Runs the mission; `progress(done, total)` after each frame. A fatal stage error ends the
 /// run early: the outcome keeps what was computed and says why in `error`.
+///
+/// `stream`, when given, gets the run's files as they grow (see [`crate::output`]).
 pub fn run_mission(
     sim: Arc<Simulation>,
     config: &PipelineConfig,
     faults: &Faults,
+    stream: Option<&mut RunStream>,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<SimOutcome, PipelineError> {
     let boxes: SimBoxes = Arc::default();
@@ -320,7 +340,9 @@ pub fn run_mission(
         })
         .map_err(|e| format!("renderer: {e}"))
     });
-    let error = drive(&mut pipeline, &faulty, frames, &mut |i| progress(i + 1, n));
+    let error = drive(&mut pipeline, &faulty, frames, stream, &mut |i| {
+        progress(i + 1, n)
+    });
     let _ = renderer.join();
     let (record, stages) = pipeline.finish();
     let wall_s = started.elapsed().as_secs_f64();

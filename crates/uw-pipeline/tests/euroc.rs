@@ -18,7 +18,7 @@ fn a_sequence_in_the_euroc_layout_runs_end_to_end() -> Result<(), PipelineError>
         detector: DetectorChoice::None,
         ..PipelineConfig::default()
     };
-    let outcome = run_sequence(&seq, &config, &mut |_, _| {})?;
+    let outcome = run_sequence(&seq, &config, None, &mut |_, _| {})?;
     let m = &outcome.metrics;
     assert!(outcome.error.is_none(), "{:?}", outcome.error);
     assert!(

@@ -22,7 +22,13 @@ fn lockstep() -> PipelineConfig {
 #[test]
 fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), PipelineError> {
     let config = lockstep();
-    let outcome = run_mission(sim(1, 40.0)?, &config, &Faults::default(), &mut |_, _| {})?;
+    let outcome = run_mission(
+        sim(1, 40.0)?,
+        &config,
+        &Faults::default(),
+        None,
+        &mut |_, _| {},
+    )?;
     let m = &outcome.metrics;
     assert!(outcome.error.is_none(), "{:?}", outcome.error);
     assert!(
@@ -133,7 +139,7 @@ fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
         dvl_stops_at_s: Some(8.0),
         corrupt_frame: Some(50),
     };
-    let outcome = run_mission(sim(1, 12.0)?, &lockstep(), &faults, &mut |_, _| {})?;
+    let outcome = run_mission(sim(1, 12.0)?, &lockstep(), &faults, None, &mut |_, _| {})?;
     let c = &outcome.record.counts;
     assert!(outcome.error.is_none(), "{:?}", outcome.error);
     assert_eq!(c.measurements_invalid, 1, "{c:?}");
@@ -185,7 +191,13 @@ fn the_papers_filter_composes_too() -> Result<(), PipelineError> {
         estimator: uw_pipeline::EstimatorChoice::Paper,
         ..lockstep()
     };
-    let outcome = run_mission(sim(1, 15.0)?, &config, &Faults::default(), &mut |_, _| {})?;
+    let outcome = run_mission(
+        sim(1, 15.0)?,
+        &config,
+        &Faults::default(),
+        None,
+        &mut |_, _| {},
+    )?;
     let m = &outcome.metrics;
     assert!(outcome.error.is_none(), "{:?}", outcome.error);
     assert_eq!(m.estimator_map_scale, None);

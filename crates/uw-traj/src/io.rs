@@ -377,25 +377,33 @@ fn pose(x: f64, y: f64, z: f64, rotation: UnitQuaternion<f64>) -> Isometry3<f64>
     Isometry3::from_parts(Translation3::new(x, y, z), rotation)
 }
 
+/// The first line [`write_tum`] writes: the column names, as a comment.
+pub const TUM_HEADER: &str = "# timestamp tx ty tz qx qy qz qw\n";
+
+/// Appends one `t x y z qx qy qz qw` line, full precision, to `out`.
+pub fn push_tum_line(out: &mut String, pose: &StampedPose) {
+    let t = pose.world_from_body.translation.vector;
+    let q = pose.world_from_body.rotation.quaternion();
+    // Writing to a String cannot fail.
+    let _ = writeln!(
+        out,
+        "{:.9} {} {} {} {} {} {} {}",
+        pose.stamp.as_secs(),
+        t.x,
+        t.y,
+        t.z,
+        q.i,
+        q.j,
+        q.k,
+        q.w
+    );
+}
+
 /// Writes `t x y z qx qy qz qw` lines, full precision.
 pub fn write_tum(path: &Path, trajectory: &Trajectory) -> Result<(), TrajError> {
-    let mut out = String::from("# timestamp tx ty tz qx qy qz qw\n");
+    let mut out = String::from(TUM_HEADER);
     for p in &trajectory.poses {
-        let t = p.world_from_body.translation.vector;
-        let q = p.world_from_body.rotation.quaternion();
-        // Writing to a String cannot fail.
-        let _ = writeln!(
-            out,
-            "{:.9} {} {} {} {} {} {} {}",
-            p.stamp.as_secs(),
-            t.x,
-            t.y,
-            t.z,
-            q.i,
-            q.j,
-            q.k,
-            q.w
-        );
+        push_tum_line(&mut out, p);
     }
     std::fs::write(path, out).map_err(io_error(path))
 }

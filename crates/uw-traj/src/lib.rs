@@ -50,8 +50,8 @@ pub use align::{Alignment, Sim3, align, umeyama};
 pub use associate::{Matches, associate, match_by_index};
 pub use error::TrajError;
 pub use io::{
-    ReadOptions, TimeOrder, TrajectoryFormat, parse, read, read_euroc, read_kitti, read_tum,
-    write_kitti, write_tum,
+    ReadOptions, TUM_HEADER, TimeOrder, TrajectoryFormat, parse, push_tum_line, read, read_euroc,
+    read_kitti, read_tum, write_kitti, write_tum,
 };
 pub use metrics::{
     DeltaUnit, Drift, DriftSegments, PoseRelation, RpeConfig, Stats, ape, drift,

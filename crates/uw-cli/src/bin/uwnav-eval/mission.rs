@@ -38,7 +38,7 @@ pub fn evaluate(seeds: &[u64], duration_s: f64, out: &Path) -> Result<MissionRes
         let mut sim_config = uw_sim::SimConfig::preset(uw_sim::Preset::Current, seed);
         sim_config.duration_s = duration_s;
         let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
-        let outcome = run_mission(sim, &config, &Faults::default(), &mut |_, _| {})?;
+        let outcome = run_mission(sim, &config, &Faults::default(), None, &mut |_, _| {})?;
         let dir = out.join(format!("seed{seed}"));
         write_run(
             &dir,

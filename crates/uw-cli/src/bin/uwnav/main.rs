@@ -19,7 +19,7 @@ use uw_cli::PresetArg;
 use uw_core::Planner;
 use uw_detect::{DetectorConfig, YoloDetector};
 use uw_grid::{Overlay, SemanticGrid};
-use uw_pipeline::output::write_run;
+use uw_pipeline::output::{RunStream, prepare_folder, write_atomically, write_run};
 use uw_pipeline::sim::{Faults, run_mission};
 use uw_pipeline::{DetectorChoice, PipelineConfig};
 use uw_plan::AStarPlanner;
@@ -103,9 +103,13 @@ enum Command {
         /// Override the configured estimator.
         #[arg(long, value_enum)]
         estimator: Option<EstimatorArg>,
-        /// Output folder (default target/uwnav/run-sim<seed>).
+        /// Output folder (default target/uwnav/run-sim<seed>, replaced by each run). A folder
+        /// given here must be empty or new, unless --force.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Replace an earlier run's files in --out (other files there stay).
+        #[arg(long)]
+        force: bool,
     },
     /// Detect objects in an image or every image of a folder; boxes drawn to PNG.
     Detect {
@@ -180,6 +184,7 @@ fn main() -> Result<()> {
             lockstep,
             estimator,
             out,
+            force,
         } => {
             let mut config = load_config(config.as_deref())?;
             match (detector, model) {
@@ -206,9 +211,19 @@ fn main() -> Result<()> {
                 Some(EstimatorArg::Paper) => config.estimator = uw_pipeline::EstimatorChoice::Paper,
                 None => {}
             }
+            // The default folder is uwnav's own and each run replaces it; one the user names
+            // is never mixed into.
+            let replace = force || out.is_none();
             match (sim, euroc) {
-                (Some(seed), None) => run_sim(seed, preset, duration, &config, out),
-                (None, Some(dir)) => run_euroc(&dir, &config, out),
+                (Some(seed), None) => {
+                    let out =
+                        out.unwrap_or_else(|| PathBuf::from(format!("target/uwnav/run-sim{seed}")));
+                    run_sim(seed, preset, duration, &config, &out, replace)
+                }
+                (None, Some(dir)) => {
+                    let out = out.unwrap_or_else(|| PathBuf::from("target/uwnav/run-euroc"));
+                    run_euroc(&dir, &config, &out, replace)
+                }
                 _ => bail!("give one of --sim <seed> or --euroc <dir>"),
             }
         }
@@ -236,7 +251,15 @@ fn main() -> Result<()> {
     }
 }
 
-fn run_euroc(dir: &Path, config: &PipelineConfig, out: Option<PathBuf>) -> Result<()> {
+/// The output folder made ready (refused when it holds another run, unless `replace`) and its
+/// streamed files opened, before the mission starts: a folder that cannot be written is found
+/// now, not after the run.
+fn open_run_folder(out: &Path, replace: bool) -> Result<RunStream> {
+    prepare_folder(out, replace)?;
+    Ok(RunStream::create(out)?)
+}
+
+fn run_euroc(dir: &Path, config: &PipelineConfig, out: &Path, replace: bool) -> Result<()> {
     let seq = uw_pipeline::euroc::EurocSequence::open(dir)?;
     let mut config = config.clone();
     if config.detector == DetectorChoice::Sim {
@@ -245,13 +268,14 @@ fn run_euroc(dir: &Path, config: &PipelineConfig, out: Option<PathBuf>) -> Resul
         config.detector = DetectorChoice::None;
     }
     let config = &config;
-    let out = out.unwrap_or_else(|| PathBuf::from("target/uwnav/run-euroc"));
+    let mut stream = open_run_folder(out, replace)?;
     let bar = progress_bar(seq.camera.frames.len());
-    let outcome = uw_pipeline::euroc::run_sequence(&seq, config, &mut |done, _| {
-        bar.set_position(done as u64)
-    })?;
+    let outcome =
+        uw_pipeline::euroc::run_sequence(&seq, config, Some(&mut stream), &mut |done, _| {
+            bar.set_position(done as u64)
+        })?;
     bar.finish_and_clear();
-    finish_run(outcome, config, &out)
+    finish_run(outcome, config, out)
 }
 
 fn progress_bar(frames: usize) -> ProgressBar {
@@ -266,19 +290,25 @@ fn run_sim(
     preset: PresetArg,
     duration: f64,
     config: &PipelineConfig,
-    out: Option<PathBuf>,
+    out: &Path,
+    replace: bool,
 ) -> Result<()> {
     let preset = uw_sim::Preset::from(preset);
-    let out = out.unwrap_or_else(|| PathBuf::from(format!("target/uwnav/run-sim{seed}")));
     let mut sim_config = uw_sim::SimConfig::preset(preset, seed);
     sim_config.duration_s = duration;
+    sim_config.validate()?;
+    let mut stream = open_run_folder(out, replace)?;
     let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
     let bar = progress_bar(sim.frame_count());
-    let outcome = run_mission(sim, config, &Faults::default(), &mut |done, _| {
-        bar.set_position(done as u64)
-    })?;
+    let outcome = run_mission(
+        sim,
+        config,
+        &Faults::default(),
+        Some(&mut stream),
+        &mut |done, _| bar.set_position(done as u64),
+    )?;
     bar.finish_and_clear();
-    finish_run(outcome, config, &out)
+    finish_run(outcome, config, out)
 }
 
 /// Writes the run folder and `run.json`, prints the summary.
@@ -298,8 +328,10 @@ fn finish_run(
     run_json["metrics"] = serde_json::to_value(&outcome.metrics)?;
     run_json["error"] = serde_json::to_value(&outcome.error)?;
     let path = out.join("run.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&run_json)? + "\n")
-        .with_context(|| path.display().to_string())?;
+    write_atomically(
+        &path,
+        (serde_json::to_string_pretty(&run_json)? + "\n").as_bytes(),
+    )?;
     let m = &outcome.metrics;
     let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
     outln!("{}", outcome.data);
