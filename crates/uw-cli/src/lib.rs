@@ -9,6 +9,33 @@
 //! seeded noise of the EuRoC pose input, seeded augmentation); `serde`, `serde_json`, `toml`
 //! (reports and configuration); `nalgebra` (poses).
 
+/// An error and its causes on one line, each said once. The libraries' errors name their
+/// source in their own message ("grid.json: No such file or directory"), which anyhow's
+/// default report would print again under "Caused by" (with a backtrace when
+/// `RUST_BACKTRACE` is set): a user reads the error once.
+pub fn report(error: &anyhow::Error) -> String {
+    let mut text = error.to_string();
+    for cause in error.chain().skip(1) {
+        let cause = cause.to_string();
+        if !text.contains(&cause) {
+            text.push_str(": ");
+            text.push_str(&cause);
+        }
+    }
+    text
+}
+
+/// Runs a binary's `main`: exit status 1 with the [`report`] on standard error.
+pub fn exit_with(result: anyhow::Result<()>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {}", report(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// A simulator preset on the command line (both binaries).
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PresetArg {

@@ -31,7 +31,7 @@ pub mod coco;
 pub mod dataset;
 pub mod enhance;
 pub mod metrics;
-mod onnx_info;
+pub mod onnx_info;
 pub mod postprocess;
 pub mod yolo;
 

@@ -65,8 +65,13 @@ pub fn read(model: &[u8]) -> Result<OnnxInfo, String> {
         .initializer
         .iter()
         .filter(|t| t.data_type.is_some_and(|d| FLOAT_TYPES.contains(&d)))
-        .map(|t| t.dims.iter().map(|&d| d.max(0) as u64).product::<u64>())
-        .sum();
+        // Saturating: a corrupt file may claim dimensions whose product overflows.
+        .map(|t| {
+            t.dims
+                .iter()
+                .fold(1u64, |n, &d| n.saturating_mul(d.max(0) as u64))
+        })
+        .fold(0u64, u64::saturating_add);
     let metadata = model
         .metadata_props
         .into_iter()
@@ -78,6 +83,23 @@ pub fn read(model: &[u8]) -> Result<OnnxInfo, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dimensions_that_overflow_saturate() {
+        let model = ModelProto {
+            metadata_props: Vec::new(),
+            graph: Some(GraphProto {
+                initializer: vec![
+                    TensorProto {
+                        dims: vec![i64::MAX, i64::MAX],
+                        data_type: Some(1),
+                    };
+                    2
+                ],
+            }),
+        };
+        assert_eq!(read(&model.encode_to_vec()).map(|i| i.params), Ok(u64::MAX));
+    }
 
     #[test]
     fn counts_float_initializers_only_and_reads_metadata() {

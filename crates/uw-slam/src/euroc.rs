@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{Mat, Vector};
 use opencv::prelude::*;
 use uw_core::{CameraIntrinsics, ImageFrame, PixelFormat, Timestamp};
@@ -43,6 +43,11 @@ fn bad(path: &Path, line: usize, reason: impl std::fmt::Display) -> SlamError {
 }
 
 /// The numbers in `key: [a, b, ...]` (one line) or `key:` followed by `data: [...]` lines.
+/// Largest `|RᵀR - I|` of `T_BS`'s rotation (EuRoC's are orthonormal to about 1e-9).
+const T_BS_ROTATION_TOLERANCE: f64 = 1e-3;
+/// Iterations of the nearest-rotation fit of `T_BS` (it converges in a few).
+const ROTATION_ITERATIONS: usize = 100;
+
 fn yaml_numbers(text: &str, key: &str) -> Option<Vec<f64>> {
     let start = text.find(&format!("{key}:"))?;
     let rest = &text[start..];
@@ -89,10 +94,38 @@ fn camera_model(dir: &Path, camera: &str) -> Result<CameraModel, SlamError> {
     };
     let d = yaml_numbers(&text, "distortion_coefficients").unwrap_or_default();
     let distortion = [0, 1, 2, 3].map(|i| d.get(i).copied().unwrap_or(0.0));
+    if distortion.iter().any(|v| !v.is_finite()) {
+        return Err(bad(&yaml, 0, "distortion_coefficients must be finite"));
+    }
     let body_from_camera = match yaml_numbers(&text, "T_BS").filter(|v| v.len() == 16) {
         Some(t) => {
             let m = Matrix4::from_row_slice(&t);
-            let r = Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+            let rotation = m.fixed_view::<3, 3>(0, 0).into_owned();
+            // nalgebra's nearest-rotation iteration never ends on NaN: check first, and
+            // bound it anyway.
+            let error = (rotation.transpose() * rotation - Matrix3::identity())
+                .abs()
+                .max();
+            if !(t.iter().all(|v| v.is_finite())
+                && error <= T_BS_ROTATION_TOLERANCE
+                && rotation.determinant() > 0.0)
+            {
+                return Err(bad(
+                    &yaml,
+                    0,
+                    format!(
+                        "T_BS: the upper-left 3x3 is not a rotation (|RᵀR - I| = {error:.3e}, \
+                         det = {:.3})",
+                        rotation.determinant()
+                    ),
+                ));
+            }
+            let r = Rotation3::from_matrix_eps(
+                &rotation,
+                f64::EPSILON,
+                ROTATION_ITERATIONS,
+                Rotation3::identity(),
+            );
             Isometry3::from_parts(
                 Translation3::from(Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)])),
                 UnitQuaternion::from_rotation_matrix(&r),

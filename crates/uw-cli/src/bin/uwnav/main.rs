@@ -171,8 +171,12 @@ fn load_config(path: Option<&Path>) -> Result<PipelineConfig> {
     })
 }
 
-fn main() -> Result<()> {
-    match Cli::parse().command {
+fn main() -> std::process::ExitCode {
+    uw_cli::exit_with(run_command(Cli::parse().command))
+}
+
+fn run_command(command: Command) -> Result<()> {
+    match command {
         Command::Run {
             sim,
             euroc,
