@@ -38,8 +38,11 @@ fn root() -> PathBuf {
 struct Reader {
     name: &'static str,
     sample: Vec<u8>,
-    read: Box<dyn Fn(&[u8], &Path)>,
+    read: ReadFn,
 }
+
+/// A reader's call on one input and its scratch folder.
+type ReadFn = Box<dyn Fn(&[u8], &Path)>;
 
 fn scratch(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("uwnav-fuzz-{name}-{}", std::process::id()))
