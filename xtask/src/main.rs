@@ -70,6 +70,12 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Fuzz every reader of outside bytes for about N minutes in all (the short pass of
+    /// `cargo xtask test`, longer); findings land in `crates/uw-cli/tests/fuzz-findings/`.
+    Fuzz {
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+    },
     /// Only provision the machine (apt packages, ONNX Runtime, cargo-deny).
     Provision,
     /// Only run the layering check.
@@ -92,6 +98,7 @@ fn main() -> Result<()> {
             let tools = provision::all(&root)?;
             run_bin(&root, "uwnav", &tools.env(), &args)
         }
+        Task::Fuzz { minutes } => fuzz(&root, minutes),
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
     }
@@ -139,6 +146,38 @@ fn run_bin(
             "{bin} {} failed ({status})",
             args.first().map_or("", String::as_str)
         );
+    }
+    Ok(())
+}
+
+/// Readers in `crates/uw-cli/tests/fuzz_readers.rs`: the time is shared among them.
+const FUZZED_READERS: f64 = 12.0;
+
+/// The fuzz test, optimised, with `minutes` shared among the readers.
+fn fuzz(root: &std::path::Path, minutes: f64) -> Result<()> {
+    if !(minutes.is_finite() && minutes > 0.0) {
+        bail!("--minutes must be a positive number, got {minutes}");
+    }
+    let tools = provision::all(root)?;
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let seconds = minutes * 60.0 / FUZZED_READERS;
+    let status = Command::new(cargo)
+        .args([
+            "test",
+            "--release",
+            "-p",
+            "uw-cli",
+            "--test",
+            "fuzz_readers",
+        ])
+        .args(["--", "--nocapture"])
+        .current_dir(root)
+        .envs(tools.env())
+        .env("UWNAV_FUZZ_SECONDS", format!("{seconds}"))
+        .status()
+        .context("could not start cargo test")?;
+    if !status.success() {
+        bail!("fuzzing found a failing input ({status}): see crates/uw-cli/tests/fuzz-findings/");
     }
     Ok(())
 }

@@ -13,6 +13,7 @@ mod mission;
 mod plan;
 mod report;
 mod slam;
+mod soak;
 
 use std::path::PathBuf;
 
@@ -50,6 +51,8 @@ enum Command {
         #[arg(long)]
         boxes: Option<PathBuf>,
     },
+    /// One long simulated mission with memory and frame time sampled (run it optimised).
+    Soak(soak::SoakArgs),
     /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
     Sim {
         #[arg(long, default_value_t = 1)]
@@ -80,6 +83,7 @@ fn run() -> Result<()> {
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
+        Command::Soak(args) => soak::run(&args),
         Command::List {
             data,
             split,

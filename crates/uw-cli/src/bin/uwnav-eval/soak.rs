@@ -1,0 +1,132 @@
+//! `uwnav-eval soak`: one long simulated mission through the whole pipeline, the process's
+//! resident memory and each frame's wall time sampled as it runs, summarised per simulated
+//! minute. Run it optimised (`cargo run --release -p uw-cli --bin uwnav-eval -- soak`): it
+//! checks that nothing grows without bound (map culling, the grid's fixed size) and that the
+//! frame time stays flat.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde_json::json;
+use uw_pipeline::PipelineConfig;
+use uw_pipeline::sim::{Faults, run_mission};
+
+use crate::PresetArg;
+
+#[derive(clap::Args, Debug)]
+pub struct SoakArgs {
+    /// Simulated mission length, seconds.
+    #[arg(long, default_value_t = 1800.0)]
+    duration: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, value_enum, default_value = "current")]
+    preset: PresetArg,
+    #[arg(long, default_value = "target/eval/soak")]
+    out: PathBuf,
+}
+
+/// The resident set of this process, MiB (Linux's `/proc/self/status`; `None` elsewhere).
+fn resident_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// The `q`-quantile (0..=1) of sorted values.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+pub fn run(args: &SoakArgs) -> Result<()> {
+    let mut sim_config = uw_sim::SimConfig::preset(args.preset.into(), args.seed);
+    sim_config.duration_s = args.duration;
+    let camera_hz = sim_config.camera_rate_hz;
+    let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
+    let mut config = PipelineConfig::default();
+    // Every frame waits for its boxes: the frame time then includes detection.
+    config.run.lockstep_detection = true;
+    let frames_per_minute = (60.0 * camera_hz).round().max(1.0) as usize;
+    // (frame, wall ms of the frame, resident MiB after it)
+    let mut samples: Vec<(usize, f64, Option<f64>)> = Vec::new();
+    let mut last = Instant::now();
+    let started = Instant::now();
+    let outcome = run_mission(
+        sim,
+        &config,
+        &Faults::default(),
+        None,
+        &mut |done, total| {
+            let now = Instant::now();
+            samples.push((done, (now - last).as_secs_f64() * 1e3, resident_mib()));
+            last = now;
+            if done % frames_per_minute == 0 {
+                eprint!("\rsoak: {done}/{total} frames");
+            }
+        },
+    )?;
+    eprintln!();
+    let wall_s = started.elapsed().as_secs_f64();
+    let mut rows = Vec::new();
+    for (minute, chunk) in samples.chunks(frames_per_minute).enumerate() {
+        let mut ms: Vec<f64> = chunk.iter().map(|s| s.1).collect();
+        ms.sort_by(f64::total_cmp);
+        let rss = chunk.iter().filter_map(|s| s.2).fold(f64::NAN, f64::max);
+        rows.push(json!({
+            "minute": minute + 1,
+            "frames": chunk.len(),
+            "resident_max_mib": rss,
+            "frame_ms_p50": quantile(&ms, 0.5),
+            "frame_ms_p99": quantile(&ms, 0.99),
+            "frame_ms_max": ms.last().copied().unwrap_or(f64::NAN),
+        }));
+    }
+    let rss_of = |row: Option<&serde_json::Value>| {
+        row.and_then(|r| r["resident_max_mib"].as_f64())
+            .unwrap_or(f64::NAN)
+    };
+    let growth_mib = rss_of(rows.last()) - rss_of(rows.first());
+    let summary = json!({
+        "simulated_s": args.duration,
+        "wall_s": wall_s,
+        "frames": samples.len(),
+        "frames_tracked": outcome.record.counts.frames_tracked,
+        "map_points_final": outcome.stages.tracker.map_points().len(),
+        "fused_rmse_m": outcome.metrics.fused_rmse_m,
+        "resident_growth_after_first_minute_mib": growth_mib,
+        "minutes": rows,
+        "error": outcome.error,
+    });
+    std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
+    let path = args.out.join("soak.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+        .with_context(|| path.display().to_string())?;
+    println!("| minute | frames | resident max [MiB] | frame p50 [ms] | p99 [ms] | max [ms] |");
+    println!("|---|---|---|---|---|---|");
+    for r in summary["minutes"].as_array().into_iter().flatten() {
+        println!(
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            r["minute"],
+            r["frames"],
+            r["resident_max_mib"].as_f64().unwrap_or(f64::NAN),
+            r["frame_ms_p50"].as_f64().unwrap_or(f64::NAN),
+            r["frame_ms_p99"].as_f64().unwrap_or(f64::NAN),
+            r["frame_ms_max"].as_f64().unwrap_or(f64::NAN),
+        );
+    }
+    println!(
+        "{} frames in {wall_s:.0} s; resident memory grew {growth_mib:.1} MiB after the first \
+         minute; {} map points at the end; wrote {}",
+        samples.len(),
+        summary["map_points_final"],
+        path.display()
+    );
+    Ok(())
+}
