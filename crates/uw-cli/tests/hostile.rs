@@ -184,17 +184,21 @@ fn detect_refuses_thresholds_that_are_not_fractions() -> TestResult {
     Ok(())
 }
 
-/// A PNG header claiming `width` x `height` pixels, with no image data behind it.
+/// A PNG claiming `width` x `height` pixels, with a few bytes of image data behind it (a
+/// decoder reads the size before the data).
 fn png_header(width: u32, height: u32) -> Vec<u8> {
-    let mut ihdr = b"IHDR".to_vec();
-    ihdr.extend(width.to_be_bytes());
-    ihdr.extend(height.to_be_bytes());
-    ihdr.extend([8, 0, 0, 0, 0]);
-    let crc = crc32(&ihdr);
+    let mut header = width.to_be_bytes().to_vec();
+    header.extend(height.to_be_bytes());
+    header.extend([8, 0, 0, 0, 0]);
     let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
-    png.extend(13u32.to_be_bytes());
-    png.extend(ihdr);
-    png.extend(crc.to_be_bytes());
+    // An empty zlib stream's first bytes: the data chunk is there, the pixels are not.
+    for (kind, data) in [(&b"IHDR"[..], &header[..]), (b"IDAT", &[0x78, 0x9c, 0x03, 0x00]), (b"IEND", &[])] {
+        png.extend(u32::try_from(data.len()).unwrap_or(0).to_be_bytes());
+        let mut chunk = kind.to_vec();
+        chunk.extend(data);
+        png.extend(&chunk);
+        png.extend(crc32(&chunk).to_be_bytes());
+    }
     png
 }
 

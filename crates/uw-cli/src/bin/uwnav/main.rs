@@ -513,7 +513,14 @@ fn detect(input: &Path, model: &Path, conf: f32, tta: bool, out: &Path) -> Resul
             Ok(()) => ok += 1,
             Err(e) => {
                 failed += 1;
-                eprintln!("{}: {e:#}", path.display());
+                // Most errors name the file already; the others get it in front.
+                let text = uw_cli::report(&e);
+                let name = path.display().to_string();
+                if text.contains(&name) {
+                    eprintln!("{text}");
+                } else {
+                    eprintln!("{name}: {text}");
+                }
             }
         }
     }
