@@ -192,7 +192,11 @@ fn png_header(width: u32, height: u32) -> Vec<u8> {
     header.extend([8, 0, 0, 0, 0]);
     let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
     // An empty zlib stream's first bytes: the data chunk is there, the pixels are not.
-    for (kind, data) in [(&b"IHDR"[..], &header[..]), (b"IDAT", &[0x78, 0x9c, 0x03, 0x00]), (b"IEND", &[])] {
+    for (kind, data) in [
+        (&b"IHDR"[..], &header[..]),
+        (b"IDAT", &[0x78, 0x9c, 0x03, 0x00]),
+        (b"IEND", &[]),
+    ] {
         png.extend(u32::try_from(data.len()).unwrap_or(0).to_be_bytes());
         let mut chunk = kind.to_vec();
         chunk.extend(data);
