@@ -1,5 +1,7 @@
 //! The `uwnav` binary as a user runs it: config, detect and plan.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -95,12 +97,7 @@ fn plan_on_a_saved_grid_writes_a_route() -> TestResult {
 
 #[test]
 fn detect_draws_boxes_for_every_image_and_reports_bad_ones() -> TestResult {
-    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-        assert!(
-            std::env::var("UWNAV_REQUIRE_SHARED").as_deref() != Ok("1"),
-            "ORT_DYLIB_PATH is not set; run the tests through `cargo xtask test`"
-        );
-        eprintln!("skipped: ORT_DYLIB_PATH is not set (run `cargo xtask test`)");
+    if !common::onnx_runtime_or_skip() {
         return Ok(());
     }
     let (input, out_dir) = (temp("detect-in"), temp("detect-out"));

@@ -1,6 +1,8 @@
 //! Hostile and careless input to the `uwnav` binary, as a new user would give it: each case
 //! gets a clear error (exit 1, no panic) naming what is wrong, or a noted result.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -224,12 +226,7 @@ fn crc32(bytes: &[u8]) -> u32 {
 
 #[test]
 fn detect_names_every_drawing_apart_and_refuses_giant_and_empty_images() -> TestResult {
-    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-        assert!(
-            std::env::var("UWNAV_REQUIRE_SHARED").as_deref() != Ok("1"),
-            "ORT_DYLIB_PATH is not set; run the tests through `cargo xtask test`"
-        );
-        eprintln!("skipped: ORT_DYLIB_PATH is not set (run `cargo xtask test`)");
+    if !common::onnx_runtime_or_skip() {
         return Ok(());
     }
     let (input, out_dir) = (temp("detect-in")?, temp("detect-out")?);
