@@ -254,9 +254,16 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     // cargo-deny reads the whole graph (all features, all targets) offline: fetch the crates a
     // default build never downloads (the optional tract backend's, other targets').
     run("fetch", &["fetch"])?;
-    eprintln!("\n==> cargo deny check bans licenses sources");
+    eprintln!("\n==> cargo deny check advisories bans licenses sources");
     let status = Command::new(&tools.cargo_deny)
-        .args(["--offline", "check", "bans", "licenses", "sources"])
+        .args([
+            "--offline",
+            "check",
+            "advisories",
+            "bans",
+            "licenses",
+            "sources",
+        ])
         .current_dir(root)
         .status()
         .with_context(|| format!("could not start {}", tools.cargo_deny.display()))?;

@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! The uwnav command-line tools, kept apart from the libraries they run (as rerun keeps
 //! rerun-cli apart): `uwnav` (`run --sim|--euroc`, `detect`, `plan`, `config`) and
 //! `uwnav-eval` (every measurement of the report: `cargo xtask eval` runs it). This library

@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Shared vocabulary of uwnav and the traits every stage implements.
 //!
 //! Nothing heavy lives here, so that every stage crate, and a user who only wants the types, can

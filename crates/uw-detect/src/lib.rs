@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Perception: finds plastic, biological matter and ROVs in underwater images.
 //!
 //! - [`yolo`]: [`YoloDetector`], an `ort`-backed [`uw_core::Detector`] for ultralytics YOLOv8
@@ -26,16 +30,21 @@
 //! augmentation and bootstrap draws), `thiserror`;
 //! optionally `ort-tract` (the pure-Rust engine).
 
+#[cfg(feature = "opencv")]
 pub mod augment;
 pub mod coco;
 pub mod dataset;
+#[cfg(feature = "opencv")]
 pub mod enhance;
 pub mod metrics;
 pub mod onnx_info;
 pub mod postprocess;
+#[cfg(feature = "onnx")]
 pub mod yolo;
 
+#[cfg(feature = "opencv")]
 pub use enhance::Enhancement;
+#[cfg(feature = "onnx")]
 pub use yolo::{Backend, DetectorConfig, StepTimes, YoloDetector};
 
 use std::path::PathBuf;
@@ -69,6 +78,7 @@ pub enum DetectError {
         value: String,
         expected: &'static str,
     },
+    #[cfg(feature = "opencv")]
     #[error("opencv: {0}")]
     OpenCv(#[from] opencv::Error),
 }

@@ -5,66 +5,30 @@
 use std::path::PathBuf;
 
 use proptest::prelude::*;
-use uw_core::{BoundingBox, ClassId};
-use uw_detect::dataset::{GtBox, ImageRecord};
+use uw_core::BoundingBox;
+use uw_detect::coco as coco_json;
+use uw_detect::dataset::ImageRecord;
 use uw_detect::metrics::{Prediction, coco, precision_recall, sequence_bootstrap, ultralytics};
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-fn fixture(name: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+fn fixture_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../fixtures/coco")
-        .join(name);
-    Ok(serde_json::from_str(&std::fs::read_to_string(path)?)?)
+        .join(name)
 }
 
-fn bbox(v: &serde_json::Value) -> Result<BoundingBox, Box<dyn std::error::Error>> {
-    let n = |i: usize| v[i].as_f64().ok_or("bbox value");
-    let (x, y, w, h) = (n(0)? as f32, n(1)? as f32, n(2)? as f32, n(3)? as f32);
-    Ok(BoundingBox::new(x, y, x + w, y + h)?)
+fn fixture(name: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    Ok(serde_json::from_str(&std::fs::read_to_string(
+        fixture_path(name),
+    )?)?)
 }
 
+/// The fixture through the crate's own COCO readers.
 fn load() -> Result<(Vec<ImageRecord>, Vec<Prediction>), Box<dyn std::error::Error>> {
-    let gt = fixture("ground_truth.json")?;
-    let mut images: Vec<ImageRecord> = gt["images"]
-        .as_array()
-        .ok_or("images")?
-        .iter()
-        .map(|i| ImageRecord {
-            id: i["id"].as_u64().unwrap_or(0),
-            path: PathBuf::from(i["file_name"].as_str().unwrap_or("")),
-            sequence: String::new(),
-            width: i["width"].as_u64().unwrap_or(0) as u32,
-            height: i["height"].as_u64().unwrap_or(0) as u32,
-            boxes: Vec::new(),
-            overlays: Vec::new(),
-            materials: Vec::new(),
-        })
-        .collect();
-    for a in gt["annotations"].as_array().ok_or("annotations")? {
-        let id = a["image_id"].as_u64().ok_or("image_id")? as usize;
-        let class = ClassId(a["category_id"].as_u64().ok_or("category")? as u16 - 1);
-        images[id].boxes.push(GtBox {
-            class_id: class,
-            bbox: bbox(&a["bbox"])?,
-            truncated: false,
-            difficult: false,
-        });
-    }
-    let predictions = fixture("predictions.json")?
-        .as_array()
-        .ok_or("predictions")?
-        .iter()
-        .map(|p| {
-            Ok(Prediction {
-                image_id: p["image_id"].as_u64().ok_or("image_id")?,
-                class_id: ClassId(p["category_id"].as_u64().ok_or("category")? as u16 - 1),
-                bbox: bbox(&p["bbox"])?,
-                score: p["score"].as_f64().ok_or("score")? as f32,
-            })
-        })
-        .collect::<Result<Vec<_>, Box<dyn std::error::Error>>>()?;
-    Ok((images, predictions))
+    let truth = coco_json::read_ground_truth(&fixture_path("ground_truth.json"))?;
+    let predictions = coco_json::read_results(&fixture_path("predictions.json"), &truth)?;
+    Ok((truth.images, predictions))
 }
 
 #[test]

@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Localisation: filters that fuse the SLAM pose with IMU, depth and DVL.
 //!
 //! - [`PaperEkf`]: the paper's filter as a reproducible reference. State

@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Decision, part one: the semantic grid the planner reads.
 //!
 //! [`SemanticGrid`] is a 2-D raster over the world's horizontal plane (10 cm cells by default).
@@ -28,9 +32,11 @@ mod detections;
 mod distance;
 mod file;
 mod grid;
+#[cfg(feature = "plot")]
 mod render;
 
 pub use file::GRID_FORMAT_VERSION;
 pub use grid::{GridConfig, GridError, MAX_CELLS, SemanticGrid};
+#[cfg(feature = "plot")]
 pub use render::Overlay;
 pub use uw_core::Target;

@@ -2,6 +2,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use nalgebra::Point2;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use uw_core::ClassId;
 
@@ -54,80 +55,106 @@ impl SemanticGrid {
         let scale = (1000 / g.width.max(g.height).max(1)).max(1) as u32;
         let (w, h) = (g.width as u32 * scale, g.height as u32 * scale);
         let legend_w = 240u32;
-        let root = BitMapBackend::new(path, (w + legend_w, h.max(260))).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let (map_area, legend) = root.split_horizontally(w);
-        let cap = self.config().err_loc_max_m.max(1e-9) as f32;
-        for row in 0..g.height {
-            for col in 0..g.width {
-                let i = g.index(col, row);
-                let colour = match self.class_at(col, row) {
-                    Some(ClassId::PLASTIC) => PLASTIC,
-                    Some(ClassId::BIO) => BIO,
-                    Some(ClassId::ROV) => ROV,
-                    _ if cost.blocked[i] && self.observations_at(col, row) > 0 => OBSTACLE,
-                    _ if cost.blocked[i] => BLOCKED,
-                    _ if cost.bio_weight[i] > 0.0 => BIO_SOFT,
-                    _ => {
-                        let t = (cost.err_loc_m[i] / cap).clamp(0.0, 1.0);
-                        RGBColor(255, (255.0 - 120.0 * t) as u8, (255.0 - 255.0 * t) as u8)
-                    }
-                };
-                // Row 0 is the lowest y: draw it at the bottom.
-                let (x0, y0) = (col as u32 * scale, (g.height - 1 - row) as u32 * scale);
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        map_area
-                            .draw_pixel(((x0 + dx) as i32, (y0 + dy) as i32), &colour)
-                            .map_err(|e| err(e.to_string()))?;
+        write_png(path, (w + legend_w, h.max(260)), |root| {
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let (map_area, legend) = root.split_horizontally(w);
+            let cap = self.config().err_loc_max_m.max(1e-9) as f32;
+            for row in 0..g.height {
+                for col in 0..g.width {
+                    let i = g.index(col, row);
+                    let colour = match self.class_at(col, row) {
+                        Some(ClassId::PLASTIC) => PLASTIC,
+                        Some(ClassId::BIO) => BIO,
+                        Some(ClassId::ROV) => ROV,
+                        _ if cost.blocked[i] && self.observations_at(col, row) > 0 => OBSTACLE,
+                        _ if cost.blocked[i] => BLOCKED,
+                        _ if cost.bio_weight[i] > 0.0 => BIO_SOFT,
+                        _ => {
+                            let t = (cost.err_loc_m[i] / cap).clamp(0.0, 1.0);
+                            RGBColor(255, (255.0 - 120.0 * t) as u8, (255.0 - 255.0 * t) as u8)
+                        }
+                    };
+                    // Row 0 is the lowest y: draw it at the bottom.
+                    let (x0, y0) = (col as u32 * scale, (g.height - 1 - row) as u32 * scale);
+                    for dy in 0..scale {
+                        for dx in 0..scale {
+                            map_area
+                                .draw_pixel(((x0 + dx) as i32, (y0 + dy) as i32), &colour)
+                                .map_err(|e| e.to_string())?;
+                        }
                     }
                 }
             }
-        }
-        let to_px = |p: &Point2<f64>| {
-            let x = (p.x - g.origin_m.x) / g.resolution_m * f64::from(scale);
-            let y = f64::from(h) - (p.y - g.origin_m.y) / g.resolution_m * f64::from(scale);
-            (x as i32, y as i32)
-        };
-        for o in overlays {
-            let colour = RGBColor(o.rgb.0, o.rgb.1, o.rgb.2);
-            let pts: Vec<(i32, i32)> = o.points_m.iter().map(to_px).collect();
-            map_area
-                .draw(&PathElement::new(pts, colour.stroke_width(2)))
-                .map_err(|e| err(e.to_string()))?;
-        }
-        let mut entries: Vec<(String, RGBColor)> = vec![
-            ("plastic (target)".into(), PLASTIC),
-            ("biological".into(), BIO),
-            ("ROV / equipment".into(), ROV),
-            ("obstacle evidence".into(), OBSTACLE),
-            ("blocked (inflated)".into(), BLOCKED),
-            ("bio soft margin".into(), BIO_SOFT),
-            (format!("err_loc {cap:.1} m"), RGBColor(255, 135, 0)),
-        ];
-        entries.extend(
-            overlays
-                .iter()
-                .map(|o| (o.label.clone(), RGBColor(o.rgb.0, o.rgb.1, o.rgb.2))),
-        );
-        let style = ("sans-serif", 15).into_font().color(&BLACK);
-        for (k, (label, colour)) in entries.iter().enumerate() {
-            let y = 15 + 26 * k as i32;
+            let to_px = |p: &Point2<f64>| {
+                let x = (p.x - g.origin_m.x) / g.resolution_m * f64::from(scale);
+                let y = f64::from(h) - (p.y - g.origin_m.y) / g.resolution_m * f64::from(scale);
+                (x as i32, y as i32)
+            };
+            for o in overlays {
+                let colour = RGBColor(o.rgb.0, o.rgb.1, o.rgb.2);
+                let pts: Vec<(i32, i32)> = o.points_m.iter().map(to_px).collect();
+                map_area
+                    .draw(&PathElement::new(pts, colour.stroke_width(2)))
+                    .map_err(|e| e.to_string())?;
+            }
+            let mut entries: Vec<(String, RGBColor)> = vec![
+                ("plastic (target)".into(), PLASTIC),
+                ("biological".into(), BIO),
+                ("ROV / equipment".into(), ROV),
+                ("obstacle evidence".into(), OBSTACLE),
+                ("blocked (inflated)".into(), BLOCKED),
+                ("bio soft margin".into(), BIO_SOFT),
+                (format!("err_loc {cap:.1} m"), RGBColor(255, 135, 0)),
+            ];
+            entries.extend(
+                overlays
+                    .iter()
+                    .map(|o| (o.label.clone(), RGBColor(o.rgb.0, o.rgb.1, o.rgb.2))),
+            );
+            let style = ("sans-serif", 15).into_font().color(&BLACK);
+            for (k, (label, colour)) in entries.iter().enumerate() {
+                let y = 15 + 26 * k as i32;
+                legend
+                    .draw(&Rectangle::new([(12, y), (30, y + 16)], colour.filled()))
+                    .map_err(|e| e.to_string())?;
+                legend
+                    .draw(&Text::new(label.as_str(), (38, y), style.clone()))
+                    .map_err(|e| e.to_string())?;
+            }
+            let scale_y = 15 + 26 * entries.len() as i32;
+            let text = format!(
+                "{} x {} cells of {:.2} m",
+                g.width, g.height, g.resolution_m
+            );
             legend
-                .draw(&Rectangle::new([(12, y), (30, y + 16)], colour.filled()))
-                .map_err(|e| err(e.to_string()))?;
-            legend
-                .draw(&Text::new(label.as_str(), (38, y), style.clone()))
-                .map_err(|e| err(e.to_string()))?;
-        }
-        let scale_y = 15 + 26 * entries.len() as i32;
-        let text = format!(
-            "{} x {} cells of {:.2} m",
-            g.width, g.height, g.resolution_m
-        );
-        legend
-            .draw(&Text::new(text, (12, scale_y), style))
-            .map_err(|e| err(e.to_string()))?;
-        root.present().map_err(|e| err(e.to_string()))
+                .draw(&Text::new(text, (12, scale_y), style))
+                .map_err(|e| e.to_string())?;
+            Ok(())
+        })
+        .map_err(err)
     }
+}
+
+/// Draws on an RGB buffer, then writes it as a PNG with `image` (plotters' own file encoder
+/// would bring a second, older `image` and `png` into every build).
+fn write_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<(), String> {
+    let mut rgb = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    image::save_buffer_with_format(
+        path,
+        &rgb,
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| e.to_string())
 }

@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! The mission pipeline: composes any [`uw_core::Detector`], [`uw_core::Tracker`],
 //! [`uw_core::StateEstimator`], [`uw_core::GridMapper`] and [`uw_core::Planner`] into one live
 //! run: frames and sensors in, detections, fused pose, semantic grid and a collection route

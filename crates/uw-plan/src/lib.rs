@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Decision, part two: routes on the semantic grid.
 //!
 //! # Search

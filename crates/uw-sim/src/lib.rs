@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! A deterministic, seedable underwater mission simulator with ground truth.
 //!
 //! [`Simulation::new`] builds a [`World`] (seabed height field with a procedural texture of

@@ -1,8 +1,10 @@
-//! Trains the committed ORB vocabulary (`vocabulary/uw-orb-k10-l4.bin`) from our own data:
-//! rendered uw-sim frames of all three presets (seeds 101-103, not used by the tests) and,
-//! when given, every 4th frame of a KITTI odometry sequence.
+//! Trains the committed ORB vocabulary (`vocabulary/uw-orb-k10-l4.bin`) from images the crate
+//! may ship under its own licence: rendered uw-sim frames of all three presets (seeds 101-103,
+//! not used by the tests) and, when given, every frame of a sequence in the KITTI layout whose
+//! licence allows it (the committed vocabulary: the SUBVO pool frames, MIT; see
+//! `vocabulary/PROVENANCE.md`). Never KITTI itself: its CC BY-NC-SA 3.0 would bind the crate.
 //!
-//! `cargo run -p uw-slam --release --example train_vocabulary -- [--kitti <dir>] [--levels L]
+//! `cargo run -p uw-slam --release --example train_vocabulary -- [--frames <dir>] [--levels L]
 //! [--out <file>]`
 
 use std::path::PathBuf;
@@ -55,12 +57,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         eprintln!("{preset:?} seed {seed}: {} images so far", images.len());
     }
-    if let Some(dir) = value("--kitti") {
-        let sequence = KittiSequence::open(&PathBuf::from(dir))?;
-        for i in (0..sequence.images.len()).step_by(4) {
+    if let Some(dir) = value("--frames") {
+        let sequence = KittiSequence::open(&PathBuf::from(&dir))?;
+        for i in 0..sequence.images.len() {
             images.push(descriptors(&mut extractor, &sequence.frame(i)?)?);
         }
-        eprintln!("KITTI: {} images in all", images.len());
+        eprintln!("{dir}: {} images in all", images.len());
     }
     let count: usize = images.iter().map(Vec::len).sum();
     let levels: usize = value("--levels").and_then(|l| l.parse().ok()).unwrap_or(4);

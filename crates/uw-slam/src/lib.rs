@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Mapping: keyframe-based monocular visual SLAM whose features are steered by detections.
 //!
 //! Status, honestly: [`MonoTracker`] (a [`uw_core::Tracker`]) initialises from two views (or,

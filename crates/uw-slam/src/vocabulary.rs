@@ -2,8 +2,10 @@
 //!
 //! A vocabulary tree of `k` branches and `levels` levels is trained by k-majority clustering
 //! (k-means with Hamming distance, centres by bitwise majority, k-means++ seeding) of ORB
-//! descriptors from our own data, then committed (`vocabulary/uw-orb-k10-l4.bin`, trained by
-//! `cargo run -p uw-slam --release --example train_vocabulary`). An image becomes a sparse
+//! descriptors, then committed (`vocabulary/uw-orb-k10-l4.bin`, trained by
+//! `cargo run -p uw-slam --release --example train_vocabulary`) on images the crate may ship
+//! under its licence: uw-sim renders and the SUBVO pool frames (MIT); `vocabulary/PROVENANCE.md`
+//! gives the data and the command. An image becomes a sparse
 //! tf-idf vector over the leaves (words), L1-normalised, and two images score
 //! `1 - |v - w|_1 / 2` in [0, 1].
 //!

@@ -1,3 +1,7 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
 //! Trajectory I/O and accuracy metrics, defined as [evo] defines them so that every figure uwnav
 //! reports can be recomputed with the tool the field trusts.
 //!
@@ -43,6 +47,7 @@ mod associate;
 mod error;
 mod io;
 mod metrics;
+#[cfg(feature = "plot")]
 pub mod plot;
 mod report;
 

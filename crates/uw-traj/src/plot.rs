@@ -8,6 +8,7 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
+use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
@@ -102,32 +103,33 @@ pub fn trajectories_top_view(
         let extra = (h * 4.0 / 3.0 - w) / 2.0;
         xr = (xr.start - extra)..(xr.end + extra);
     }
-    let root = BitMapBackend::new(path, (1000, 750)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
     let axis = ["x", "y", "z"];
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(xr, yr)
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc(format!("{} [m]", axis[a]))
-        .y_desc(format!("{} [m]", axis[b]))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    let lines = series.iter().enumerate().map(|(k, s)| {
-        let points: Vec<(f64, f64)> = s
-            .trajectory
-            .isometries()
-            .map(|p| (p.translation.vector[a], p.translation.vector[b]))
-            .collect();
-        (s.label, points, COLOURS[k % COLOURS.len()])
-    });
-    draw_lines(&mut chart, lines).map_err(&err)?;
-    root.present().map_err(|e| err(e.to_string()))
+    write_png(path, (1000, 750), |root| {
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(xr, yr)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} [m]", axis[a]))
+            .y_desc(format!("{} [m]", axis[b]))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let lines = series.iter().enumerate().map(|(k, s)| {
+            let points: Vec<(f64, f64)> = s
+                .trajectory
+                .isometries()
+                .map(|p| (p.translation.vector[a], p.translation.vector[b]))
+                .collect();
+            (s.label, points, COLOURS[k % COLOURS.len()])
+        });
+        draw_lines(&mut chart, lines)
+    })
+    .map_err(err)
 }
 
 /// Error against time (seconds from the first stamp), one curve per labelled series.
@@ -154,27 +156,52 @@ pub fn curves(
     let all = || series.iter().flat_map(|(_, v)| v.iter().copied());
     let xr = padded_range(all().map(|p| p.0));
     let yr = 0.0..padded_range(all().map(|p| p.1)).end;
-    let root = BitMapBackend::new(path, (1000, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(xr, yr)
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc(x_label)
-        .y_desc(y_label)
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    let lines = series
-        .iter()
-        .enumerate()
-        .map(|(k, (label, values))| (*label, values.clone(), COLOURS[(k + 1) % COLOURS.len()]));
-    draw_lines(&mut chart, lines).map_err(&err)?;
-    root.present().map_err(|e| err(e.to_string()))
+    write_png(path, (1000, 500), |root| {
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(xr, yr)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let lines = series
+            .iter()
+            .enumerate()
+            .map(|(k, (label, values))| (*label, values.clone(), COLOURS[(k + 1) % COLOURS.len()]));
+        draw_lines(&mut chart, lines)
+    })
+    .map_err(err)
+}
+
+/// Draws on an RGB buffer, then writes it as a PNG with `image` (plotters' own file encoder
+/// would bring a second, older `image` and `png` into every build).
+pub(crate) fn write_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<(), String> {
+    let mut rgb = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    image::save_buffer_with_format(
+        path,
+        &rgb,
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| e.to_string())
 }
 
 type Chart<'a, 'b> =

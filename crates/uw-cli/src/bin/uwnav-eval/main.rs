@@ -75,11 +75,13 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run() -> Result<()> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .nth(2)
-        .map(PathBuf::from)
-        .context("uw-cli must sit at <root>/crates/uw-cli")?;
+    // The uwnav repository (its fixtures, models and `target/eval`): `$UWNAV_ROOT`, which the
+    // repository's cargo configuration sets for `cargo run` and `cargo xtask`, else the
+    // current directory.
+    let root = match std::env::var_os("UWNAV_ROOT") {
+        Some(root) => PathBuf::from(root),
+        None => std::env::current_dir().context("the current directory")?,
+    };
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
