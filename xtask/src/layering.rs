@@ -4,7 +4,10 @@
 //!   on the machine;
 //! - stage crates meet only through `uw-core`: none depends (normally) on another workspace
 //!   crate, so each can be swapped, versioned and tested alone (dev-dependencies on the
-//!   simulator and the trajectory metrics are allowed).
+//!   simulator and the trajectory metrics are allowed);
+//! - every crate's `rust-version` is at least that of each of its normal dependencies (all
+//!   features), so the stated minimum is not contradicted by the graph. Only the installed
+//!   toolchain can build here; clippy's `incompatible_msrv` covers the standard library.
 
 use std::collections::{HashMap, VecDeque};
 use std::path::Path;
@@ -41,6 +44,7 @@ pub fn check_workspace(root: &Path) -> Result<()> {
     let metadata: Value = serde_json::from_slice(&out.stdout).context("cargo metadata output")?;
     let mut found = violations(&metadata, GUARDED, FORBIDDEN)?;
     found.extend(stage_violations(&metadata, STAGES, SHARED)?);
+    found.extend(rust_version_violations(&metadata)?);
     if !found.is_empty() {
         bail!("layering violated:\n  {}", found.join("\n  "));
     }
@@ -50,6 +54,7 @@ pub fn check_workspace(root: &Path) -> Result<()> {
         FORBIDDEN.join(", "),
         STAGES.join(", ")
     );
+    eprintln!("rust-version: no crate needs a newer Rust than it states (normal dependencies)");
     Ok(())
 }
 
@@ -80,6 +85,67 @@ pub fn stage_violations(metadata: &Value, stages: &[&str], shared: &str) -> Resu
                     name_of[stage_id]
                 ));
             }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// `"1.85"` or `"1.85.0"` as comparable numbers.
+fn parse_rust_version(text: &str) -> Option<(u32, u32, u32)> {
+    let mut parts = text.split('.').map(str::parse::<u32>);
+    let major = parts.next()?.ok()?;
+    let minor = parts.next().unwrap_or(Ok(0)).ok()?;
+    let patch = parts.next().unwrap_or(Ok(0)).ok()?;
+    Some((major, minor, patch))
+}
+
+/// Workspace crates whose `rust-version` is below one of their normal dependencies' (direct or
+/// not), as `crate (rust-version a) -> dependency needs b`, the most demanding dependency each.
+pub fn rust_version_violations(metadata: &Value) -> Result<Vec<String>> {
+    let packages = metadata["packages"]
+        .as_array()
+        .context("metadata without packages")?;
+    let version_of: HashMap<&str, (&str, (u32, u32, u32))> = packages
+        .iter()
+        .filter_map(|p| {
+            let text = p["rust_version"].as_str()?;
+            Some((p["id"].as_str()?, (text, parse_rust_version(text)?)))
+        })
+        .collect();
+    let members = metadata["workspace_members"]
+        .as_array()
+        .context("metadata without workspace_members")?;
+    let (name_of, normal_deps) = graph(metadata)?;
+    let mut found = Vec::new();
+    for member in members.iter().filter_map(Value::as_str) {
+        let Some(&(claimed_text, claimed)) = version_of.get(member) else {
+            found.push(format!("{} has no rust-version", name_of[member]));
+            continue;
+        };
+        let mut seen = std::collections::HashSet::from([member]);
+        let mut queue = VecDeque::from([member]);
+        let mut worst: Option<(&str, &str, (u32, u32, u32))> = None;
+        while let Some(id) = queue.pop_front() {
+            for &dep in normal_deps.get(id).map(Vec::as_slice).unwrap_or_default() {
+                if !seen.insert(dep) {
+                    continue;
+                }
+                queue.push_back(dep);
+                if let Some(&(text, needed)) = version_of.get(dep)
+                    && worst.is_none_or(|(_, _, w)| needed > w)
+                {
+                    worst = Some((name_of[dep], text, needed));
+                }
+            }
+        }
+        if let Some((dep, text, needed)) = worst
+            && needed > claimed
+        {
+            found.push(format!(
+                "{} (rust-version {claimed_text}) -> {dep} needs {text}",
+                name_of[member]
+            ));
         }
     }
     found.sort();
@@ -190,6 +256,41 @@ mod tests {
             violations(&m, GUARDED, FORBIDDEN)?,
             vec!["uw-plan -> helper -> ort"]
         );
+        Ok(())
+    }
+
+    #[test]
+    fn a_dependency_needing_newer_rust_is_reported() -> Result<()> {
+        let mut m = metadata(&[
+            (
+                "uw-core",
+                vec![dep("helper", None), dep("bench", Some("dev"))],
+            ),
+            ("helper", vec![dep("deep", None)]),
+            ("deep", vec![]),
+            ("bench", vec![]),
+        ]);
+        let versions = [
+            ("uw-core", "1.85"),
+            ("helper", "1.80.0"),
+            ("deep", "1.88"),
+            ("bench", "1.99"),
+        ];
+        for (package, (_, version)) in m["packages"]
+            .as_array_mut()
+            .context("packages")?
+            .iter_mut()
+            .zip(versions)
+        {
+            package["rust_version"] = json!(version);
+        }
+        m["workspace_members"] = json!(["uw-core"]);
+        assert_eq!(
+            rust_version_violations(&m)?,
+            vec!["uw-core (rust-version 1.85) -> deep needs 1.88"]
+        );
+        m["packages"][0]["rust_version"] = json!("1.88.0");
+        assert!(rust_version_violations(&m)?.is_empty());
         Ok(())
     }
 

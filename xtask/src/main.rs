@@ -2,7 +2,8 @@
 //!
 //! - `cargo xtask test`: provisions what the build needs (Debian packages, the ONNX Runtime
 //!   library, cargo-deny, the training environment), then runs fmt, clippy, every test, doc
-//!   tests, the pytest suite, cargo-deny and the layering check.
+//!   tests, docs (warnings denied), the pytest suite, the layering and Rust-version check,
+//!   cargo-deny (advisories offline) and the package checks (`packages`).
 //! - `cargo xtask eval`: runs every evaluation that exists on its embedded default data and
 //!   writes `target/eval/report.{json,md}`.
 //! - `cargo xtask augment | sim | train`: dataset augmentation, simulated sequences, detector
@@ -13,6 +14,7 @@
 //! need are installed, so measurements live in `uw-cli`'s `uwnav-eval` binary.
 
 mod layering;
+mod packages;
 mod provision;
 mod training;
 
@@ -80,6 +82,12 @@ enum Task {
     Provision,
     /// Only run the layering check.
     Layering,
+    /// Check the packages (`cargo package`, the file lists in docs/packages.md, the downstream
+    /// builds); `--write` only rewrites docs/packages.md.
+    Packages {
+        #[arg(long)]
+        write: bool,
+    },
 }
 
 fn main() -> Result<()> {
@@ -101,6 +109,10 @@ fn main() -> Result<()> {
         Task::Fuzz { minutes } => fuzz(&root, minutes),
         Task::Provision => provision::all(&root).map(|_| ()),
         Task::Layering => layering::check_workspace(&root),
+        Task::Packages { write: true } => packages::write_list(&root),
+        Task::Packages { write: false } => {
+            packages::check(&root, &provision::Tools::existing(&root).env())
+        }
     }
 }
 
@@ -248,6 +260,17 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
         run("tests", &["test", "--workspace", "--no-fail-fast"])?;
     }
     run("doc tests", &["test", "--workspace", "--doc"])?;
+    eprintln!("\n==> docs: RUSTDOCFLAGS=\"-D warnings\" cargo doc --workspace --no-deps");
+    let status = Command::new(&cargo)
+        .args(["doc", "--workspace", "--no-deps"])
+        .env("RUSTDOCFLAGS", "-D warnings")
+        .current_dir(root)
+        .envs(incremental)
+        .status()
+        .context("could not start cargo doc")?;
+    if !status.success() {
+        bail!("cargo doc failed ({status})");
+    }
     training::pytest(root, &tools.env())?;
     eprintln!("\n==> layering");
     layering::check_workspace(root)?;
@@ -270,6 +293,8 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     if !status.success() {
         bail!("cargo deny failed ({status})");
     }
+    eprintln!("\n==> packages: cargo package, docs/packages.md, downstream builds");
+    packages::check(root, &tools.env())?;
     eprintln!("\nall checks passed");
     Ok(())
 }

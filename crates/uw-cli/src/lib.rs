@@ -43,8 +43,11 @@ pub fn exit_with(result: anyhow::Result<()>) -> std::process::ExitCode {
 /// A simulator preset on the command line (both binaries).
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PresetArg {
+    /// Clear water, no current.
     Calm,
+    /// A steady current with gusts.
     Current,
+    /// Murky water: strong attenuation, backscatter and particles.
     Turbid,
 }
 

@@ -6,15 +6,23 @@ use crate::CoreError;
 /// Pinhole intrinsics of an undistorted (rectified) image, in pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CameraIntrinsics {
+    /// Focal length along x, pixels.
     pub fx: f64,
+    /// Focal length along y, pixels.
     pub fy: f64,
+    /// Principal point, x, pixels.
     pub cx: f64,
+    /// Principal point, y, pixels.
     pub cy: f64,
+    /// Image width the intrinsics belong to, pixels.
     pub width_px: u32,
+    /// Image height the intrinsics belong to, pixels.
     pub height_px: u32,
 }
 
 impl CameraIntrinsics {
+    /// A pinhole camera; non-finite or non-positive focal lengths, a non-finite principal point
+    /// and an empty image are refused.
     pub fn new(
         fx: f64,
         fy: f64,

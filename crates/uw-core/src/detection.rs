@@ -19,9 +19,13 @@ impl ClassId {
 /// `max` exclusive corner, with `min <= max`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BoundingBox {
+    /// Left edge, pixels.
     pub x_min: f32,
+    /// Top edge, pixels.
     pub y_min: f32,
+    /// Right edge, pixels (at least `x_min`).
     pub x_max: f32,
+    /// Bottom edge, pixels (at least `y_min`).
     pub y_max: f32,
 }
 
@@ -51,18 +55,22 @@ impl BoundingBox {
         })
     }
 
+    /// `x_max - x_min`, pixels.
     pub fn width(&self) -> f32 {
         self.x_max - self.x_min
     }
 
+    /// `y_max - y_min`, pixels.
     pub fn height(&self) -> f32 {
         self.y_max - self.y_min
     }
 
+    /// Width times height, square pixels.
     pub fn area(&self) -> f32 {
         self.width() * self.height()
     }
 
+    /// The centre `(x, y)`, pixels.
     pub fn center(&self) -> (f32, f32) {
         (
             0.5 * (self.x_min + self.x_max),
@@ -98,7 +106,9 @@ impl BoundingBox {
 /// One detected object in one image.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Detection {
+    /// Where in the image, pixels of the frame passed to the detector.
     pub bbox: BoundingBox,
+    /// What it is.
     pub class_id: ClassId,
     /// Confidence in [0, 1].
     pub score: f32,

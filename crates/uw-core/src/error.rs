@@ -5,19 +5,30 @@ use std::fmt;
 pub enum CoreError {
     /// A value that must be finite was NaN or infinite.
     #[error("{what} must be finite, got {value}")]
-    NonFinite { what: &'static str, value: f64 },
+    NonFinite {
+        /// The quantity, e.g. `"timestamp"`.
+        what: &'static str,
+        /// The value given.
+        value: f64,
+    },
     /// A value outside its documented range.
     #[error("{what} out of range: {value} (expected {expected})")]
     OutOfRange {
+        /// The quantity.
         what: &'static str,
+        /// The value given.
         value: f64,
+        /// The range it must lie in, in words.
         expected: &'static str,
     },
     /// Buffer sizes that disagree with the declared shape.
     #[error("{what}: expected {expected} elements, got {actual}")]
     ShapeMismatch {
+        /// The buffer.
         what: &'static str,
+        /// Elements the shape calls for.
         expected: usize,
+        /// Elements there are.
         actual: usize,
     },
 }
@@ -38,14 +49,17 @@ pub enum StageErrorKind {
 /// error as the source.
 #[derive(Debug, thiserror::Error)]
 pub struct StageError {
+    /// What the composer should do about it.
     pub kind: StageErrorKind,
     /// The stage that failed, e.g. `"detect"`.
     pub stage: &'static str,
     #[source]
+    /// The stage crate's own error.
     pub source: Box<dyn std::error::Error + Send + Sync + 'static>,
 }
 
 impl StageError {
+    /// An error of `stage`, of `kind`, caused by `source`.
     pub fn new(
         stage: &'static str,
         kind: StageErrorKind,

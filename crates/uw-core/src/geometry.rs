@@ -6,6 +6,7 @@ use crate::{CoreError, Timestamp};
 /// The pose of the vehicle body in the world at one instant.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StampedPose {
+    /// When the body was there.
     pub stamp: Timestamp,
     /// Maps points from the body frame to the world frame.
     pub world_from_body: Isometry3<f64>,
@@ -19,8 +20,11 @@ pub struct StampedPose {
 /// [`PoseWithCovariance::new`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PoseWithCovariance {
+    /// When the body was there.
     pub stamp: Timestamp,
+    /// Maps points from the body frame to the world frame.
     pub world_from_body: Isometry3<f64>,
+    /// Covariance of `[position in world, rotation vector in world]`, m² and rad².
     pub covariance: Matrix6<f64>,
 }
 

@@ -11,12 +11,17 @@ use crate::{ClassId, CoreError};
 pub struct GridGeometry {
     /// World position of the corner of cell (0, 0).
     pub origin_m: Point2<f64>,
+    /// Cell side, metres.
     pub resolution_m: f64,
+    /// Cells along x (columns).
     pub width: usize,
+    /// Cells along y (rows).
     pub height: usize,
 }
 
 impl GridGeometry {
+    /// A grid of `width` x `height` cells of `resolution_m` with its lower-left corner at
+    /// `origin_m`; a non-finite or non-positive resolution or a non-finite origin is refused.
     pub fn new(
         origin_m: Point2<f64>,
         resolution_m: f64,
@@ -44,10 +49,12 @@ impl GridGeometry {
         })
     }
 
+    /// Number of cells.
     pub fn len(&self) -> usize {
         self.width * self.height
     }
 
+    /// Whether the grid has no cells.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -70,6 +77,7 @@ impl GridGeometry {
         )
     }
 
+    /// Row-major index of cell `(col, row)`.
     pub fn index(&self, col: usize, row: usize) -> usize {
         row * self.width + col
     }
@@ -91,6 +99,7 @@ pub const NEIGHBOURS_8: [(i64, i64); 8] = [
 /// The planner's view of the world: a raster of what matters for a route.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CostMap {
+    /// The cells the layers are indexed by.
     pub geometry: GridGeometry,
     /// Cells the vehicle must not enter (obstacles already inflated by the vehicle radius).
     pub blocked: Vec<bool>,
@@ -135,15 +144,20 @@ impl CostMap {
 /// A connected patch of target-class cells: something to collect.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Target {
+    /// Centre of the target in the world, metres.
     pub position_m: Point2<f64>,
+    /// Its majority class.
     pub class_id: ClassId,
+    /// Cleaning priority in [0, 1]; higher is collected first.
     pub priority: f32,
+    /// Cells it covers.
     pub cells: usize,
 }
 
 /// One point of a route, in the world plane, with the heading to hold there.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Waypoint {
+    /// Position in the world, metres.
     pub position_m: Point2<f64>,
     /// Yaw from the world x axis, counter-clockwise, radians in (-pi, pi].
     pub heading_rad: f64,
@@ -152,7 +166,9 @@ pub struct Waypoint {
 /// A planned route from start to goal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Route {
+    /// The route's points from start to goal.
     pub waypoints: Vec<Waypoint>,
+    /// Length along the waypoints, metres.
     pub length_m: f64,
     /// Search nodes expanded to find it, a measure of planning effort.
     pub expanded_nodes: usize,

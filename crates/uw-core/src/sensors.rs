@@ -13,6 +13,7 @@ pub enum PixelFormat {
 }
 
 impl PixelFormat {
+    /// Bytes per pixel.
     pub fn channels(self) -> usize {
         match self {
             PixelFormat::Gray8 => 1,
@@ -24,12 +25,17 @@ impl PixelFormat {
 /// One camera image, row-major, tightly packed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImageFrame {
+    /// Exposure time.
     pub stamp: Timestamp,
     /// Which camera took it (`"cam0"`, `"cam1"`).
     pub camera: String,
+    /// Width, pixels.
     pub width_px: u32,
+    /// Height, pixels.
     pub height_px: u32,
+    /// Layout of `data`.
     pub format: PixelFormat,
+    /// Row-major pixels, `width_px * height_px * format.channels()` bytes.
     pub data: Vec<u8>,
 }
 
@@ -72,13 +78,16 @@ fn check_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError> {
 /// Gyroscope and accelerometer reading in the IMU (= body) frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ImuSample {
+    /// Sample time.
     pub stamp: Timestamp,
+    /// Gyroscope reading in the body frame, rad/s.
     pub angular_velocity_radps: Vector3<f64>,
     /// Specific force (includes the reaction to gravity: +9.81 on z at rest, z up).
     pub linear_acceleration_mps2: Vector3<f64>,
 }
 
 impl ImuSample {
+    /// Refuses non-finite readings.
     pub fn validate(&self) -> Result<(), CoreError> {
         check_finite(
             "IMU angular velocity",
@@ -93,6 +102,7 @@ impl ImuSample {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImuGravity {
     samples: Vec<ImuSample>,
+    /// Length of the averaging window before each instant, seconds.
     pub window_s: f64,
     /// The mean's magnitude may be this far off standard gravity; further off, the vehicle is
     /// accelerating and the mean is not gravity alone.
@@ -152,12 +162,16 @@ impl ImuGravity {
 /// Depth below the surface from a pressure sensor, metres, positive down.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DepthSample {
+    /// Sample time.
     pub stamp: Timestamp,
+    /// Depth below the surface, metres (positive down).
     pub depth_m: f64,
+    /// 1-σ noise of `depth_m`, metres.
     pub sigma_m: f64,
 }
 
 impl DepthSample {
+    /// Refuses non-finite values.
     pub fn validate(&self) -> Result<(), CoreError> {
         check_finite("depth", &[self.depth_m, self.sigma_m])
     }
@@ -166,14 +180,18 @@ impl DepthSample {
 /// Doppler velocity log: velocity over ground in the body frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DvlSample {
+    /// Sample time.
     pub stamp: Timestamp,
+    /// Velocity over the seabed in the body frame, m/s.
     pub velocity_in_body_mps: Vector3<f64>,
+    /// 1-σ noise per axis, m/s.
     pub sigma_mps: f64,
     /// False when the DVL lost bottom lock; the velocity is then meaningless.
     pub bottom_lock: bool,
 }
 
 impl DvlSample {
+    /// Refuses non-finite values.
     pub fn validate(&self) -> Result<(), CoreError> {
         check_finite("DVL velocity", self.velocity_in_body_mps.as_slice())?;
         check_finite("DVL sigma", &[self.sigma_mps])
@@ -183,11 +201,14 @@ impl DvlSample {
 /// Commanded thruster force along the body axes, newtons.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ThrustSample {
+    /// Sample time.
     pub stamp: Timestamp,
+    /// Thruster force in the body frame, newtons.
     pub force_in_body_n: Vector3<f64>,
 }
 
 impl ThrustSample {
+    /// Refuses non-finite values.
     pub fn validate(&self) -> Result<(), CoreError> {
         check_finite("thrust", self.force_in_body_n.as_slice())
     }
@@ -200,15 +221,20 @@ impl ThrustSample {
 )]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Measurement {
+    /// An inertial sample.
     Imu(ImuSample),
+    /// A pressure depth.
     Depth(DepthSample),
+    /// A Doppler velocity log sample.
     Dvl(DvlSample),
+    /// The commanded thrust (input of a dynamics model).
     Thrust(ThrustSample),
     /// A pose from visual SLAM (`world_from_body` in the SLAM map frame) with its covariance.
     VisualPose(PoseWithCovariance),
 }
 
 impl Measurement {
+    /// The sample's time.
     pub fn stamp(&self) -> Timestamp {
         match self {
             Measurement::Imu(m) => m.stamp,

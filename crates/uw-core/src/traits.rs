@@ -16,6 +16,7 @@ use crate::{
 /// `InvalidInput` means this frame was unusable (wrong format, empty) and the detector's state is
 /// unchanged.
 pub trait Detector: Send {
+    /// Boxes in `frame`; an unusable frame is an `InvalidInput` error.
     fn detect(&mut self, frame: &ImageFrame) -> Result<Vec<Detection>, StageError>;
     /// Names indexed by [`ClassId`].
     fn class_names(&self) -> &[String];
@@ -26,6 +27,7 @@ pub trait Detector: Send {
 pub enum TrackingState {
     /// Not enough parallax or features yet to build the first map.
     Initializing,
+    /// Tracking: the pose of this frame is estimated.
     Ok,
     /// Tracking failed on this frame; the tracker will try to relocalise on later ones.
     Lost,
@@ -34,15 +36,18 @@ pub enum TrackingState {
 /// What a [`Tracker`] reports for one frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrackedFrame {
+    /// The frame's time.
     pub stamp: Timestamp,
     /// Camera pose in the SLAM map frame (the tracker's own: its origin, axes and, for a
     /// monocular tracker, its scale). Meaningful only when `state` is `Ok`.
     pub map_from_camera: Isometry3<f64>,
     /// Covariance of the pose, same 6-vector convention as [`PoseWithCovariance`].
     pub covariance: Matrix6<f64>,
+    /// Whether the pose is meaningful.
     pub state: TrackingState,
     /// Map points matched and kept as inliers by the pose optimisation.
     pub inliers: usize,
+    /// Whether this frame became a keyframe of the map.
     pub is_keyframe: bool,
 }
 
@@ -50,7 +55,9 @@ pub struct TrackedFrame {
 /// map to the world ([`crate::StampedPose`] is `world_from_body`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StampedMapPose {
+    /// The frame's time.
     pub stamp: Timestamp,
+    /// Camera pose in the SLAM map frame.
     pub map_from_camera: Isometry3<f64>,
 }
 
@@ -73,7 +80,9 @@ pub struct SemanticMapPoint {
     pub point_in_map: Point3<f64>,
     /// Majority class over its observations; `None` when never seen inside a box.
     pub class_id: Option<ClassId>,
+    /// Cleaning priority of that class, in [0, 1].
     pub cleaning_priority: f32,
+    /// Frames it was observed in.
     pub observations: u32,
 }
 
@@ -81,10 +90,13 @@ pub struct SemanticMapPoint {
 /// world, as a grid mapper integrates it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SemanticWorldPoint {
+    /// Its position in the world, metres.
     pub point_in_world: Point3<f64>,
     /// Majority class over its observations; `None` when never seen inside a box.
     pub class_id: Option<ClassId>,
+    /// Cleaning priority of that class, in [0, 1].
     pub cleaning_priority: f32,
+    /// Frames it was observed in.
     pub observations: u32,
 }
 
@@ -106,11 +118,13 @@ impl SemanticWorldPoint {
 /// `detections` belong to this frame and may be empty. The map frame is fixed at initialisation;
 /// monocular trackers document their scale.
 pub trait Tracker: Send {
+    /// Tracks one frame, with the detections found in it.
     fn track(
         &mut self,
         frame: &ImageFrame,
         detections: &[Detection],
     ) -> Result<TrackedFrame, StageError>;
+    /// The camera model the tracker uses.
     fn intrinsics(&self) -> &CameraIntrinsics;
     /// Gravity ("down") in the camera frame of the next frame to be tracked, for example from
     /// the accelerometer averaged over a short window. Optional: a monocular tracker uses it
@@ -141,7 +155,9 @@ pub struct EstimatorStep {
 /// an `InvalidInput` error and leaves the state untouched. [`StateEstimator::estimate`] gives
 /// `world_from_body` and its covariance, `None` before initialisation.
 pub trait StateEstimator: Send {
+    /// Feeds one measurement, in timestamp order.
     fn process(&mut self, measurement: &Measurement) -> Result<EstimatorStep, StageError>;
+    /// The current `world_from_body` with its covariance; `None` before initialisation.
     fn estimate(&self) -> Option<PoseWithCovariance>;
     /// Ties a SLAM map to the world: from now on [`Measurement::VisualPose`] is
     /// `map_from_body` in map units, with `world = world_from_map · (scale · map)`, and the
@@ -182,9 +198,13 @@ pub enum MapObservation {
     /// Detections in a frame taken from `world_from_camera`, placed with `range_m` (box centre
     /// ray at that range) when no map point falls inside a box.
     Detections {
+        /// Where the camera was when it took the frame.
         world_from_camera: Isometry3<f64>,
+        /// The camera model of the frame.
         intrinsics: CameraIntrinsics,
+        /// The frame's detections.
         detections: Vec<Detection>,
+        /// Range along the box-centre ray used when no map point falls in a box, metres.
         range_m: f64,
     },
 }
@@ -195,6 +215,7 @@ pub enum MapObservation {
 /// [`MapObservation::MapSnapshot`] replaces only the previous snapshot); an observation
 /// outside the grid's extent is ignored and counted, not an error.
 pub trait GridMapper: Send {
+    /// Integrates one observation; one outside the grid is ignored and counted.
     fn integrate(&mut self, observation: &MapObservation) -> Result<(), StageError>;
     /// The current planner view.
     fn cost_map(&self) -> CostMap;
@@ -210,6 +231,7 @@ pub trait GridMapper: Send {
 /// blocked cell and never cuts the corner of one. A start or goal outside the map or blocked is
 /// `InvalidInput`; no path is `Unavailable`.
 pub trait Planner: Send {
+    /// Plans a route from `start_m` to `goal_m` (world, metres) on `map`.
     fn plan(
         &mut self,
         map: &CostMap,

@@ -1,6 +1,10 @@
 //! Targets: decode + NMS of 8,400 candidates under 1 ms; AP over 1,000 images under 50 ms, one
 //! core. Also the letterbox (OpenCV resize + pad + NCHW float conversion) of a Trash-ICRA19
 //! sized frame (480x360) to the two network sizes we use.
+#![allow(
+    missing_docs,
+    reason = "criterion_group! defines an undocumented public function"
+)]
 
 use std::hint::black_box;
 use std::path::PathBuf;

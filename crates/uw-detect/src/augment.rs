@@ -21,7 +21,9 @@ use crate::enhance::Enhancement;
 /// One labelled object, in pixels of the current image.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LabelledBox {
+    /// What it is.
     pub class_id: ClassId,
+    /// Where, pixels.
     pub bbox: BoundingBox,
     /// Partly hidden: the VOC `truncated` flag, or covered by an occlusion block here. The
     /// occlusion-aware CIoU loss of the improved network reads it.
@@ -33,28 +35,39 @@ pub struct LabelledBox {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AugmentConfig {
+    /// Probability of a blue-green colour cast.
     pub colour_cast_p: f64,
     /// Strength range of the cast: 0 none, 1 the full 0.2:0.6:0.2 ratio.
     pub colour_cast_strength: (f64, f64),
+    /// Probability of Gaussian noise.
     pub noise_p: f64,
     /// Standard deviation range, grey levels.
     pub noise_sigma: (f64, f64),
+    /// Probability of motion blur.
     pub motion_blur_p: f64,
     /// Kernel length range, pixels (random angle).
     pub motion_blur_len: (u32, u32),
+    /// Probability of occluding blocks.
     pub occlusion_p: f64,
+    /// Number of blocks, range.
     pub occlusion_blocks: (u32, u32),
     /// Block side as a fraction of the shorter image side.
     pub occlusion_size: (f64, f64),
     /// A box counts as occluded once this fraction of it is covered.
     pub occluded_fraction: f64,
+    /// Probability of turning the image grey.
     pub greyscale_p: f64,
+    /// Probability of a random crop.
     pub crop_p: f64,
     /// Side of the crop window as a fraction of the image side.
     pub crop_scale: (f64, f64),
+    /// Probability of a horizontal flip.
     pub flip_p: f64,
+    /// Probability of a rotation.
     pub rotate_p: f64,
+    /// Largest rotation either way, degrees.
     pub rotate_max_deg: f64,
+    /// Probability of CLAHE.
     pub clahe_p: f64,
     /// A box survives a geometric step when at least this fraction of it stays visible.
     pub min_visible: f64,

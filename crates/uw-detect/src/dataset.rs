@@ -31,18 +31,24 @@ pub const TRASH_ICRA19_CLASSES: [&str; 3] = ["plastic", "bio", "rov"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
+/// How bad a [`Problem`] is.
 pub enum Severity {
+    /// The file is read, with the problem noted.
     Warning,
+    /// The file (or the box) is left out.
     Error,
 }
 
 /// Something wrong with one file, and where.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Problem {
+    /// How bad.
     pub severity: Severity,
+    /// The file.
     pub path: PathBuf,
     /// 1-based line, for text files.
     pub line: Option<usize>,
+    /// What is wrong.
     pub message: String,
 }
 
@@ -67,10 +73,13 @@ impl fmt::Display for Problem {
 /// One ground-truth object.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GtBox {
+    /// What it is.
     pub class_id: ClassId,
     /// Pixels of the original image.
     pub bbox: BoundingBox,
+    /// The VOC `truncated` flag (partly outside or hidden).
     pub truncated: bool,
+    /// The VOC `difficult` flag.
     pub difficult: bool,
 }
 
@@ -79,11 +88,15 @@ pub struct GtBox {
 pub struct ImageRecord {
     /// Position in the sorted file list, stable across runs.
     pub id: u64,
+    /// The image file.
     pub path: PathBuf,
     /// The video sequence: the file name before `_frame`.
     pub sequence: String,
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
+    /// Its labelled objects.
     pub boxes: Vec<GtBox>,
     /// `timestamp` overlay boxes from the VOC file.
     pub overlays: Vec<BoundingBox>,
@@ -94,16 +107,21 @@ pub struct ImageRecord {
 /// Which images to read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Split {
+    /// The released training split.
     Train,
+    /// The released validation split, where there is one.
     Val,
+    /// The released test split (shares sequences with train).
     Test,
     /// A sequence-disjoint holdout carved from `train`: the sequences whose name hashes into the
     /// lowest `percent` of 100 buckets.
     SeqHoldout {
+        /// Share of the sequences held out, percent.
         percent: u8,
     },
     /// The rest of `train` after [`Split::SeqHoldout`], for training.
     SeqTrain {
+        /// Share of the sequences held out, percent.
         percent: u8,
     },
 }
@@ -139,15 +157,18 @@ pub fn in_holdout(sequence: &str, percent: u8) -> bool {
 }
 
 #[derive(Debug, Clone, Default)]
+/// How a dataset is read.
 pub struct ReadOptions {
     /// Any problem is an error.
     pub strict: bool,
     /// Decode every image (catches corrupt files; reading is slower).
     pub decode_images: bool,
+    /// Class names by id; labels with other ids are problems.
     pub class_names: Vec<String>,
 }
 
 impl ReadOptions {
+    /// Trash-ICRA19: lenient, decoding every image, classes plastic, bio, rov.
     pub fn trash_icra19() -> Self {
         Self {
             strict: false,
@@ -160,9 +181,13 @@ impl ReadOptions {
 /// A read split: the usable images, the ones left out, and every problem.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct Dataset {
+    /// The usable images.
     pub images: Vec<ImageRecord>,
+    /// Files left out, each with a problem saying why.
     pub excluded: Vec<PathBuf>,
+    /// Every problem found.
     pub problems: Vec<Problem>,
+    /// Class names by id.
     pub class_names: Vec<String>,
 }
 

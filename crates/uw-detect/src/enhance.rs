@@ -18,11 +18,13 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Enhancement {
+    /// Red (and optionally blue) channel compensation from green (Ancuti et al. 2018).
     pub colour_compensation: bool,
     /// Strength `alpha` of the red (and blue) compensation; Ancuti et al. use 1.
     pub compensation_alpha: f64,
     /// Also compensate blue (for green water; deep blue water should leave it off).
     pub compensate_blue: bool,
+    /// Contrast-limited adaptive histogram equalisation on the lightness channel.
     pub clahe: bool,
     /// OpenCV's `clipLimit`.
     pub clahe_clip_limit: f64,
@@ -54,6 +56,7 @@ impl Enhancement {
         }
     }
 
+    /// Whether no step runs.
     pub fn is_identity(&self) -> bool {
         !self.colour_compensation && !self.clahe
     }

@@ -52,32 +52,62 @@ use std::path::PathBuf;
 /// Errors of the detection crate.
 #[derive(Debug, thiserror::Error)]
 pub enum DetectError {
+    /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// What the system said.
         #[source]
         source: std::io::Error,
     },
+    /// A dataset root in neither known layout.
     #[error("{path}: no dataset layout found (expected dataset/<split>/ or images/ + labels/)")]
-    Layout { path: PathBuf },
+    Layout {
+        /// The root given.
+        path: PathBuf,
+    },
     /// With `strict`, the first problem found.
     #[error("{0}")]
     Strict(dataset::Problem),
+    /// A JSON file (COCO, configuration) that does not parse or does not fit.
     #[error("{path}: {reason}")]
-    Json { path: PathBuf, reason: String },
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, with line and column where serde_json gives them.
+        reason: String,
+    },
+    /// The inference engine failed (ONNX Runtime missing, a session error).
     #[error("inference backend: {0}")]
     Backend(String),
+    /// A model that is missing, not ONNX, or not a detector of the expected shape.
     #[error("model {path}: {reason}")]
-    Model { path: PathBuf, reason: String },
+    Model {
+        /// The model file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An image that cannot be used (undecodable, empty, too large).
     #[error("{path}: {reason}")]
-    Image { path: PathBuf, reason: String },
+    Image {
+        /// The image file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A setting outside its range, named with its value.
     #[error("detector setting {name} = {value}: {expected}")]
     Config {
+        /// The setting.
         name: &'static str,
+        /// Its value.
         value: String,
+        /// The range it must lie in.
         expected: &'static str,
     },
+    /// OpenCV failed on an image.
     #[cfg(feature = "opencv")]
     #[error("opencv: {0}")]
     OpenCv(#[from] opencv::Error),

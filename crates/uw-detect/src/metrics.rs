@@ -12,19 +12,26 @@ use crate::dataset::ImageRecord;
 /// One detection of one image, in original-image pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Prediction {
+    /// The image, [`ImageRecord::id`](crate::dataset::ImageRecord::id).
     pub image_id: u64,
+    /// Predicted class.
     pub class_id: ClassId,
+    /// Box in original-image pixels.
     pub bbox: BoundingBox,
+    /// Confidence in [0, 1].
     pub score: f32,
 }
 
 /// Per-class figures of one method.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ClassAp {
+    /// The class.
     pub class_id: ClassId,
+    /// Ground-truth boxes of the class.
     pub ground_truth: usize,
     /// `None` where the method defines no value (COCO: no ground truth).
     pub ap50: Option<f64>,
+    /// AP averaged over IoU 0.50:0.05:0.95.
     pub ap50_95: Option<f64>,
 }
 
@@ -41,9 +48,13 @@ impl ClassAp {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Average precision of one method on one set of images.
 pub struct ApReport {
+    /// Mean AP at IoU 0.5 over the classes with ground truth.
     pub map50: f64,
+    /// Mean AP over IoU 0.50:0.05:0.95.
     pub map50_95: f64,
+    /// Per class.
     pub per_class: Vec<ClassAp>,
     /// Precision at recall 0, 0.01, ..., 1 (IoU 0.5), per class: the PR curve.
     pub pr_curve_50: Vec<Vec<f64>>,
@@ -313,11 +324,17 @@ impl Matched {
 /// Precision and recall of one class at a score threshold.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PrecisionRecall {
+    /// The class.
     pub class_id: ClassId,
+    /// Predictions matched to a ground-truth box.
     pub true_positives: usize,
+    /// Predictions matched to none.
     pub false_positives: usize,
+    /// Ground-truth boxes of the class.
     pub ground_truth: usize,
+    /// `TP / (TP + FP)`.
     pub precision: f64,
+    /// `TP / ground truth`.
     pub recall: f64,
 }
 

@@ -28,10 +28,12 @@ pub struct OnnxInfo {
     /// Elements of all floating-point initializers. For an ultralytics export this is the fused
     /// network's weights plus the head's anchor-point and stride constants (3 x N values).
     pub params: u64,
+    /// The model's `metadata_props`, key and value.
     pub metadata: Vec<(String, String)>,
 }
 
 impl OnnxInfo {
+    /// The metadata value of `key`.
     pub fn metadata(&self, key: &str) -> Option<&str> {
         self.metadata
             .iter()
@@ -58,6 +60,7 @@ struct TensorProto {
 /// BFLOAT16): weights. Integer initializers are shapes and indices, not parameters.
 const FLOAT_TYPES: [i32; 4] = [1, 10, 11, 16];
 
+/// Reads the parameter count and metadata of an ONNX model's bytes.
 pub fn read(model: &[u8]) -> Result<OnnxInfo, String> {
     let model = ModelProto::decode(model).map_err(|e| format!("not an ONNX model: {e}"))?;
     let graph = model.graph.ok_or("the ONNX model has no graph")?;

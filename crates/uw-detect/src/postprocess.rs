@@ -12,12 +12,19 @@ use uw_core::{BoundingBox, ClassId, Detection};
 /// by `pad_left`/`pad_top` (grey 114) to `dst`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Letterbox {
+    /// Resize factor from the source image to the network input.
     pub scale: f64,
+    /// Width after resizing, pixels.
     pub resized_w: u32,
+    /// Height after resizing, pixels.
     pub resized_h: u32,
+    /// Padding on the left, pixels.
     pub pad_left: u32,
+    /// Padding on top, pixels.
     pub pad_top: u32,
+    /// Padding on the right, pixels.
     pub pad_right: u32,
+    /// Padding at the bottom, pixels.
     pub pad_bottom: u32,
 }
 
@@ -70,8 +77,11 @@ impl Letterbox {
 /// A scored box in network-input pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Candidate {
+    /// Box in network-input pixels.
     pub bbox: BoundingBox,
+    /// Best class.
     pub class_id: ClassId,
+    /// Its score.
     pub score: f32,
 }
 

@@ -34,6 +34,7 @@ pub enum Backend {
 }
 
 impl Backend {
+    /// The backend's name in reports.
     pub fn name(self) -> &'static str {
         match self {
             Backend::OnnxRuntime => "onnxruntime",
@@ -46,11 +47,13 @@ impl Backend {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetectorConfig {
+    /// The inference engine.
     pub backend: Backend,
     /// Minimum class score kept: 0.25 for prediction, 0.001 for mAP evaluation.
     pub conf: f32,
     /// NMS IoU threshold.
     pub iou: f32,
+    /// Most detections kept per image.
     pub max_det: usize,
     /// Intra-op threads; 0 means one per available core.
     pub threads: usize,
@@ -58,6 +61,7 @@ pub struct DetectorConfig {
     pub names_file: Option<PathBuf>,
     /// Cleaning priority per class name; a class not listed gets 0.
     pub priorities: Vec<(String, f32)>,
+    /// Enhancement before inference (off by default).
     pub enhancement: Enhancement,
     /// Test-time augmentation: three passes per image (full size; 0.83 of it, mirrored; 0.67
     /// of it), merged by one NMS. Ultralytics' `augment=True` scheme: the full pass drops its
@@ -121,8 +125,11 @@ pub const MAX_IMAGE_PIXELS: u64 = 100_000_000;
 /// Wall time of the three steps of one image, in milliseconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct StepTimes {
+    /// Decode, enhancement, letterbox and tensor layout, ms.
     pub preprocess_ms: f64,
+    /// The network, ms.
     pub inference_ms: f64,
+    /// Decoding, NMS and the map back to pixels, ms.
     pub postprocess_ms: f64,
 }
 
@@ -223,6 +230,8 @@ fn model_error(path: &Path, reason: impl std::fmt::Display) -> DetectError {
 }
 
 impl YoloDetector {
+    /// Loads an ultralytics YOLOv8 ONNX export; a bad setting, a missing file or a model of
+    /// another shape is an error naming it.
     pub fn load(model: &Path, config: DetectorConfig) -> Result<Self, DetectError> {
         config.validate()?;
         let env = init_backend(config.backend)?;
@@ -289,6 +298,7 @@ impl YoloDetector {
         })
     }
 
+    /// The settings it runs with.
     pub fn config(&self) -> &DetectorConfig {
         &self.config
     }
@@ -303,6 +313,7 @@ impl YoloDetector {
         (self.input_w, self.input_h)
     }
 
+    /// The inference engine in use.
     pub fn backend(&self) -> Backend {
         self.config.backend
     }

@@ -1,6 +1,10 @@
 //! Predict + update throughput on one core: PaperEkf (target >= 1,000,000 steps/s) and UwEkf
 //! (target >= 200,000 steps/s). One step = one prediction and one measurement update (PaperEkf:
 //! 6-DoF pose; UwEkf: an IMU propagation and a depth update, its most common pair).
+#![allow(
+    missing_docs,
+    reason = "criterion_group! defines an undocumented public function"
+)]
 
 use std::hint::black_box;
 

@@ -18,13 +18,22 @@ const GRAVITY: Vector3<f64> = Vector3::new(0.0, 0.0, -9.81);
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+/// Settings of [`UwEkf`]: noise densities, initial uncertainty, the SLAM map's tie to the world,
+/// gating and adaptation, and the thrust/drag fallback model.
 pub struct UwEkfConfig {
+    /// Gyroscope white-noise density, rad/s per √Hz.
     pub gyro_noise_radps: f64,
+    /// Accelerometer white-noise density, m/s² per √Hz.
     pub accel_noise_mps2: f64,
+    /// Random walk of the gyroscope bias, rad/s per √s.
     pub gyro_bias_walk: f64,
+    /// Random walk of the accelerometer bias, m/s² per √s.
     pub accel_bias_walk: f64,
+    /// 1-σ of the initial velocity, m/s.
     pub initial_velocity_sigma_mps: f64,
+    /// 1-σ of the initial gyroscope bias, rad/s.
     pub initial_gyro_bias_sigma: f64,
+    /// 1-σ of the initial accelerometer bias, m/s².
     pub initial_accel_bias_sigma: f64,
     /// Use the orientation of SLAM poses (false: position only).
     pub pose_orientation: bool,
@@ -32,7 +41,9 @@ pub struct UwEkfConfig {
     pub world_from_map: Isometry3<f64>,
     /// Initial map scale (world metres per map unit) and whether to estimate it.
     pub map_scale: f64,
+    /// Estimate the map scale as a state (false: keep `map_scale`).
     pub estimate_map_scale: bool,
+    /// 1-σ of the initial log map scale.
     pub initial_log_scale_sigma: f64,
     /// Random walk of the log map scale per sqrt(second): a monocular map's scale drifts.
     #[serde(default)]
@@ -51,7 +62,9 @@ pub struct UwEkfConfig {
     pub replay_window_s: f64,
     /// Without IMU for this long, propagate with the thrust/drag model.
     pub imu_timeout_s: f64,
+    /// Vehicle mass of the thrust/drag model, kg.
     pub mass_kg: f64,
+    /// Quadratic drag coefficient of that model, N per (m/s)².
     pub drag_quadratic: f64,
     /// Process noise of the thrust/drag model, m/s² (unmodelled current).
     pub model_accel_noise_mps2: f64,
@@ -89,15 +102,25 @@ impl Default for UwEkfConfig {
 /// Accepted and rejected updates per measurement kind.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct UwEkfCounts {
+    /// IMU samples propagated.
     pub imu: u64,
+    /// Propagations by the thrust/drag model (no IMU for `imu_timeout_s`).
     pub model_predictions: u64,
+    /// SLAM pose updates accepted.
     pub pose_accepted: u64,
+    /// SLAM pose updates rejected by the gate.
     pub pose_rejected: u64,
+    /// Depth updates accepted.
     pub depth_accepted: u64,
+    /// Depth updates rejected by the gate.
     pub depth_rejected: u64,
+    /// DVL updates accepted.
     pub dvl_accepted: u64,
+    /// DVL updates rejected by the gate.
     pub dvl_rejected: u64,
+    /// Late measurements inserted into the history and replayed.
     pub late_replayed: u64,
+    /// Measurements older than the replay window, refused.
     pub too_late: u64,
     /// NIS of the most recent rejections (at most 32), for logs.
     pub recent_rejections: Vec<(String, f64)>,
@@ -152,16 +175,22 @@ struct Filter {
 /// The error-state EKF (see the crate docs).
 #[derive(Debug, Clone)]
 pub struct UwEkf {
+    /// The settings it runs with.
     pub config: UwEkfConfig,
     filter: Option<Filter>,
     /// Measurements inside the replay window with the filter state before each.
     history: VecDeque<(Measurement, Filter)>,
+    /// What it did so far.
     pub counts: UwEkfCounts,
+    /// Innovation of the last update.
     pub last_innovation: Option<Vec<f64>>,
+    /// Normalised innovation squared of the last update.
     pub last_nis: Option<f64>,
 }
 
 impl UwEkf {
+    /// A filter with `config`, refused when a setting is out of range; it initialises on its
+    /// first pose.
     pub fn new(config: UwEkfConfig) -> Result<Self, EkfError> {
         let positive = [
             config.gyro_noise_radps,
@@ -236,6 +265,7 @@ impl UwEkf {
         self.filter.as_ref().map(|f| (f.x.bg, f.x.ba))
     }
 
+    /// The velocity in the world frame, m/s, once initialised.
     pub fn velocity_world_mps(&self) -> Option<Vector3<f64>> {
         self.filter.as_ref().map(|f| f.x.v)
     }

@@ -40,18 +40,30 @@ use uw_core::{StageError, StageErrorKind, Timestamp};
 /// Errors of both filters.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EkfError {
+    /// A NaN or infinite input, refused before the state is touched.
     #[error("{what} is not finite ({value})")]
-    NonFinite { what: &'static str, value: f64 },
+    NonFinite {
+        /// The quantity.
+        what: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// A measurement older than the replay window allows.
     #[error(
         "measurement at {stamp} is older than the replay window (latest {latest}, window {window_s} s)"
     )]
     TooLate {
+        /// The measurement's time.
         stamp: Timestamp,
+        /// The newest time the filter has seen.
         latest: Timestamp,
+        /// The replay window, seconds.
         window_s: f64,
     },
+    /// A setting out of range, named.
     #[error("invalid filter configuration: {0}")]
     Config(String),
+    /// The innovation covariance could not be inverted (degenerate noise settings).
     #[error("innovation covariance is not invertible")]
     Singular,
 }

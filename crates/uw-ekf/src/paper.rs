@@ -8,16 +8,25 @@ use crate::EkfError;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+/// The paper's filter constants (their defaults are the paper's).
 pub struct PaperEkfConfig {
+    /// Vehicle mass `m`, kg.
     pub mass_kg: f64,
+    /// Quadratic drag coefficient `Dv` of `v' = (F − Dv v|v| − Dc |v| v) / m`.
     pub dv: f64,
+    /// Second drag coefficient `Dc` of the same model.
     pub dc: f64,
+    /// Diagonal of the process noise `Q` per second, `[x, y, z, roll, pitch, yaw]`.
     pub q_diag: [f64; 6],
+    /// Diagonal of the pose measurement noise `R`.
     pub r_diag: [f64; 6],
+    /// Diagonal of the initial covariance.
     pub initial_covariance_diag: [f64; 6],
+    /// The paper's adaptive Q (scale raised while innovations exceed their prediction).
     pub adaptive_q: bool,
     /// Adaptation rate β of the Q scale.
     pub adaptive_rate: f64,
+    /// Upper bound of the Q scale.
     pub q_scale_max: f64,
 }
 
@@ -41,16 +50,20 @@ impl Default for PaperEkfConfig {
 /// The paper's EKF (see the crate docs).
 #[derive(Debug, Clone)]
 pub struct PaperEkf {
+    /// The constants it runs with.
     pub config: PaperEkfConfig,
     /// `[x, y, z, roll, pitch, yaw]`, world frame, ZYX Euler angles.
     pub x: Vector6<f64>,
+    /// State covariance.
     pub p: Matrix6<f64>,
     /// Body velocity from the drag model (an input-driven quantity, not estimated).
     pub velocity_body_mps: Vector3<f64>,
     thrust_body_n: Vector3<f64>,
+    /// Current scale of `Q` (1 without adaptation).
     pub q_scale: f64,
     stamp: Option<Timestamp>,
     initialised: bool,
+    /// Normalised innovation squared of the last update.
     pub last_nis: Option<f64>,
 }
 
@@ -81,6 +94,8 @@ fn rz(a: f64) -> (Matrix3<f64>, Matrix3<f64>) {
 }
 
 impl PaperEkf {
+    /// A filter with `config`; a mass or a Q, R or initial covariance entry that is not finite
+    /// and positive is refused.
     pub fn new(config: PaperEkfConfig) -> Result<Self, EkfError> {
         let all = config
             .q_diag

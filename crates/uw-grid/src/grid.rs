@@ -11,36 +11,59 @@ use uw_core::{
 /// Errors of the grid crate.
 #[derive(Debug, thiserror::Error)]
 pub enum GridError {
+    /// A setting out of range, named.
     #[error("invalid grid configuration: {0}")]
     Config(String),
+    /// A grid file could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// What the system said.
         #[source]
         source: std::io::Error,
     },
+    /// A grid file that is not JSON of the grid's shape.
     #[error("{path}: {source}")]
     Json {
+        /// The file.
         path: PathBuf,
+        /// serde_json's error, with line and column.
         #[source]
         source: serde_json::Error,
     },
+    /// A grid file whose contents disagree with themselves (sizes, geometry).
     #[error("{path}: not a valid grid file ({reason})")]
-    Corrupt { path: PathBuf, reason: String },
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What disagrees.
+        reason: String,
+    },
     /// A grid file written by a newer uwnav, in a format this one does not know.
     #[error(
         "{path}: grid file format version {found}; this uwnav reads versions up to {supported} \
          (files without a version are version 1)"
     )]
     Version {
+        /// The file.
         path: PathBuf,
+        /// Its `format_version`.
         found: u32,
+        /// The newest version this build reads.
         supported: u32,
     },
+    /// A NaN or infinite value in an observation, named.
     #[error("non-finite value in observation: {0}")]
     NonFinite(&'static str),
+    /// A PNG could not be drawn or written.
     #[error("render {path}: {reason}")]
-    Render { path: PathBuf, reason: String },
+    Render {
+        /// The PNG.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
 }
 
 impl From<GridError> for StageError {
@@ -62,25 +85,36 @@ pub const MAX_CELLS: usize = 25_000_000;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct GridConfig {
+    /// Cell side, metres.
     pub resolution_m: f64,
     /// World position of the grid's lower-left corner.
     pub origin_m: [f64; 2],
+    /// Extent along x, metres.
     pub width_m: f64,
+    /// Extent along y, metres.
     pub height_m: f64,
     /// World z range in which a map point is obstacle evidence; points below it (the seabed)
     /// and above it (the surface) are not.
     pub obstacle_band_m: [f64; 2],
+    /// Points in the band that make a cell an obstacle.
     pub min_obstacle_hits: u32,
+    /// Obstacles are inflated by this, metres: the vehicle's centre keeps that far away.
     pub vehicle_radius_m: f64,
     /// Cells closer than this to a biological cell are blocked.
     pub bio_clearance_m: f64,
     /// Beyond the clearance, `bio_weight` falls from 1 to 0 over this distance.
     pub bio_soft_margin_m: f64,
+    /// Growth of `err_loc` with distance from the nearest fused pose, metres per metre.
     pub err_growth_per_m: f64,
+    /// Cap of `err_loc`, metres (also the value of cells never near the trajectory).
     pub err_loc_max_m: f64,
+    /// Classes the detector knows (per-class vote counts per cell).
     pub num_classes: u16,
+    /// Classes whose cells are blocked (equipment, ROVs).
     pub obstacle_classes: Vec<ClassId>,
+    /// Classes given the biological clearance and soft margin.
     pub bio_classes: Vec<ClassId>,
+    /// Classes that are targets to collect.
     pub target_classes: Vec<ClassId>,
     /// Detections are placed at the median depth of map points seen inside the box when at
     /// least this many are there, else at the observation's `range_m`.
@@ -181,6 +215,8 @@ pub struct SemanticGrid {
 }
 
 impl SemanticGrid {
+    /// An empty grid of `config`, refused (naming the setting) when `config` is out of range or
+    /// larger than [`MAX_CELLS`].
     pub fn new(config: GridConfig) -> Result<Self, GridError> {
         config.validate()?;
         let width = (config.width_m / config.resolution_m).ceil() as usize;
@@ -207,10 +243,12 @@ impl SemanticGrid {
         })
     }
 
+    /// The cells: origin, resolution, size.
     pub fn geometry(&self) -> &GridGeometry {
         &self.geometry
     }
 
+    /// The settings the grid was made with.
     pub fn config(&self) -> &GridConfig {
         &self.config
     }
@@ -281,14 +319,17 @@ impl SemanticGrid {
         (*count > 0).then_some(ClassId(best as u16))
     }
 
+    /// Cleaning priority of cell `(col, row)`, in [0, 1].
     pub fn priority_at(&self, col: usize, row: usize) -> f32 {
         self.priority[self.geometry.index(col, row)]
     }
 
+    /// Observations integrated into cell `(col, row)`.
     pub fn observations_at(&self, col: usize, row: usize) -> u32 {
         self.observations[self.geometry.index(col, row)]
     }
 
+    /// Localisation error `err_loc` of cell `(col, row)`, metres.
     pub fn err_loc_at(&self, col: usize, row: usize) -> f32 {
         self.err_loc_m[self.geometry.index(col, row)]
     }

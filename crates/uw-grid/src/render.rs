@@ -11,8 +11,11 @@ use crate::{GridError, SemanticGrid};
 /// A polyline drawn over the grid (a route, a trajectory).
 #[derive(Debug, Clone)]
 pub struct Overlay {
+    /// Legend entry.
     pub label: String,
+    /// The polyline, world metres.
     pub points_m: Vec<Point2<f64>>,
+    /// Colour, RGB.
     pub rgb: (u8, u8, u8),
 }
 

@@ -19,6 +19,7 @@ pub fn scaled(pose: &Isometry3<f64>, scale: f64) -> Isometry3<f64> {
 /// world = world_from_map · (scale · map).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct MapAnchor {
+    /// The map's frame in the world, metres (after scaling).
     pub world_from_map: Isometry3<f64>,
     /// World metres per map unit.
     pub scale: f64,
@@ -106,6 +107,8 @@ pub struct ScaleFit {
 }
 
 impl ScaleFit {
+    /// Adds one pair: a displacement of the vehicle in the world, metres, and the same
+    /// displacement of the camera in the map, rotated into the world.
     pub fn add(&mut self, world_displacement_m: &Vector3<f64>, map_in_world: &Vector3<f64>) {
         self.dot += world_displacement_m.dot(map_in_world);
         self.norm2 += map_in_world.norm_squared();
@@ -113,6 +116,7 @@ impl ScaleFit {
         self.pairs += 1;
     }
 
+    /// Pairs added so far.
     pub fn pairs(&self) -> usize {
         self.pairs
     }

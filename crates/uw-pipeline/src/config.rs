@@ -23,8 +23,10 @@ pub enum DetectorChoice {
     Sim,
     /// A YOLO ONNX model through `uw-detect`.
     Yolo {
+        /// The ONNX model file.
         model: PathBuf,
         #[serde(default)]
+        /// The detector's settings.
         config: DetectorConfig,
     },
 }
@@ -50,6 +52,7 @@ pub struct RunConfig {
     /// for live use: tracking then uses the newest detections no older than
     /// `max_detection_age_s`.
     pub lockstep_detection: bool,
+    /// Oldest detections used for a frame when not in lockstep, seconds.
     pub max_detection_age_s: f64,
     /// Distance the vehicle travels (by the fused estimate) after SLAM initialises before the
     /// map scale is fitted and SLAM poses are fused.
@@ -120,13 +123,21 @@ impl Default for RunConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PipelineConfig {
+    /// How the composition behaves (`[run]`).
     pub run: RunConfig,
+    /// Which detector (`[detector]`).
     pub detector: DetectorChoice,
+    /// The SLAM tracker (`[slam]`).
     pub slam: SlamConfig,
+    /// Which estimator fuses the sensors.
     pub estimator: EstimatorChoice,
+    /// Settings of `UwEkf` (`[ekf]`).
     pub ekf: UwEkfConfig,
+    /// Settings of the paper's filter (`[paper_ekf]`).
     pub paper_ekf: PaperEkfConfig,
+    /// The semantic grid (`[grid]`).
     pub grid: GridConfig,
+    /// The route planner (`[planner]`).
     pub planner: PlannerConfig,
 }
 
@@ -156,6 +167,7 @@ impl Default for PipelineConfig {
 }
 
 impl PipelineConfig {
+    /// The configuration as TOML (what `uwnav config --print-default` prints).
     pub fn to_toml(&self) -> Result<String, PipelineError> {
         toml::to_string(self).map_err(|e| PipelineError::Config(e.to_string()))
     }

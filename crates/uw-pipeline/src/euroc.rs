@@ -16,10 +16,13 @@ use crate::PipelineError;
 /// An opened sequence: camera, sensor stream, ground truth.
 #[derive(Debug)]
 pub struct EurocSequence {
+    /// The sequence folder (holding `mav0/`).
     pub dir: PathBuf,
+    /// `cam0`: frames, intrinsics, extrinsics.
     pub camera: EurocCamera,
     /// Every non-camera measurement, in timestamp order.
     pub measurements: Vec<Measurement>,
+    /// The ground truth, when the folder has one.
     pub ground_truth: Option<Trajectory>,
 }
 
@@ -114,6 +117,8 @@ pub fn ground_truth_path(dir: &Path) -> Option<PathBuf> {
 }
 
 impl EurocSequence {
+    /// Opens a EuRoC-layout folder: `cam0` with its `sensor.yaml`, `imu0` and, when present,
+    /// depth, DVL, thrust and ground truth; problems name the file and line.
     pub fn open(dir: &Path) -> Result<Self, PipelineError> {
         let mav = dir.join("mav0");
         let cam_csv = mav.join("cam0/data.csv");

@@ -44,22 +44,32 @@ pub enum PipelineError {
     /// A stage failed in a way the run cannot go on from.
     #[error("{0}")]
     Stage(#[from] uw_core::StageError),
+    /// A configuration that does not parse or is out of range, named.
     #[error("configuration: {0}")]
     Config(String),
+    /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: std::path::PathBuf,
+        /// What the system said.
         source: std::io::Error,
     },
+    /// An output folder or file that cannot be used (not empty, not writable).
     #[error("{path}: {reason}")]
     Output {
+        /// The folder or file.
         path: std::path::PathBuf,
+        /// Why.
         reason: String,
     },
+    /// The simulator refused its configuration.
     #[error(transparent)]
     Sim(#[from] uw_sim::SimError),
+    /// A trajectory could not be read or scored.
     #[error(transparent)]
     Traj(#[from] uw_traj::TrajError),
+    /// A sequence could not be read.
     #[error(transparent)]
     Slam(#[from] uw_slam::SlamError),
 }

@@ -115,7 +115,7 @@ fn atomically<E: ToString>(
     })
 }
 
-/// Writes `bytes` to `path` through a temporary file (see [`atomically`]).
+/// Writes `bytes` to `path` through a temporary file (see `atomically`).
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PipelineError> {
     atomically(path, |t| std::fs::write(t, bytes))
 }

@@ -17,6 +17,7 @@ use crate::{MapAnchor, PipelineError, RunConfig, ScaleFit};
 
 /// A [`GridMapper`] the output writer can look into (to save a `SemanticGrid` whole).
 pub trait MapperObject: GridMapper {
+    /// The mapper as `Any`, to downcast to its concrete type.
     fn as_any(&self) -> &dyn Any;
 }
 
@@ -28,10 +29,15 @@ impl<T: GridMapper + Any> MapperObject for T {
 
 /// The stages a pipeline composes.
 pub struct Stages {
+    /// The detector, on its own thread; `None` runs without detections.
     pub detector: Option<Box<dyn Detector>>,
+    /// Visual SLAM.
     pub tracker: Box<dyn Tracker>,
+    /// The filter that fuses the sensors.
     pub estimator: Box<dyn StateEstimator>,
+    /// The semantic grid.
     pub mapper: Box<dyn MapperObject>,
+    /// The route planner.
     pub planner: Box<dyn Planner>,
 }
 
@@ -121,6 +127,7 @@ pub struct Pipeline {
     last_frame_stamp: Option<Timestamp>,
     last_plan_stamp: Option<Timestamp>,
     known_targets: Vec<Point2<f64>>,
+    /// What the run produced so far.
     pub record: RunRecord,
 }
 
@@ -376,6 +383,7 @@ impl Pipeline {
         (self.record, stages)
     }
 
+    /// The camera model frames are tracked with.
     pub fn intrinsics(&self) -> &CameraIntrinsics {
         &self.intrinsics
     }

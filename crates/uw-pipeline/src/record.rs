@@ -11,83 +11,123 @@ use crate::MapAnchor;
 /// One camera frame's passage through the pipeline.
 #[derive(Debug, Clone, Serialize)]
 pub struct FrameRecord {
+    /// Frame number, from 0.
     pub index: usize,
+    /// Its time, seconds.
     pub stamp_s: f64,
+    /// What the tracker made of it.
     pub state: TrackingState,
+    /// Map points the tracker kept as inliers.
     pub inliers: usize,
+    /// Whether it became a keyframe.
     pub keyframe: bool,
     /// Boxes handed to the tracker and how old they were (0 in lockstep mode).
     pub detections_used: usize,
+    /// Age of those boxes, seconds.
     pub detection_age_s: Option<f64>,
+    /// Tracking time, ms.
     pub track_ms: f64,
+    /// Fusion time, ms.
     pub fuse_ms: f64,
+    /// Mapping time, ms.
     pub map_ms: f64,
+    /// Planning time, ms.
     pub plan_ms: f64,
+    /// The frame's whole time in the pipeline, ms.
     pub total_ms: f64,
 }
 
 /// One detector result as written to `detections.jsonl`.
 #[derive(Debug, Clone, Serialize)]
 pub struct DetectionLine {
+    /// The frame detected.
     pub frame_index: usize,
+    /// Its time, seconds.
     pub stamp_s: f64,
+    /// Detector time, ms.
     pub detector_ms: f64,
+    /// The boxes.
     pub detections: Vec<Detection>,
 }
 
 /// One (re)planning of the collection tour.
 #[derive(Debug, Clone, Serialize)]
 pub struct PlanRecord {
+    /// When, seconds.
     pub stamp_s: f64,
+    /// Why it replanned (first plan, new targets, ...).
     pub reason: String,
+    /// Where the vehicle was, world metres.
     pub start_m: [f64; 2],
     /// Targets known then: x, y, priority.
     pub targets: Vec<[f64; 3]>,
     /// Visiting order (indices into `targets`) and the ones with no path.
     pub order: Vec<usize>,
+    /// Targets with no path.
     pub unreachable: Vec<usize>,
+    /// Length of the tour, metres.
     pub length_m: f64,
+    /// Planning time, ms.
     pub planning_ms: f64,
+    /// The tour's route.
     pub waypoints: Vec<Waypoint>,
 }
 
 /// What happened, counted.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Counts {
+    /// Camera frames in.
     pub frames: u64,
+    /// Frames tracked.
     pub frames_tracked: u64,
+    /// Frames lost.
     pub frames_lost: u64,
+    /// Frames before SLAM initialised.
     pub frames_initialising: u64,
     /// Frames a stage refused as bad input (wrong size, out of order).
     pub frames_rejected: u64,
+    /// Frames offered to the detector.
     pub detection_offered: u64,
     /// Frames the detector was busy for: skipped, tracking went on.
     pub detection_skipped: u64,
+    /// Detector results received.
     pub detection_results: u64,
+    /// Frames the detector failed on.
     pub detection_errors: u64,
     /// Detections that arrived before there was a fused pose to place them with.
     pub detections_unplaced: u64,
+    /// Sensor measurements fed to the estimator.
     pub measurements: u64,
     /// Refused as invalid (NaN, infinity) or failed in the estimator.
     pub measurements_invalid: u64,
+    /// SLAM poses the estimator accepted.
     pub slam_poses_fused: u64,
+    /// SLAM poses it rejected.
     pub slam_poses_rejected: u64,
+    /// Keyframes made.
     pub keyframes: u64,
+    /// Map snapshots handed to the grid.
     pub map_snapshots: u64,
+    /// Tours planned.
     pub plans: u64,
+    /// Plans that failed.
     pub plan_failures: u64,
 }
 
 /// Everything a run produced, kept as it goes so a run that stops early loses nothing.
 #[derive(Debug, Clone, Default)]
 pub struct RunRecord {
+    /// One record per camera frame.
     pub frames: Vec<FrameRecord>,
+    /// Every detector result.
     pub detections: Vec<DetectionLine>,
     /// Tracked camera poses in the SLAM map frame (`map_from_camera`).
     pub slam_map: Vec<StampedMapPose>,
     /// The estimator's `world_from_body` after each frame.
     pub fused: Trajectory,
+    /// Every plan.
     pub plans: Vec<PlanRecord>,
+    /// What happened, counted.
     pub counts: Counts,
     /// Degraded modes and refused inputs, in words: the first note of each kind (at most
     /// [`MAX_NOTES`] kinds).
@@ -95,6 +135,7 @@ pub struct RunRecord {
     /// How many times each kind of note arose, the first included: repeats are counted, not
     /// kept.
     pub note_counts: std::collections::BTreeMap<String, usize>,
+    /// How the SLAM map was tied to the world, once it was.
     pub anchor: Option<MapAnchor>,
     /// Stamp at which SLAM poses started being fused.
     pub fusing_since: Option<Timestamp>,

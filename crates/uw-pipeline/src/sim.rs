@@ -37,6 +37,7 @@ pub struct SimDetector {
 }
 
 impl SimDetector {
+    /// A detector reading `boxes` (the simulator's ground-truth boxes of each frame).
     pub fn new(boxes: SimBoxes) -> Self {
         Self {
             boxes,
@@ -176,45 +177,68 @@ pub fn drive(
 /// Localisation, mapping and planning figures of a run against the simulator's truth.
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionMetrics {
+    /// Camera frames run.
     pub frames: usize,
+    /// Wall time of the run, seconds.
     pub wall_s: f64,
     /// Frames per second of wall time, rendering included (it runs on its own thread).
     pub frames_per_s: f64,
     /// Frames per second of the pipeline's own time per frame (detection overlaps).
     pub pipeline_frames_per_s: f64,
+    /// Length of the true path, metres.
     pub length_m: f64,
     /// SLAM alone, put in the world by the anchor (no alignment to the truth), and the fused
     /// estimate on the same frames, and the fused estimate on every frame.
     pub slam_rmse_m: Option<f64>,
+    /// SLAM alone: drift over the path, percent.
     pub slam_drift_pct: Option<f64>,
+    /// Fused estimate on the SLAM frames: RMSE against the truth, metres.
     pub fused_rmse_m: Option<f64>,
+    /// Fused estimate: drift over the path, percent.
     pub fused_drift_pct: Option<f64>,
+    /// Fused estimate on every frame: RMSE, metres.
     pub fused_all_frames_rmse_m: Option<f64>,
     /// SLAM after a Sim(3) alignment to the truth: its shape, whatever the anchor.
     pub slam_sim3_rmse_m: Option<f64>,
+    /// Frames SLAM tracked.
     pub slam_frames: usize,
     /// The warm-up fit (what SLAM alone uses), the estimator's scale at the end, and the
     /// Sim(3) scale of SLAM's whole path against the truth.
     pub map_scale: Option<f64>,
+    /// The estimator's map scale at the end.
     pub estimator_map_scale: Option<f64>,
+    /// The Sim(3) scale of SLAM's path against the truth.
     pub true_scale: Option<f64>,
+    /// Targets the grid found.
     pub targets: usize,
+    /// Targets the final route reaches.
     pub targets_collected: usize,
+    /// Length of the final route, metres.
     pub route_length_m: f64,
+    /// Closest approach of the route to a biological cell, metres.
     pub min_bio_clearance_m: Option<f64>,
+    /// Whether the route keeps the required biological clearance.
     pub bio_avoidance_ok: Option<bool>,
+    /// Biological cells in the grid.
     pub bio_cells: usize,
 }
 
 /// A finished simulated run.
 #[derive(Debug)]
 pub struct SimOutcome {
+    /// What the pipeline produced.
     pub record: RunRecord,
+    /// The stages, returned for inspection (the grid, the map).
     pub stages: Stages,
+    /// The vehicle's true trajectory.
     pub ground_truth: Trajectory,
+    /// The figures against the truth.
     pub metrics: MissionMetrics,
+    /// What data the run was on, in words.
     pub data: String,
+    /// Where the camera sits on the vehicle.
     pub body_from_camera: nalgebra::Isometry3<f64>,
+    /// A stage error that ended the run early (what was computed is kept).
     pub error: Option<String>,
 }
 

@@ -5,6 +5,10 @@
 //! 2. criterion: 1000 x 1000 grids (100 m at 10 cm), 20 % random obstacles, corner to corner:
 //!    plain, semantic, and `pathfinding::astar`. The default configuration searches grids this
 //!    size from both ends on two threads; the `one_way` entries are the same searches on one.
+#![allow(
+    missing_docs,
+    reason = "criterion_group! defines an undocumented public function"
+)]
 
 use std::hint::black_box;
 use std::path::PathBuf;

@@ -10,32 +10,60 @@ use crate::smooth::smooth_path;
 /// Errors of the planner.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
+    /// A start or goal point outside the grid.
     #[error("{which} ({x:.2}, {y:.2}) m is outside the grid")]
-    OutsideGrid { which: &'static str, x: f64, y: f64 },
+    OutsideGrid {
+        /// `"start"` or `"goal"`.
+        which: &'static str,
+        /// World x, metres.
+        x: f64,
+        /// World y, metres.
+        y: f64,
+    },
     /// A start or goal given as a cell that the grid does not have.
     #[error("{which} cell ({col}, {row}) is outside the {width} x {height} cell grid")]
     CellOutsideGrid {
+        /// `"start"` or `"goal"`.
         which: &'static str,
+        /// The cell's column.
         col: usize,
+        /// The cell's row.
         row: usize,
+        /// Columns of the grid.
         width: usize,
+        /// Rows of the grid.
         height: usize,
     },
+    /// A start or goal in a blocked cell.
     #[error("{which} cell ({col}, {row}) is blocked")]
     Blocked {
+        /// `"start"` or `"goal"`.
         which: &'static str,
+        /// The cell's column.
         col: usize,
+        /// The cell's row.
         row: usize,
     },
+    /// The goal cannot be reached.
     #[error("no path after {expanded} expansions")]
-    NoPath { expanded: usize },
+    NoPath {
+        /// States expanded before the search ran out.
+        expanded: usize,
+    },
+    /// A cost map whose layers disagree with its geometry.
     #[error("invalid cost map: {0}")]
     Map(String),
+    /// A setting out of range, named.
     #[error("invalid planner configuration: {0}")]
     Config(String),
     /// A leg planner given to [`crate::plan_mission_with`] failed.
     #[error("leg to target {target}: {message}")]
-    Leg { target: usize, message: String },
+    Leg {
+        /// Index of the target the leg led to.
+        target: usize,
+        /// The leg planner's error.
+        message: String,
+    },
 }
 
 impl From<PlanError> for StageError {
@@ -54,7 +82,9 @@ impl From<PlanError> for StageError {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
+/// The search's distance estimate to the goal.
 pub enum Heuristic {
+    /// Straight-line distance; admissible.
     Euclidean,
     /// Exact distance on an empty 8-connected grid; admissible and tighter than Euclidean.
     Octile,
@@ -64,6 +94,7 @@ pub enum Heuristic {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
+/// What the search minimises.
 pub enum Mode {
     /// `f = g + h`, shortest path.
     Plain,
@@ -73,8 +104,11 @@ pub enum Mode {
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
+/// Settings of [`AStarPlanner`]; the defaults are the paper's.
 pub struct PlannerConfig {
+    /// Plain shortest path or the paper's semantic cost.
     pub mode: Mode,
+    /// The distance estimate.
     pub heuristic: Heuristic,
     /// Weight of `err_loc` (metres) per cell entered; the paper's 0.3.
     pub w_err_loc: f64,
@@ -269,6 +303,7 @@ impl<const N: usize, G: StoredCost, L: Links> Direction<N, G, L> {
 /// A* over a cost map; keeps its search buffers between calls.
 #[derive(Debug, Default)]
 pub struct AStarPlanner {
+    /// The settings it plans with.
     pub config: PlannerConfig,
     /// Forward and backward buffers per mode.
     plain: [Direction<1, f64, u8>; 2],
@@ -340,6 +375,7 @@ pub(crate) struct Problem<'a> {
 }
 
 impl AStarPlanner {
+    /// A planner with `config`; buffers grow on the first search.
     pub fn new(config: PlannerConfig) -> Self {
         Self {
             config,

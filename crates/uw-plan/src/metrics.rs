@@ -5,9 +5,11 @@ use uw_core::{GridGeometry, Route};
 /// How good a route is, the paper's Table 3 and more.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RouteMetrics {
+    /// Length along the waypoints, metres.
     pub length_m: f64,
     /// Heading changes larger than 5 degrees between consecutive segments.
     pub turns: usize,
+    /// Sum of the heading changes, degrees.
     pub total_turn_deg: f64,
     /// Closest distance between the centre of a cell the route passes through and a
     /// biological cell centre, metres (infinite without any).

@@ -7,7 +7,9 @@ use crate::{AStarPlanner, Mode, PlanError, PlannerConfig};
 /// Something to collect.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MissionTarget {
+    /// Where it is, world metres.
     pub position_m: Point2<f64>,
+    /// Cleaning priority; higher is visited earlier.
     pub priority: f32,
 }
 
@@ -20,6 +22,7 @@ pub struct MissionPlan {
     pub legs: Vec<Route>,
     /// Targets with no path from the start (or blocked / outside the grid), with the reason.
     pub unreachable: Vec<(usize, String)>,
+    /// Length of all legs, metres.
     pub total_length_m: f64,
     /// Σ priority × distance travelled until that target is reached: what the order minimises.
     pub weighted_arrival_m: f64,

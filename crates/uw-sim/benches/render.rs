@@ -1,4 +1,8 @@
 //! Frames rendered per second at 640 x 480 (target >= 30 on this 2-core machine), per preset.
+#![allow(
+    missing_docs,
+    reason = "criterion_group! defines an undocumented public function"
+)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use uw_sim::{Preset, SimConfig, Simulation};

@@ -31,6 +31,7 @@ pub struct WaterConfig {
     pub ambient: f64,
     /// Vehicle light strength and its distance scale (falloff 1 / (1 + (d / d0)^2)).
     pub light: f64,
+    /// Distance scale `d0` of the light's falloff, metres.
     pub light_range_m: f64,
     /// Bright suspended particles per frame.
     pub particles: usize,
@@ -43,26 +44,40 @@ pub struct WaterConfig {
 /// Water current: mean plus slowly varying gusts, m/s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CurrentConfig {
+    /// Mean current in the world frame, m/s.
     pub mean_mps: [f64; 3],
+    /// Amplitude of the gusts, m/s.
     pub gust_mps: f64,
+    /// Period of the gusts, seconds.
     pub gust_period_s: f64,
 }
 
 /// Sensor noise; [`NoiseConfig::none`] makes every sensor exact.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NoiseConfig {
+    /// Gyroscope white noise per sample, rad/s.
     pub gyro_sigma_radps: f64,
+    /// Accelerometer white noise per sample, m/s².
     pub accel_sigma_mps2: f64,
+    /// Random walk of the gyroscope bias, rad/s per √s.
     pub gyro_bias_walk: f64,
+    /// Random walk of the accelerometer bias, m/s² per √s.
     pub accel_bias_walk: f64,
+    /// 1-σ of the initial gyroscope bias, rad/s.
     pub gyro_bias_initial: f64,
+    /// 1-σ of the initial accelerometer bias, m/s².
     pub accel_bias_initial: f64,
+    /// Depth sensor noise, metres.
     pub depth_sigma_m: f64,
+    /// DVL noise per axis, m/s.
     pub dvl_sigma_mps: f64,
     /// Probability per DVL sample of losing bottom lock, and of regaining it.
     pub dvl_loss_probability: f64,
+    /// Probability per DVL sample of regaining bottom lock once lost.
     pub dvl_regain_probability: f64,
+    /// Position noise of the noisy pose sensor, metres.
     pub pose_sigma_m: f64,
+    /// Orientation noise of the noisy pose sensor, radians.
     pub pose_sigma_rad: f64,
     /// Random-walk drift of the noisy pose sensor, m per sqrt(s).
     pub pose_drift: f64,
@@ -72,6 +87,7 @@ pub struct NoiseConfig {
     #[serde(default)]
     pub imu_dropout_probability: f64,
     #[serde(default)]
+    /// Probability that a camera frame is lost.
     pub camera_dropout_probability: f64,
     /// Gaussian noise on the reported thrust, newtons.
     #[serde(default)]
@@ -79,6 +95,7 @@ pub struct NoiseConfig {
 }
 
 impl NoiseConfig {
+    /// Every sensor exact: no noise, no bias, no dropout.
     pub fn none() -> Self {
         Self {
             gyro_sigma_radps: 0.0,
@@ -128,32 +145,53 @@ impl NoiseConfig {
 /// Everything that defines a run. Same configuration, same bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimConfig {
+    /// Seed of every random draw: world, noise, dropouts.
     pub seed: u64,
+    /// The preset the configuration started from.
     pub preset: Preset,
+    /// Mission length, seconds.
     pub duration_s: f64,
     /// Survey area: x and y extent from the origin, metres.
     pub area_m: [f64; 2],
+    /// Depth of the mean seabed below the surface, metres.
     pub seabed_depth_m: f64,
     /// Survey altitude above the mean seabed.
     pub altitude_m: f64,
+    /// Distance between survey lanes, metres.
     pub lane_spacing_m: f64,
+    /// Survey speed, m/s.
     pub cruise_speed_mps: f64,
     /// Stones and rocks per square metre of seabed (landmark density).
     pub landmarks_per_m2: f64,
+    /// Debris objects (targets).
     pub debris: usize,
+    /// Fish (biological, moving).
     pub fish: usize,
+    /// Plants (biological, fixed).
     pub plants: usize,
+    /// ROVs and equipment (obstacles).
     pub rovs: usize,
+    /// IMU rate, Hz (the simulation step).
     pub imu_rate_hz: f64,
+    /// Camera rate, Hz.
     pub camera_rate_hz: f64,
+    /// Depth sensor rate, Hz.
     pub depth_rate_hz: f64,
+    /// DVL rate, Hz.
     pub dvl_rate_hz: f64,
+    /// Noisy pose sensor rate, Hz.
     pub pose_rate_hz: f64,
+    /// Image width, pixels.
     pub width_px: u32,
+    /// Image height, pixels.
     pub height_px: u32,
+    /// Focal length, pixels.
     pub focal_px: f64,
+    /// Water optics.
     pub water: WaterConfig,
+    /// Water current.
     pub current: CurrentConfig,
+    /// Sensor noise.
     pub noise: NoiseConfig,
     /// Fly these world waypoints instead of the lawn-mower survey.
     #[serde(default)]
@@ -168,6 +206,7 @@ pub struct SimConfig {
 }
 
 impl SimConfig {
+    /// The configuration of `preset` with `seed`.
     pub fn preset(preset: Preset, seed: u64) -> Self {
         let clear = WaterConfig {
             attenuation_per_m: [0.30, 0.07, 0.05],
@@ -303,6 +342,7 @@ impl SimConfig {
         Ok(())
     }
 
+    /// The camera's pinhole model; an invalid focal length or image size is refused.
     pub fn intrinsics(&self) -> Result<CameraIntrinsics, SimError> {
         CameraIntrinsics::new(
             self.focal_px,

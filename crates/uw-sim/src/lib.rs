@@ -55,27 +55,42 @@ use uw_core::{CameraIntrinsics, Measurement, Timestamp};
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// A setting out of range, named.
     #[error("invalid simulation configuration: {0}")]
     Config(String),
+    /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: std::path::PathBuf,
+        /// What the system said.
         #[source]
         source: std::io::Error,
     },
+    /// An output file could not be encoded or written.
     #[error("{path}: {reason}")]
     Write {
+        /// The file.
         path: std::path::PathBuf,
+        /// What failed.
         reason: String,
     },
+    /// A frame index past the mission's frames.
     #[error("frame {index} does not exist ({count} frames)")]
-    NoFrame { index: usize, count: usize },
+    NoFrame {
+        /// The index asked for.
+        index: usize,
+        /// Frames there are.
+        count: usize,
+    },
 }
 
 /// One simulated mission: world, ground truth, sensor stream and camera.
 #[derive(Debug)]
 pub struct Simulation {
+    /// The configuration it was made from.
     pub config: SimConfig,
+    /// The seabed and objects.
     pub world: World,
     ground_truth: Vec<GroundTruthState>,
     measurements: Vec<Measurement>,
@@ -111,18 +126,22 @@ impl Simulation {
         &self.measurements
     }
 
+    /// The camera's pinhole model.
     pub fn intrinsics(&self) -> &CameraIntrinsics {
         &self.intrinsics
     }
 
+    /// Where the camera sits on the vehicle.
     pub fn body_from_camera(&self) -> Isometry3<f64> {
         config::body_from_camera()
     }
 
+    /// Camera frames of the mission.
     pub fn frame_count(&self) -> usize {
         self.frame_steps.len()
     }
 
+    /// Time of frame `index`, `None` past the last.
     pub fn frame_stamp(&self, index: usize) -> Option<Timestamp> {
         self.frame_steps
             .get(index)

@@ -15,8 +15,11 @@ use crate::{SimConfig, World};
 /// what range (metres, infinite for open water).
 #[derive(Debug, Clone)]
 pub struct RenderedFrame {
+    /// The image.
     pub image: ImageFrame,
+    /// Per pixel, row-major: the object's id, 0 for seabed or open water.
     pub object_ids: Vec<u16>,
+    /// Per pixel, row-major: range along the ray, metres.
     pub range_m: Vec<f32>,
 }
 

@@ -15,16 +15,25 @@ use crate::SimConfig;
 /// The true state at one IMU step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GroundTruthState {
+    /// The step's time.
     pub stamp: Timestamp,
+    /// The true pose.
     pub world_from_body: Isometry3<f64>,
+    /// The true velocity in the world frame, m/s.
     pub velocity_world_mps: Vector3<f64>,
     /// Constant over the step that starts here.
     pub accel_world_mps2: Vector3<f64>,
+    /// The true angular velocity in the body frame, rad/s.
     pub angular_velocity_body_radps: Vector3<f64>,
+    /// The true specific force in the body frame, m/s² (what a perfect accelerometer reads).
     pub specific_force_body_mps2: Vector3<f64>,
+    /// The thrust applied, body frame, newtons.
     pub thrust_body_n: Vector3<f64>,
+    /// The current at the vehicle, world frame, m/s.
     pub current_world_mps: Vector3<f64>,
+    /// The gyroscope bias, rad/s.
     pub gyro_bias_radps: Vector3<f64>,
+    /// The accelerometer bias, m/s².
     pub accel_bias_mps2: Vector3<f64>,
 }
 

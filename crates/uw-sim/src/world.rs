@@ -23,6 +23,7 @@ pub enum ObjectKind {
 }
 
 impl ObjectKind {
+    /// The detector class of this kind.
     pub fn class(self) -> ClassId {
         match self {
             ObjectKind::Debris => ClassId::PLASTIC,
@@ -35,15 +36,23 @@ impl ObjectKind {
 /// One object of the world, an ellipsoid with radii (r, r, half_height).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimObject {
+    /// Its id in [`RenderedFrame::object_ids`](crate::RenderedFrame::object_ids) (from 1).
     pub id: u16,
+    /// What it is.
     pub kind: ObjectKind,
+    /// Its detector class.
     pub class_id: ClassId,
     /// Centre at t = 0 (for fish, the centre of its circle plus the radius along its phase).
     pub position_m: Point3<f64>,
+    /// Horizontal radius, metres.
     pub radius_m: f64,
+    /// Half its height, metres.
     pub half_height_m: f64,
+    /// Cleaning priority in [0, 1].
     pub cleaning_priority: f32,
+    /// Whether the vehicle must avoid it.
     pub obstacle: bool,
+    /// Colour, linear RGB in [0, 1].
     pub rgb: [f64; 3],
     /// Index into [`World::crops`]: a real debris photo mapped onto the object from above.
     pub texture: Option<usize>,
@@ -67,10 +76,13 @@ impl SimObject {
 /// Seabed and objects.
 #[derive(Debug, Clone)]
 pub struct World {
+    /// The seed it was generated from.
     pub seed: u64,
     /// Extent covered by the height field and texture (the survey area plus a margin).
     pub min_m: Point2<f64>,
+    /// Upper corner of that extent.
     pub max_m: Point2<f64>,
+    /// Mean seabed height, world z, metres.
     pub mean_seabed_z_m: f64,
     height_res_m: f64,
     height_w: usize,
@@ -81,6 +93,7 @@ pub struct World {
     texture_h: usize,
     /// RGB albedo, row-major.
     texture: Vec<[u8; 3]>,
+    /// Everything on the seabed and in the water.
     pub objects: Vec<SimObject>,
     /// Debris crops (RGB, `CROP_PX` square) from a Trash-ICRA19-layout dataset.
     pub crops: Vec<Vec<[u8; 3]>>,
@@ -154,6 +167,7 @@ fn load_crops(root: &std::path::Path, max: usize) -> Result<Vec<Vec<[u8; 3]>>, c
 const MARGIN_M: f64 = 12.0;
 
 impl World {
+    /// The world of `config`: seabed, textures and objects from its seed.
     pub fn generate(config: &SimConfig) -> Result<World, crate::SimError> {
         let seed = config.seed;
         let mut rng = StdRng::seed_from_u64(seed ^ 0x5EA_BED);

@@ -1,6 +1,10 @@
 //! Tracking throughput at 640x480: a fresh tracker over 100 pre-rendered frames of a calm
 //! uw-sim mission (feature extraction, matching, PnP, keyframes and local BA included; rendering
 //! excluded). Target: at least 20 frames/s on the 2-core development machine.
+#![allow(
+    missing_docs,
+    reason = "criterion_group! defines an undocumented public function"
+)]
 
 use std::time::{Duration, Instant};
 

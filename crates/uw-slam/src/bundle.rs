@@ -13,13 +13,18 @@ use uw_core::{CameraIntrinsics, skew};
 /// One observation: keyframe (index into `poses`), point (index into `points`), pixel.
 #[derive(Debug, Clone, Copy)]
 pub struct Observation {
+    /// Index of the observing keyframe in `poses`.
     pub pose: usize,
+    /// Index of the observed point in `points`.
     pub point: usize,
+    /// Where it was seen, pixels.
     pub pixel: (f64, f64),
 }
 
 #[derive(Debug, Clone, Copy)]
+/// Settings of the bundle adjustment.
 pub struct BundleConfig {
+    /// Levenberg-Marquardt iterations.
     pub iterations: usize,
     /// Huber threshold, pixels (sqrt of chi-square 2 dof at 95 %).
     pub huber_px: f64,

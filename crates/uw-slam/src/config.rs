@@ -8,20 +8,28 @@ use crate::loop_closure::LoopConfig;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
+/// Every setting of [`crate::MonoTracker`]; the defaults serve KITTI, the simulator and the
+/// SUBVO pool footage alike.
 pub struct SlamConfig {
+    /// Feature extraction.
     pub features: FeatureConfig,
     /// Matches needed to try an initialisation.
     pub init_min_matches: usize,
     /// Median pixel displacement needed before initialising (parallax).
     pub init_min_parallax_px: f64,
+    /// Points the initial map must triangulate.
     pub init_min_points: usize,
+    /// Largest reprojection error of an inlier, pixels.
     pub max_reprojection_px: f64,
     /// Minimum angle between the two rays of a triangulated point, degrees.
     pub min_parallax_deg: f64,
     /// Projection search window, pixels (first pass; the second pass uses a third of it).
     pub search_radius_px: f32,
+    /// Largest Hamming distance of a descriptor match, bits.
     pub max_descriptor_distance: u32,
+    /// Inliers a tracked pose needs; fewer and the frame is lost.
     pub min_inliers: usize,
+    /// A frame becomes a keyframe at least every this many frames.
     pub keyframe_interval: usize,
     /// A frame also becomes a keyframe when it tracks fewer than this fraction of the points
     /// the newest keyframe holds (the view has moved on).
@@ -39,6 +47,7 @@ pub struct SlamConfig {
     /// a moving object is never most of the view, and masking it would lose the frame to
     /// one false detection.
     pub max_mask_fraction: f64,
+    /// Loop closure.
     pub loop_closure: LoopConfig,
     /// Stereo initialisation: how far off the left feature's row a right match may lie,
     /// pixels (a rectified pair puts it on the same row).

@@ -18,8 +18,11 @@ use crate::SlamError;
 pub struct EurocCamera {
     /// `cam0` or `cam1`.
     pub name: String,
+    /// Image stamps and files, in time order.
     pub frames: Vec<(Timestamp, PathBuf)>,
+    /// The pinhole model from `sensor.yaml`.
     pub intrinsics: CameraIntrinsics,
+    /// `T_BS` of `sensor.yaml`.
     pub body_from_camera: Isometry3<f64>,
     /// k1, k2, p1, p2 (all zero: already rectified).
     pub distortion: [f64; 4],

@@ -14,6 +14,7 @@ use opencv::prelude::*;
 /// A 256-bit ORB descriptor.
 pub type Descriptor = [u64; 4];
 
+/// Hamming distance of two descriptors, bits.
 pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
     a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
 }
@@ -35,10 +36,13 @@ pub fn grey_image(frame: &uw_core::ImageFrame) -> opencv::Result<Mat> {
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
+/// How ORB features are extracted.
 pub struct FeatureConfig {
     /// Features kept per image.
     pub features: usize,
+    /// Levels of the image pyramid.
     pub pyramid_levels: i32,
+    /// Scale between pyramid levels.
     pub scale_factor: f32,
     /// FAST threshold.
     pub fast_threshold: i32,
@@ -61,30 +65,37 @@ impl Default for FeatureConfig {
 /// Keypoints of one image with their descriptors.
 #[derive(Debug, Clone, Default)]
 pub struct Features {
+    /// Keypoint positions, pixels.
     pub points: Vec<(f32, f32)>,
+    /// Pyramid level of each keypoint.
     pub octaves: Vec<i32>,
     /// Keypoint orientation, degrees (OpenCV's convention).
     pub angles: Vec<f32>,
+    /// 256-bit ORB descriptors.
     pub descriptors: Vec<Descriptor>,
 }
 
 impl Features {
+    /// Number of keypoints.
     pub fn len(&self) -> usize {
         self.points.len()
     }
 
+    /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
 }
 
 #[derive(Debug)]
+/// ORB on OpenCV, thinned to an even spread over a grid of cells.
 pub struct Extractor {
     config: FeatureConfig,
     orb: Ptr<ORB>,
 }
 
 impl Extractor {
+    /// An extractor with `config`.
     pub fn new(config: FeatureConfig) -> opencv::Result<Self> {
         // Detect several times the target, then thin per cell.
         let orb = ORB::create(
@@ -266,8 +277,11 @@ const PATCH_SIZE_PX: f32 = 31.0;
 /// orientation it was detected with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Followed {
+    /// Where it is now, pixels.
     pub at: (f32, f32),
+    /// Pyramid level it was detected at.
     pub octave: i32,
+    /// Orientation it was detected with, degrees.
     pub angle: f32,
 }
 

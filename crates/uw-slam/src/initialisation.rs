@@ -43,7 +43,9 @@ pub(crate) const MAX_PENDING_FRAMES: usize = 30;
 /// chosen geometry triangulates), for saying why a tracker never initialised.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct InitialisationAttempts {
+    /// Second views tried.
     pub attempts: usize,
+    /// The most matches any had with the reference.
     pub most_matches: usize,
     /// Over attempts with enough matches.
     pub most_parallax_px: f64,

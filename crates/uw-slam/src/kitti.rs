@@ -9,10 +9,13 @@ use uw_core::{CameraIntrinsics, ImageFrame, PixelFormat, Timestamp};
 use crate::SlamError;
 
 #[derive(Debug, Clone)]
+/// A KITTI odometry sequence folder (`calib.txt`, `times.txt`, `image_0/`).
 pub struct KittiSequence {
+    /// The left camera's pinhole model from `calib.txt`.
     pub intrinsics: CameraIntrinsics,
     /// Each image's time: the line of `times.txt` its file number names.
     pub stamps: Vec<Timestamp>,
+    /// The image files, in frame order.
     pub images: Vec<PathBuf>,
     /// Frame numbers below the last image that have no file (a gap in the sequence).
     pub missing_frames: Vec<usize>,
@@ -26,6 +29,7 @@ fn read(path: &Path) -> Result<String, SlamError> {
 }
 
 impl KittiSequence {
+    /// Reads the folder's calibration, times and image list; problems name the file and line.
     pub fn open(dir: &Path) -> Result<Self, SlamError> {
         let calib_path = dir.join("calib.txt");
         let calib = read(&calib_path)?;
@@ -137,6 +141,7 @@ impl KittiSequence {
         })
     }
 
+    /// Image `index` as a grey frame with its time.
     pub fn frame(&self, index: usize) -> Result<ImageFrame, SlamError> {
         load_grey(&self.images[index], self.stamps[index])
     }

@@ -64,43 +64,73 @@ pub use tracker::MonoTracker;
 /// Errors of the SLAM crate.
 #[derive(Debug, thiserror::Error)]
 pub enum SlamError {
+    /// A frame not after the one before it.
     #[error("frame at {stamp_s} s is not after the previous one at {last_s} s")]
-    OutOfOrder { stamp_s: f64, last_s: f64 },
+    OutOfOrder {
+        /// Its time, seconds.
+        stamp_s: f64,
+        /// The previous frame's time, seconds.
+        last_s: f64,
+    },
+    /// A frame of another size than the camera's.
     #[error("frame is {got:?} pixels, the camera {expected:?}")]
     FrameSize {
+        /// Its width and height.
         got: (u32, u32),
+        /// The camera's.
         expected: (u32, u32),
     },
+    /// A frame whose buffer does not hold its declared pixels.
     #[error("frame at {stamp_s} s: {bytes} bytes for {width}x{height} {format:?}")]
     FrameBuffer {
+        /// Its time, seconds.
         stamp_s: f64,
+        /// Bytes in the buffer.
         bytes: usize,
+        /// Declared width.
         width: u32,
+        /// Declared height.
         height: u32,
+        /// Declared pixel format.
         format: uw_core::PixelFormat,
     },
     /// A file that is wrong as a whole.
     #[error("{path}: {reason}")]
     Invalid {
+        /// The file.
         path: std::path::PathBuf,
+        /// What is wrong.
         reason: String,
     },
+    /// A malformed line of a text file.
     #[error("{path}:{line}: {reason}")]
     Parse {
+        /// The file.
         path: std::path::PathBuf,
+        /// The line, 1-based.
         line: usize,
+        /// What is wrong with it.
         reason: String,
     },
+    /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: std::path::PathBuf,
+        /// What the system said.
         #[source]
         source: std::io::Error,
     },
+    /// An image file OpenCV cannot decode.
     #[error("{path}: not a decodable image")]
-    Image { path: std::path::PathBuf },
+    Image {
+        /// The file.
+        path: std::path::PathBuf,
+    },
+    /// OpenCV failed.
     #[error("opencv: {0}")]
     OpenCv(#[from] opencv::Error),
+    /// A shared type refused a value.
     #[error("{0}")]
     Core(#[from] uw_core::CoreError),
 }

@@ -41,7 +41,9 @@ pub(crate) type LoopFix = (Similarity3<f64>, Vec<(usize, usize)>);
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
+/// Settings of loop detection and correction.
 pub struct LoopConfig {
+    /// Whether loops are looked for at all.
     pub enabled: bool,
     /// Keyframes this recent are neighbours, not loop candidates.
     pub min_keyframe_gap: usize,
@@ -54,6 +56,7 @@ pub struct LoopConfig {
     pub candidates: usize,
     /// Map points the similarity must explain.
     pub min_inliers: usize,
+    /// Iterations of the pose-graph optimisation.
     pub graph_iterations: usize,
     /// Keyframes after a closure before the next may be closed.
     pub cooldown_keyframes: usize,
@@ -86,11 +89,17 @@ impl Default for LoopConfig {
 /// A closed loop, as logged by [`crate::MonoTracker::loop_closures`].
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LoopClosure {
+    /// Time of the keyframe that closed it.
     pub stamp: Timestamp,
+    /// That keyframe.
     pub keyframe: usize,
+    /// The old keyframe it matched.
     pub matched_keyframe: usize,
+    /// The old keyframe's time.
     pub matched_stamp: Timestamp,
+    /// Bag-of-words score of the match.
     pub score: f32,
+    /// Map points the correction explained.
     pub inliers: usize,
     /// Scale of the correction: the monocular scale drift since the matched keyframe.
     pub scale: f64,

@@ -17,7 +17,9 @@ const UNLABELLED_RGB: [u8; 3] = [150, 150, 150];
 
 /// A point with a class, in some frame: what a PLY row holds.
 pub trait LabelledPoint {
+    /// Where it is.
     fn position(&self) -> Point3<f64>;
+    /// Its class, if known.
     fn class_id(&self) -> Option<ClassId>;
 }
 
@@ -39,6 +41,7 @@ impl LabelledPoint for SemanticWorldPoint {
     }
 }
 
+/// An ASCII PLY with x, y, z, class (-1 unknown) and an RGB colour per class.
 pub fn to_ply<P: LabelledPoint>(points: &[P]) -> String {
     let mut out = format!(
         "ply\nformat ascii 1.0\ncomment uwnav semantic map\nelement vertex {}\n\
@@ -65,6 +68,7 @@ pub fn to_ply<P: LabelledPoint>(points: &[P]) -> String {
     out
 }
 
+/// Writes [`to_ply`] of `points` to `path`.
 pub fn write_ply<P: LabelledPoint>(path: &Path, points: &[P]) -> Result<(), SlamError> {
     std::fs::write(path, to_ply(points)).map_err(|source| SlamError::Io {
         path: path.to_path_buf(),

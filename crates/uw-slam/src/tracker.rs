@@ -2,12 +2,12 @@
 //! the stages of the other modules on each frame (ORB-SLAM3's Tracking thread, all in one
 //! thread here):
 //!
-//! - [`State::Initializing`]: [`crate::initialisation`] builds the first map from two views
+//! - `State::Initializing`: `crate::initialisation` builds the first map from two views
 //!   (or a stereo pair); frames that waited for it are posed afterwards.
-//! - [`State::Tracking`]: [`crate::tracking`] poses each frame against the local map; a
-//!   keyframe ([`crate::local_mapping`]) is made when the view has moved on, followed by local
+//! - `State::Tracking`: `crate::tracking` poses each frame against the local map; a
+//!   keyframe (`crate::local_mapping`) is made when the view has moved on, followed by local
 //!   bundle adjustment and loop detection ([`crate::loop_closure`]).
-//! - [`State::Lost`]: relocalisation against the whole map until it succeeds.
+//! - `State::Lost`: relocalisation against the whole map until it succeeds.
 //!
 //! Poses inside the tracker are `camera_from_map`: the map frame is the first keyframe's
 //! camera, with the monocular scale of the initialisation. uw-pipeline ties it to the world.
@@ -52,6 +52,7 @@ pub(crate) enum State {
 }
 
 #[derive(Debug)]
+/// The monocular (and stereo-initialised) keyframe tracker: see the crate docs.
 pub struct MonoTracker {
     pub(crate) config: SlamConfig,
     pub(crate) intrinsics: CameraIntrinsics,
@@ -92,6 +93,7 @@ pub struct MonoTracker {
 }
 
 impl MonoTracker {
+    /// A tracker for frames of `intrinsics`; a configuration out of range is refused.
     pub fn new(intrinsics: CameraIntrinsics, config: SlamConfig) -> Result<Self, SlamError> {
         let vocabulary = match (&config.loop_closure.vocabulary, config.loop_closure.enabled) {
             (_, false) => None,
@@ -124,10 +126,12 @@ impl MonoTracker {
         })
     }
 
+    /// Keyframes in the map.
     pub fn keyframe_count(&self) -> usize {
         self.map.keyframes.len()
     }
 
+    /// Points in the map.
     pub fn map_point_count(&self) -> usize {
         self.map.alive_points()
     }
@@ -138,6 +142,7 @@ impl MonoTracker {
         self.initialisation_attempts
     }
 
+    /// The settings it runs with.
     pub fn config(&self) -> &SlamConfig {
         &self.config
     }

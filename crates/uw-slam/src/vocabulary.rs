@@ -54,6 +54,7 @@ impl Vocabulary {
         Self::from_bytes(&bytes, path)
     }
 
+    /// Number of words (leaves).
     pub fn words(&self) -> usize {
         self.idf.len()
     }
@@ -172,6 +173,7 @@ impl Vocabulary {
         sum / 2.0
     }
 
+    /// The vocabulary as bytes, for [`Vocabulary::from_bytes`].
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = MAGIC.to_vec();
         // Casts: small counts.
@@ -188,6 +190,7 @@ impl Vocabulary {
         out
     }
 
+    /// A vocabulary from bytes written by [`Vocabulary::to_bytes`]; `path` names them in errors.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, SlamError> {
         let bad = |reason: String| SlamError::Invalid {
             path: path.to_path_buf(),

@@ -1,5 +1,9 @@
 //! APE + RPE throughput on a long synthetic trajectory (target: 100,000 poses under 100 ms on
 //! one core).
+#![allow(
+    missing_docs,
+    reason = "criterion_group! defines an undocumented public function"
+)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};

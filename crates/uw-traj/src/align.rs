@@ -13,6 +13,7 @@ pub enum Alignment {
     Sim3,
     /// Scale only (about the origin), as evo's `--correct_scale` without `--align`.
     Scale,
+    /// Leave the estimate as it is.
     None,
 }
 
@@ -30,11 +31,14 @@ impl std::fmt::Display for Alignment {
 /// A similarity `p ↦ s R p + t`, taking estimate coordinates to reference coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sim3 {
+    /// `s`.
     pub scale: f64,
+    /// `R` and `t`.
     pub reference_from_estimate: Isometry3<f64>,
 }
 
 impl Sim3 {
+    /// `s = 1`, `R = I`, `t = 0`.
     pub fn identity() -> Self {
         Self {
             scale: 1.0,

@@ -4,15 +4,19 @@ use crate::{TrajError, Trajectory};
 /// `estimate.poses[k]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Matches {
+    /// Reference poses, one per pair.
     pub reference: Trajectory,
+    /// Estimate poses, in the same order.
     pub estimate: Trajectory,
 }
 
 impl Matches {
+    /// Number of pairs.
     pub fn len(&self) -> usize {
         self.reference.len()
     }
 
+    /// Whether there are no pairs.
     pub fn is_empty(&self) -> bool {
         self.reference.is_empty()
     }

@@ -39,7 +39,9 @@ pub enum TimeOrder {
 }
 
 #[derive(Debug, Clone, Copy)]
+/// How strictly a file is read.
 pub struct ReadOptions {
+    /// What to do with stamps out of order.
     pub order: TimeOrder,
     /// Largest accepted `| |q| - 1 |`; quaternions within it are normalised.
     pub quaternion_tolerance: f64,
@@ -71,10 +73,12 @@ pub fn read(
     parse(&text, path, format, options)
 }
 
+/// Reads a TUM file (`t x y z qx qy qz qw`) with the default options.
 pub fn read_tum(path: &Path) -> Result<Trajectory, TrajError> {
     read(path, TrajectoryFormat::Tum, ReadOptions::default())
 }
 
+/// Reads a EuRoC ground-truth CSV (nanosecond stamps) with the default options.
 pub fn read_euroc(path: &Path) -> Result<Trajectory, TrajError> {
     read(path, TrajectoryFormat::Euroc, ReadOptions::default())
 }

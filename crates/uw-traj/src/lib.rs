@@ -70,22 +70,27 @@ use uw_core::StampedPose;
 /// A sequence of stamped poses `world_from_body`, in time order.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Trajectory {
+    /// The poses, in time order.
     pub poses: Vec<StampedPose>,
 }
 
 impl Trajectory {
+    /// Number of poses.
     pub fn len(&self) -> usize {
         self.poses.len()
     }
 
+    /// Whether there are no poses.
     pub fn is_empty(&self) -> bool {
         self.poses.is_empty()
     }
 
+    /// The stamps, seconds.
     pub fn stamps_s(&self) -> impl Iterator<Item = f64> + '_ {
         self.poses.iter().map(|p| p.stamp.as_secs())
     }
 
+    /// The poses `world_from_body`.
     pub fn isometries(&self) -> impl Iterator<Item = &Isometry3<f64>> + '_ {
         self.poses.iter().map(|p| &p.world_from_body)
     }

@@ -6,13 +6,21 @@ use crate::{Matches, TrajError, Trajectory};
 /// Summary of per-pose errors, evo's statistics.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stats {
+    /// Root mean square.
     pub rmse: f64,
+    /// Mean.
     pub mean: f64,
+    /// Median (mean of the two middle values for an even count).
     pub median: f64,
+    /// Population standard deviation.
     pub std: f64,
+    /// Smallest value.
     pub min: f64,
+    /// Largest value.
     pub max: f64,
+    /// Sum of squares.
     pub sse: f64,
+    /// Number of values.
     pub count: usize,
 }
 
@@ -84,6 +92,7 @@ pub fn ape(matches: &Matches, relation: PoseRelation) -> Vec<f64> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DeltaUnit {
+    /// Poses (index steps).
     Frames,
     /// Path length along the reference.
     #[serde(rename = "m")]
@@ -91,10 +100,15 @@ pub enum DeltaUnit {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// Relative pose error settings, as evo's `evo_rpe`.
 pub struct RpeConfig {
+    /// The step between the poses of a pair.
     pub delta: f64,
+    /// Its unit.
     pub unit: DeltaUnit,
+    /// All pairs `(i, i + δ)` instead of consecutive ones.
     pub all_pairs: bool,
+    /// Translation or rotation error.
     pub relation: PoseRelation,
     /// Choose the pairs on the reference instead of the estimate. evo (and so the default)
     /// chooses them on the estimate.
@@ -242,6 +256,7 @@ pub struct Drift {
     pub translation_pct: f64,
     /// Mean rotational error per segment length, degrees per 100 m.
     pub rotation_deg_per_100m: f64,
+    /// The segment lengths used.
     pub segments: DriftSegments,
     /// Number of (start, length) segments averaged.
     pub count: usize,

@@ -34,7 +34,9 @@ pub fn ensure_font() -> Result<(), String> {
 /// One curve on a plot.
 #[derive(Debug, Clone)]
 pub struct Series<'a> {
+    /// Legend entry.
     pub label: &'a str,
+    /// The trajectory, already aligned.
     pub trajectory: &'a Trajectory,
 }
 

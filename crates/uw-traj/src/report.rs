@@ -14,17 +14,22 @@ use crate::{
 pub struct EvalConfig {
     /// `None`: pair by index (formats without times).
     pub association: Option<Association>,
+    /// How the estimate is aligned to the reference.
     pub alignment: Alignment,
     /// Fit the alignment on the first N pairs only.
     pub align_first_n: Option<usize>,
+    /// Relative pose error settings.
     pub rpe: RpeConfig,
     /// Drift start frames every this many frames (KITTI: 10).
     pub drift_step_frames: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// Association by time, as evo's `--t_max_diff` and `--t_offset`.
 pub struct Association {
+    /// Largest time difference of a pair, seconds.
     pub max_diff_s: f64,
+    /// Offset added to the estimate's times, seconds.
     pub offset_s: f64,
 }
 
@@ -47,16 +52,27 @@ impl Default for EvalConfig {
 /// least 800 m long, else the scaled segments (10-80 % of the path).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrajReport {
+    /// Pose pairs compared.
     pub matched_poses: usize,
+    /// Path length of the reference, metres.
     pub length_m: f64,
+    /// The alignment applied.
     pub alignment: Alignment,
+    /// The similarity found.
     pub sim3: Sim3,
+    /// Absolute pose error (translation part), metres.
     pub ape: Stats,
+    /// Relative pose error (as configured).
     pub rpe: Stats,
+    /// KITTI-style translational drift, percent (`None` when too short).
     pub drift_pct: Option<f64>,
+    /// KITTI-style rotational drift, degrees per 100 m.
     pub drift_deg_per_100m: Option<f64>,
+    /// The drift in full.
     pub drift: Option<Drift>,
+    /// Final position error over path length, percent.
     pub endpoint_drift_pct: Option<f64>,
+    /// The settings used.
     pub config: EvalConfig,
 }
 

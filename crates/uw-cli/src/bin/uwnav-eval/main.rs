@@ -5,6 +5,10 @@
 //! Dependencies: `clap` (command line), `anyhow` (a binary's errors), `serde_json` (reports),
 //! `rand`/`rand_distr` (the seeded noise of the EuRoC pose input), `indicatif` (progress bars on
 //! long loops), `nalgebra`, and the stage crates it measures.
+#![allow(
+    rustdoc::invalid_html_tags,
+    reason = "the doc comments are clap's --help text, where <placeholders> read as such"
+)]
 
 mod augment;
 mod detect;

@@ -5,6 +5,10 @@
 //! - `uwnav detect <image|dir> --model <onnx>`: boxes drawn to PNG, detections as JSON lines.
 //! - `uwnav plan --grid <grid.json> --from x,y --to x,y`: one route on a saved grid.
 //! - `uwnav config --print-default`: every parameter with its default, as TOML.
+#![allow(
+    rustdoc::invalid_html_tags,
+    reason = "the doc comments are clap's --help text, where <placeholders> read as such"
+)]
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
