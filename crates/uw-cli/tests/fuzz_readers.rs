@@ -114,6 +114,9 @@ fn readers() -> Vec<Reader> {
         let _ = std::fs::remove_dir_all(&dir);
         bytes.unwrap_or_default()
     };
+    // The results reader is fuzzed against the fixture's (unfuzzed) ground truth.
+    let coco_truth =
+        uw_detect::coco::read_ground_truth(&root().join("fixtures/coco/ground_truth.json")).ok();
     let config = uw_pipeline::PipelineConfig::default()
         .to_toml()
         .unwrap_or_default()
@@ -205,6 +208,22 @@ fn readers() -> Vec<Reader> {
             sample: fixture("fixtures/models/tiny-yolov8-3c.onnx"),
             read: Box::new(|b, _| {
                 let _ = uw_detect::onnx_info::read(b);
+            }),
+        },
+        Reader {
+            name: "coco-ground-truth",
+            sample: fixture("fixtures/coco/ground_truth.json"),
+            read: Box::new(|b, dir| {
+                let _ = uw_detect::coco::read_ground_truth(&put(dir, "truth.json", b));
+            }),
+        },
+        Reader {
+            name: "coco-results",
+            sample: fixture("fixtures/coco/predictions.json"),
+            read: Box::new(move |b, dir| {
+                if let Some(truth) = &coco_truth {
+                    let _ = uw_detect::coco::read_results(&put(dir, "results.json", b), truth);
+                }
             }),
         },
         Reader {

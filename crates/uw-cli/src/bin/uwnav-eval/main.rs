@@ -86,6 +86,8 @@ fn run() -> Result<()> {
         Some(root) => PathBuf::from(root),
         None => std::env::current_dir().context("the current directory")?,
     };
+    // Reports show `/repo/models/...`, not `/repo/./models/...`.
+    let root = root.canonicalize().unwrap_or(root);
     match Cli::parse().command {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
