@@ -139,7 +139,8 @@ impl SemanticGrid {
 }
 
 /// Draws on an RGB buffer, then writes it as a PNG with `image` (plotters' own file encoder
-/// would bring a second, older `image` and `png` into every build).
+/// would bring a second, older `image` and `png` into every build). uw-traj has the same few
+/// lines: a stage crate depends on no workspace crate but uw-core, which stays free of plotting.
 fn write_png(
     path: &Path,
     (width, height): (u32, u32),
@@ -160,4 +161,48 @@ fn write_png(
         image::ImageFormat::Png,
     )
     .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Point3;
+    use uw_core::SemanticWorldPoint;
+
+    use super::*;
+    use crate::GridConfig;
+
+    #[test]
+    fn the_png_shows_a_bio_cell_and_the_overlay() -> Result<(), Box<dyn std::error::Error>> {
+        if uw_core::data::find_font().is_none() {
+            eprintln!("skipping: no TrueType font (install fonts-dejavu-core or set UWNAV_FONT)");
+            return Ok(());
+        }
+        let mut grid = SemanticGrid::new(GridConfig {
+            width_m: 4.0,
+            height_m: 2.0,
+            ..GridConfig::default()
+        })?;
+        let fish = SemanticWorldPoint {
+            point_in_world: Point3::new(1.05, 1.05, 0.0),
+            class_id: Some(ClassId::BIO),
+            cleaning_priority: 0.0,
+            observations: 1,
+        };
+        grid.integrate_points(&[fish.clone(), fish.clone(), fish])?;
+        let path = std::env::temp_dir().join(format!("uw-grid-render-{}.png", std::process::id()));
+        let route = Overlay {
+            label: "route".into(),
+            points_m: vec![Point2::new(2.5, 0.2), Point2::new(3.8, 1.8)],
+            rgb: (250, 0, 250),
+        };
+        grid.render_png(&path, &[route])?;
+        let png = image::open(&path)?.to_rgb8();
+        std::fs::remove_file(&path)?;
+        // 40 x 20 cells at 25 px each, beside the 240 px legend.
+        assert_eq!(png.dimensions(), (1000 + 240, 500));
+        let has = |RGBColor(r, g, b): RGBColor| png.pixels().any(|p| p.0 == [r, g, b]);
+        assert!(has(BIO), "no biological cell drawn");
+        assert!(has(RGBColor(250, 0, 250)), "no overlay drawn");
+        Ok(())
+    }
 }

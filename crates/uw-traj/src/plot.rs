@@ -87,11 +87,9 @@ pub fn trajectories_top_view(
     title: &str,
     series: &[Series<'_>],
 ) -> Result<(), TrajError> {
-    let err = plot_error(path);
-    ensure_font().map_err(&err)?;
     let first = series
         .first()
-        .ok_or_else(|| err("nothing to plot".into()))?;
+        .ok_or_else(|| plot_error(path)("nothing to plot".into()))?;
     let (a, b) = top_view_axes(first.trajectory);
     let all = || series.iter().flat_map(|s| s.trajectory.isometries());
     let mut xr = padded_range(all().map(|p| p.translation.vector[a]));
@@ -106,32 +104,20 @@ pub fn trajectories_top_view(
         xr = (xr.start - extra)..(xr.end + extra);
     }
     let axis = ["x", "y", "z"];
-    write_png(path, (1000, 750), |root| {
-        root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 24))
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(60)
-            .build_cartesian_2d(xr, yr)
-            .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .x_desc(format!("{} [m]", axis[a]))
-            .y_desc(format!("{} [m]", axis[b]))
-            .draw()
-            .map_err(|e| e.to_string())?;
-        let lines = series.iter().enumerate().map(|(k, s)| {
+    let lines = series
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
             let points: Vec<(f64, f64)> = s
                 .trajectory
                 .isometries()
                 .map(|p| (p.translation.vector[a], p.translation.vector[b]))
                 .collect();
             (s.label, points, COLOURS[k % COLOURS.len()])
-        });
-        draw_lines(&mut chart, lines)
-    })
-    .map_err(err)
+        })
+        .collect();
+    let labels = (format!("{} [m]", axis[a]), format!("{} [m]", axis[b]));
+    line_plot(path, (1000, 750), title, (xr, yr), labels, lines)
 }
 
 /// Error against time (seconds from the first stamp), one curve per labelled series.
@@ -153,19 +139,40 @@ pub fn curves(
     y_label: &str,
     series: &[(&str, Vec<(f64, f64)>)],
 ) -> Result<(), TrajError> {
-    let err = plot_error(path);
-    ensure_font().map_err(&err)?;
     let all = || series.iter().flat_map(|(_, v)| v.iter().copied());
     let xr = padded_range(all().map(|p| p.0));
     let yr = 0.0..padded_range(all().map(|p| p.1)).end;
-    write_png(path, (1000, 500), |root| {
+    let lines = series
+        .iter()
+        .enumerate()
+        .map(|(k, (label, values))| (*label, values.clone(), COLOURS[(k + 1) % COLOURS.len()]))
+        .collect();
+    let labels = (x_label.to_string(), y_label.to_string());
+    line_plot(path, (1000, 500), title, (xr, yr), labels, lines)
+}
+
+/// A legend label, its points and its colour.
+type Line<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
+
+/// Labelled curves on one chart with a legend, written to `path`.
+fn line_plot(
+    path: &Path,
+    size: (u32, u32),
+    title: &str,
+    (x_range, y_range): (std::ops::Range<f64>, std::ops::Range<f64>),
+    (x_label, y_label): (String, String),
+    lines: Vec<Line<'_>>,
+) -> Result<(), TrajError> {
+    let err = plot_error(path);
+    ensure_font().map_err(&err)?;
+    write_png(path, size, |root| {
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 24))
             .margin(15)
             .x_label_area_size(45)
             .y_label_area_size(60)
-            .build_cartesian_2d(xr, yr)
+            .build_cartesian_2d(x_range, y_range)
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
@@ -173,11 +180,7 @@ pub fn curves(
             .y_desc(y_label)
             .draw()
             .map_err(|e| e.to_string())?;
-        let lines = series
-            .iter()
-            .enumerate()
-            .map(|(k, (label, values))| (*label, values.clone(), COLOURS[(k + 1) % COLOURS.len()]));
-        draw_lines(&mut chart, lines)
+        draw_lines(&mut chart, lines.into_iter())
     })
     .map_err(err)
 }
@@ -212,7 +215,7 @@ type Chart<'a, 'b> =
 /// Curves with a legend entry each, and the legend box.
 fn draw_lines<'a, 'b, 'l>(
     chart: &mut Chart<'a, 'b>,
-    lines: impl Iterator<Item = (&'l str, Vec<(f64, f64)>, RGBColor)>,
+    lines: impl Iterator<Item = Line<'l>>,
 ) -> Result<(), String>
 where
     'l: 'a,
@@ -234,4 +237,68 @@ where
         .label_font(("sans-serif", 16))
         .draw()
         .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Isometry3;
+    use uw_core::{StampedPose, Timestamp};
+
+    use super::*;
+
+    type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+    #[test]
+    fn plots_are_pngs_of_their_size_with_the_curves_drawn() -> TestResult {
+        if uw_core::data::find_font().is_none() {
+            eprintln!("skipping: no TrueType font (install fonts-dejavu-core or set UWNAV_FONT)");
+            return Ok(());
+        }
+        let dir = std::env::temp_dir().join(format!("uw-traj-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let trajectory = Trajectory {
+            poses: (0..20)
+                .map(|i| {
+                    let t = f64::from(i);
+                    Ok(StampedPose {
+                        stamp: Timestamp::new(t)?,
+                        world_from_body: Isometry3::translation(t, (t / 3.0).sin(), 0.0),
+                    })
+                })
+                .collect::<Result<_, uw_core::CoreError>>()?,
+        };
+        let top = dir.join("top.png");
+        // The first series is black like the axes; the second's blue is the curve's alone.
+        let series = [
+            Series {
+                label: "reference",
+                trajectory: &trajectory,
+            },
+            Series {
+                label: "estimate",
+                trajectory: &trajectory,
+            },
+        ];
+        trajectories_top_view(&top, "top", &series)?;
+        let over_time = dir.join("curves.png");
+        error_over_time(
+            &over_time,
+            "error",
+            "m",
+            &[("ape", vec![(0.0, 0.1), (1.0, 0.3)])],
+        )?;
+        for (path, size) in [(&top, (1000, 750)), (&over_time, (1000, 500))] {
+            let png = image::open(path)?.to_rgb8();
+            assert_eq!(png.dimensions(), size);
+            let RGBColor(r, g, b) = COLOURS[1];
+            assert!(
+                png.pixels().any(|p| p.0 == [r, g, b]),
+                "{}: no pixel of the curve's colour",
+                path.display()
+            );
+        }
+        assert!(trajectories_top_view(&top, "none", &[]).is_err());
+        std::fs::remove_dir_all(&dir)?;
+        Ok(())
+    }
 }
