@@ -277,16 +277,14 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     // cargo-deny reads the whole graph (all features, all targets) offline: fetch the crates a
     // default build never downloads (the optional tract backend's, other targets').
     run("fetch", &["fetch"])?;
-    eprintln!("\n==> cargo deny check advisories bans licenses sources");
+    let mut checks = vec!["bans", "licenses", "sources"];
+    if provision::Tools::has_advisory_db(root) {
+        checks.insert(0, "advisories");
+    }
+    eprintln!("\n==> cargo deny check {}", checks.join(" "));
     let status = Command::new(&tools.cargo_deny)
-        .args([
-            "--offline",
-            "check",
-            "advisories",
-            "bans",
-            "licenses",
-            "sources",
-        ])
+        .args(["--offline", "check"])
+        .args(&checks)
         .current_dir(root)
         .status()
         .with_context(|| format!("could not start {}", tools.cargo_deny.display()))?;

@@ -31,6 +31,13 @@ const PUBLISHED: &[&str] = &[
 /// What a light downstream build must not pull in.
 const HEAVY: &[&str] = &["ort", "ort-sys", "opencv", "plotters"];
 const PACKAGES_DOC: &str = "docs/packages.md";
+/// The tarballs build as their own workspaces, without our `[profile]` settings: without debug
+/// information and incremental caches a second full build of every dependency stays small on
+/// disk (CI has run out of it before).
+const LEAN_BUILD: [(&str, &str); 2] = [
+    ("CARGO_PROFILE_DEV_DEBUG", "false"),
+    ("CARGO_INCREMENTAL", "0"),
+];
 
 fn cargo() -> String {
     std::env::var("CARGO").unwrap_or_else(|_| "cargo".into())
@@ -105,7 +112,8 @@ pub fn check(root: &Path, env: &[(String, String)]) -> Result<()> {
         .args(["package", "--allow-dirty"])
         .args(PUBLISHED.iter().flat_map(|p| ["-p", p]))
         .current_dir(root)
-        .envs(env.iter().cloned());
+        .envs(env.iter().cloned())
+        .envs(LEAN_BUILD);
     let status = package.status().context("could not start cargo package")?;
     if !status.success() {
         bail!("cargo package failed ({status})");
@@ -160,7 +168,8 @@ fn downstream(root: &Path) -> Result<()> {
             Command::new(cargo())
                 .args(["run", "--quiet", "-p", package, "--"])
                 .args(args)
-                .current_dir(&dir),
+                .current_dir(&dir)
+                .envs(LEAN_BUILD),
             &format!("downstream {package}"),
         )
     };

@@ -33,6 +33,14 @@ pub struct Tools {
 }
 
 impl Tools {
+    /// Whether the advisory database is there for cargo-deny.
+    pub fn has_advisory_db(root: &Path) -> bool {
+        tools_dir(root)
+            .join(ADVISORY_DB_FOLDER)
+            .join(".git")
+            .is_dir()
+    }
+
     /// Paths of an already provisioned machine, without checking them.
     pub fn existing(root: &Path) -> Self {
         let dir = tools_dir(root);
@@ -95,11 +103,17 @@ fn advisory_db(root: &Path) -> Result<()> {
         .unwrap_or_else(|| root.join("../shared"));
     let bundle = shared.join("advisory-db/advisory-db.bundle");
     if !bundle.is_file() {
-        bail!(
+        let message = format!(
             "the advisory database snapshot {} is missing; cargo-deny cannot check advisories \
              offline without it",
             bundle.display()
         );
+        // As with the datasets: a skip with a message, an error in CI.
+        if std::env::var("UWNAV_REQUIRE_SHARED").is_ok_and(|v| v == "1") {
+            bail!("{message}");
+        }
+        eprintln!("provision: {message} (advisories will be skipped)");
+        return Ok(());
     }
     eprintln!("provision: git clone {}", bundle.display());
     let status = Command::new("git")
