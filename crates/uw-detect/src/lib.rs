@@ -22,6 +22,9 @@
 //!   optional test-time augmentation (full, 0.83 mirrored, 0.67; one NMS) is built on it.
 //!
 //!
+//! Features: `yolo` needs `onnx` (default), `enhance` and `augment` need `opencv` (part of
+//! `onnx`); the other modules build with neither.
+//!
 //! Dependencies: `ort` (ONNX Runtime's API; `load-dynamic`, so no library is linked at build
 //! time), `opencv` (resize exactly as ultralytics' cv2 does, JPEG decoding as `cv2.imread`,
 //! CLAHE and colour conversions), `prost` (reads the ONNX initializers for the parameter count, and the metadata),

@@ -25,8 +25,9 @@
 //!   small along the trajectory, growing away from it. Cells never near the trajectory hold the
 //!   cap.
 //!
-//! Dependencies: `nalgebra` (points), `serde`/`serde_json` (save and load), `plotters` (PNG
-//! render with a legend, pure Rust), `thiserror` (the crate's error).
+//! Dependencies: `nalgebra` (points), `serde`/`serde_json` (save and load), `thiserror` (the
+//! crate's error); with the default `plot` feature, `plotters` (PNG render with a legend, pure
+//! Rust) and `image` (PNG encoding).
 
 mod detections;
 mod distance;

@@ -36,9 +36,9 @@
 //! - **Endpoint drift** ([`endpoint_drift_pct`]): `100 |p_ref_last - p_est_last| / L_path` with
 //!   `L_path` the reference path length.
 //!
-//! Dependencies: `nalgebra` (poses, SVD for Umeyama), `plotters` (PNG plots, pure Rust; labels
-//! use a TrueType font read from the system at run time, see [`plot`]), `serde` (reports),
-//! `thiserror` (the crate's error).
+//! Dependencies: `nalgebra` (poses, SVD for Umeyama), `serde` (reports), `thiserror` (the
+//! crate's error); with the default `plot` feature, `plotters` (PNG plots, pure Rust; labels use
+//! a TrueType font read from the system at run time, see `plot`) and `image` (PNG encoding).
 //!
 //! [evo]: https://github.com/MichaelGrupp/evo
 
