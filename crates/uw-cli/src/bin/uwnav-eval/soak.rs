@@ -2,8 +2,11 @@
 //! resident memory and each frame's wall time sampled as it runs, summarised per simulated
 //! minute. Run it optimised (`cargo run --release -p uw-cli --bin uwnav-eval -- soak`): it
 //! checks that nothing grows without bound (map culling, the grid's fixed size) and that the
-//! frame time stays flat.
+//! frame time stays flat. Each minute's row is appended to `soak-minutes.jsonl` (flushed) as soon
+//! as the minute is done, so a soak stopped part way keeps the minutes it ran; `soak.json` with
+//! the summary is written at the end.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
@@ -24,6 +27,9 @@ pub struct SoakArgs {
     seed: u64,
     #[arg(long, value_enum, default_value = "current")]
     preset: PresetArg,
+    /// Simulated seconds summarised per row (a minute by default).
+    #[arg(long, default_value_t = 60.0)]
+    row_s: f64,
     #[arg(long, default_value = "target/eval/soak")]
     out: PathBuf,
 }
@@ -45,6 +51,22 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
+/// The figures of one row (a simulated minute by default): `(frame, wall ms, resident MiB)`
+/// samples.
+fn minute_row(minute: usize, chunk: &[(usize, f64, Option<f64>)]) -> serde_json::Value {
+    let mut ms: Vec<f64> = chunk.iter().map(|s| s.1).collect();
+    ms.sort_by(f64::total_cmp);
+    let rss = chunk.iter().filter_map(|s| s.2).fold(f64::NAN, f64::max);
+    json!({
+        "minute": minute,
+        "frames": chunk.len(),
+        "resident_max_mib": rss,
+        "frame_ms_p50": quantile(&ms, 0.5),
+        "frame_ms_p99": quantile(&ms, 0.99),
+        "frame_ms_max": ms.last().copied().unwrap_or(f64::NAN),
+    })
+}
+
 pub fn run(args: &SoakArgs) -> Result<()> {
     let mut sim_config = uw_sim::SimConfig::preset(args.preset.into(), args.seed);
     sim_config.duration_s = args.duration;
@@ -53,9 +75,18 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     let mut config = PipelineConfig::default();
     // Every frame waits for its boxes: the frame time then includes detection.
     config.run.lockstep_detection = true;
-    let frames_per_minute = (60.0 * camera_hz).round().max(1.0) as usize;
+    if !(args.row_s.is_finite() && args.row_s > 0.0) {
+        anyhow::bail!("--row-s {}: must be finite and > 0", args.row_s);
+    }
+    let frames_per_minute = (args.row_s * camera_hz).round().max(1.0) as usize;
     // (frame, wall ms of the frame, resident MiB after it)
     let mut samples: Vec<(usize, f64, Option<f64>)> = Vec::new();
+    std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
+    let stream_path = args.out.join("soak-minutes.jsonl");
+    let mut stream =
+        std::fs::File::create(&stream_path).with_context(|| stream_path.display().to_string())?;
+    // The callback cannot return an error: the first failed write is kept and reported.
+    let mut stream_error: Option<std::io::Error> = None;
     let mut last = Instant::now();
     let started = Instant::now();
     let outcome = run_mission(
@@ -67,27 +98,27 @@ pub fn run(args: &SoakArgs) -> Result<()> {
             let now = Instant::now();
             samples.push((done, (now - last).as_secs_f64() * 1e3, resident_mib()));
             last = now;
-            if done % frames_per_minute == 0 {
+            if samples.len().is_multiple_of(frames_per_minute) {
+                let minute = samples.len() / frames_per_minute;
+                let row = minute_row(minute, &samples[samples.len() - frames_per_minute..]);
+                let written = writeln!(stream, "{row}").and_then(|()| stream.flush());
+                if let (Err(e), None) = (written, &stream_error) {
+                    stream_error = Some(e);
+                }
                 eprint!("\rsoak: {done}/{total} frames");
             }
         },
     )?;
     eprintln!();
-    let wall_s = started.elapsed().as_secs_f64();
-    let mut rows = Vec::new();
-    for (minute, chunk) in samples.chunks(frames_per_minute).enumerate() {
-        let mut ms: Vec<f64> = chunk.iter().map(|s| s.1).collect();
-        ms.sort_by(f64::total_cmp);
-        let rss = chunk.iter().filter_map(|s| s.2).fold(f64::NAN, f64::max);
-        rows.push(json!({
-            "minute": minute + 1,
-            "frames": chunk.len(),
-            "resident_max_mib": rss,
-            "frame_ms_p50": quantile(&ms, 0.5),
-            "frame_ms_p99": quantile(&ms, 0.99),
-            "frame_ms_max": ms.last().copied().unwrap_or(f64::NAN),
-        }));
+    if let Some(e) = stream_error {
+        return Err(e).with_context(|| stream_path.display().to_string());
     }
+    let wall_s = started.elapsed().as_secs_f64();
+    let rows: Vec<serde_json::Value> = samples
+        .chunks(frames_per_minute)
+        .enumerate()
+        .map(|(k, chunk)| minute_row(k + 1, chunk))
+        .collect();
     let rss_of = |row: Option<&serde_json::Value>| {
         row.and_then(|r| r["resident_max_mib"].as_f64())
             .unwrap_or(f64::NAN)
@@ -104,7 +135,6 @@ pub fn run(args: &SoakArgs) -> Result<()> {
         "minutes": rows,
         "error": outcome.error,
     });
-    std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
     let path = args.out.join("soak.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
         .with_context(|| path.display().to_string())?;
