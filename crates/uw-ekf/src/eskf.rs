@@ -1,20 +1,15 @@
 use std::collections::VecDeque;
 
-use nalgebra::{
-    Isometry3, Matrix3, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, Matrix3, Matrix6, SMatrix, SVector, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 use uw_core::{
-    EstimatorStep, ImuSample, Measurement, PoseWithCovariance, StageError, StateEstimator,
-    Timestamp, skew,
+    EstimatorStep, Measurement, PoseWithCovariance, StageError, StateEstimator, Timestamp,
 };
 
+use crate::error_state::{
+    Cov, N, Nominal, depth_model, dvl_model, pose_position_model, pose_rotation_model, propagate,
+};
 use crate::{EkfError, chi2_999};
-
-/// Error-state size: δp, δv, δθ, δb_g, δb_a, δλ (log map scale).
-const N: usize = 16;
-type Cov = SMatrix<f64, N, N>;
-const GRAVITY: Vector3<f64> = Vector3::new(0.0, 0.0, -9.81);
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -124,21 +119,6 @@ pub struct UwEkfCounts {
     pub too_late: u64,
     /// NIS of the most recent rejections (at most 32), for logs.
     pub recent_rejections: Vec<(String, f64)>,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-struct Nominal {
-    stamp: Timestamp,
-    p: Vector3<f64>,
-    v: Vector3<f64>,
-    q: UnitQuaternion<f64>,
-    bg: Vector3<f64>,
-    ba: Vector3<f64>,
-    log_scale: f64,
-    cov: Cov,
-    /// The IMU sample in force (zero-order hold) and when the last one arrived.
-    imu: Option<ImuSample>,
-    thrust_body_n: Vector3<f64>,
 }
 
 /// Adaptive measurement noise (Sage-Husa), per kind.
@@ -344,10 +324,8 @@ impl UwEkf {
                 })
             }
             Measurement::Depth(d) => {
-                // z_depth = -p_z.
-                let mut h = SMatrix::<f64, 1, N>::zeros();
-                h[(0, 2)] = -1.0;
-                let r = SVector::<f64, 1>::new(d.depth_m + f.x.p.z);
+                let (predicted, h) = depth_model(&f.x);
+                let r = SVector::<f64, 1>::new(d.depth_m - predicted);
                 let noise = SMatrix::<f64, 1, 1>::new(d.sigma_m * d.sigma_m);
                 self.update(Kind::Depth, |f| &mut f.depth, &h, &r, &noise)
             }
@@ -358,11 +336,7 @@ impl UwEkf {
                         nis: None,
                     });
                 }
-                let rt = f.x.q.inverse().to_rotation_matrix().into_inner();
-                let predicted = rt * f.x.v;
-                let mut h = SMatrix::<f64, 3, N>::zeros();
-                h.fixed_view_mut::<3, 3>(0, 3).copy_from(&rt);
-                h.fixed_view_mut::<3, 3>(0, 6).copy_from(&skew(&predicted));
+                let (predicted, h) = dvl_model(&f.x);
                 let r = d.velocity_in_body_mps - predicted;
                 let noise = Matrix3::identity() * (d.sigma_mps * d.sigma_mps);
                 self.update(Kind::Dvl, |f| &mut f.dvl, &h, &r, &noise)
@@ -437,66 +411,11 @@ impl UwEkf {
             return;
         }
         let x = &mut f.x;
-        let imu = x.imu.filter(|s| stamp - s.stamp <= c.imu_timeout_s);
-        let mut phi = Cov::identity();
-        let mut q = Cov::zeros();
-        let r = x.q.to_rotation_matrix().into_inner();
-        match imu {
-            Some(s) => {
-                let w = s.angular_velocity_radps - x.bg;
-                let a_body = s.linear_acceleration_mps2 - x.ba;
-                let a = r * a_body + GRAVITY;
-                x.p += x.v * dt + a * (0.5 * dt * dt);
-                x.v += a * dt;
-                let dq = UnitQuaternion::from_scaled_axis(w * dt);
-                x.q *= dq;
-                phi.fixed_view_mut::<3, 3>(0, 3)
-                    .copy_from(&(Matrix3::identity() * dt));
-                phi.fixed_view_mut::<3, 3>(3, 6)
-                    .copy_from(&(-r * skew(&a_body) * dt));
-                phi.fixed_view_mut::<3, 3>(3, 12).copy_from(&(-r * dt));
-                phi.fixed_view_mut::<3, 3>(6, 6)
-                    .copy_from(&dq.inverse().to_rotation_matrix().into_inner());
-                phi.fixed_view_mut::<3, 3>(6, 9)
-                    .copy_from(&(-Matrix3::identity() * dt));
-                let diag = |q: &mut Cov, at: usize, v: f64| {
-                    for i in 0..3 {
-                        q[(at + i, at + i)] = v;
-                    }
-                };
-                diag(&mut q, 3, (c.accel_noise_mps2 * dt).powi(2));
-                diag(&mut q, 6, (c.gyro_noise_radps * dt).powi(2));
-                diag(&mut q, 9, c.gyro_bias_walk.powi(2) * dt);
-                diag(&mut q, 12, c.accel_bias_walk.powi(2) * dt);
-            }
-            None => {
-                // m v' = R F - k |v| v, attitude held.
-                let drag = x.v * (c.drag_quadratic * x.v.norm());
-                let a = (r * x.thrust_body_n - drag) / c.mass_kg;
-                x.p += x.v * dt + a * (0.5 * dt * dt);
-                x.v += a * dt;
-                let dadv = -(Matrix3::identity() * x.v.norm()
-                    + if x.v.norm() > 1e-9 {
-                        x.v * x.v.transpose() / x.v.norm()
-                    } else {
-                        Matrix3::zeros()
-                    })
-                    * (c.drag_quadratic / c.mass_kg);
-                phi.fixed_view_mut::<3, 3>(0, 3)
-                    .copy_from(&(Matrix3::identity() * dt));
-                phi.fixed_view_mut::<3, 3>(3, 3)
-                    .copy_from(&(Matrix3::identity() + dadv * dt));
-                for i in 0..3 {
-                    q[(3 + i, 3 + i)] = (c.model_accel_noise_mps2 * dt).powi(2)
-                        + c.model_accel_noise_mps2.powi(2) * dt;
-                    q[(6 + i, 6 + i)] = (0.01 * dt).powi(2);
-                }
-                self.counts.model_predictions += 1;
-            }
+        let step = propagate(x, stamp, dt, &c);
+        if step.by_model {
+            self.counts.model_predictions += 1;
         }
-        if c.estimate_map_scale {
-            q[(15, 15)] = c.log_scale_walk * c.log_scale_walk * dt;
-        }
+        let (phi, q) = (step.phi, step.q);
         x.cov = phi * x.cov * phi.transpose() + q;
         x.cov = 0.5 * (x.cov + x.cov.transpose());
         x.stamp = stamp;
@@ -509,12 +428,7 @@ impl UwEkf {
         };
         // Predicted SLAM position: e^{-λ} map_from_world · p.
         let map_from_world = c.world_from_map.inverse();
-        let s_inv = (-f.x.log_scale).exp();
-        let predicted = (map_from_world * nalgebra::Point3::from(f.x.p)).coords * s_inv;
-        let mut h = SMatrix::<f64, 3, N>::zeros();
-        let r_mw = map_from_world.rotation.to_rotation_matrix().into_inner();
-        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(r_mw * s_inv));
-        h.fixed_view_mut::<3, 1>(0, 15).copy_from(&(-predicted));
+        let (predicted, h) = pose_position_model(&f.x, &map_from_world);
         let residual = pose.world_from_body.translation.vector - predicted;
         let noise: Matrix3<f64> = pose.covariance.fixed_view::<3, 3>(0, 0).into_owned();
         let step = self.update(
@@ -531,11 +445,8 @@ impl UwEkf {
             return Ok(step);
         };
         // Orientation: q_map = q_mw q; residual in the body frame, R_true = R exp(δθ).
-        let q_pred = map_from_world.rotation * f.x.q;
+        let (q_pred, h) = pose_rotation_model(&f.x, &map_from_world);
         let residual = (q_pred.inverse() * pose.world_from_body.rotation).scaled_axis();
-        let mut h = SMatrix::<f64, 3, N>::zeros();
-        h.fixed_view_mut::<3, 3>(0, 6)
-            .copy_from(&Matrix3::identity());
         // World-frame rotation covariance to the body frame of the prediction.
         let rt = q_pred.inverse().to_rotation_matrix().into_inner();
         let noise = rt * pose.covariance.fixed_view::<3, 3>(3, 3) * rt.transpose();
@@ -604,12 +515,7 @@ impl UwEkf {
         let i_kh = Cov::identity() - k * h;
         f.x.cov = i_kh * f.x.cov * i_kh.transpose() + k * noise * k.transpose();
         f.x.cov = 0.5 * (f.x.cov + f.x.cov.transpose());
-        f.x.p += dx.fixed_rows::<3>(0);
-        f.x.v += dx.fixed_rows::<3>(3);
-        f.x.q *= UnitQuaternion::from_scaled_axis(dx.fixed_rows::<3>(6).into_owned());
-        f.x.bg += dx.fixed_rows::<3>(9);
-        f.x.ba += dx.fixed_rows::<3>(12);
-        f.x.log_scale += dx[15];
+        f.x.inject(&dx);
         kind.count(&mut self.counts, true);
         Ok(EstimatorStep {
             accepted: true,

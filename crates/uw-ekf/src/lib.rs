@@ -29,6 +29,7 @@
 //! Dependencies: `nalgebra` (fixed-size matrices), `serde` (configuration, TOML or JSON by the
 //! caller), `thiserror`. No native libraries: this crate stays usable alone.
 
+mod error_state;
 mod eskf;
 mod paper;
 

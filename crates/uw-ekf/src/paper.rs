@@ -279,3 +279,44 @@ impl StateEstimator for PaperEkf {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// The Jacobian `predict` returns against central differences of the motion model
+        /// (the FilterPy fixture uses the same analytic Jacobian, so it cannot check this).
+        #[test]
+        fn motion_jacobian_matches_finite_differences(
+            state in prop::array::uniform6(-3.0..3.0f64),
+            velocity in prop::array::uniform3(-2.0..2.0f64),
+            thrust in prop::array::uniform3(-60.0..60.0f64),
+            dt in 0.001..0.2f64,
+        ) {
+            const STEP: f64 = 1e-6;
+            let mut filter = PaperEkf::new(PaperEkfConfig::default())
+                .map_err(|e| TestCaseError::fail(e.to_string()))?;
+            filter.velocity_body_mps = Vector3::from(velocity);
+            filter.set_thrust(Vector3::from(thrust));
+            let x = Vector6::from(state);
+            let moved = |x: Vector6<f64>| {
+                let mut f = filter.clone();
+                f.x = x;
+                let jacobian = f.predict(dt);
+                (f.x, jacobian)
+            };
+            let (_, analytic) = moved(x);
+            for j in 0..6 {
+                let e = Vector6::ith(j, STEP);
+                let numeric = (moved(x + e).0 - moved(x - e).0) / (2.0 * STEP);
+                let worst = (analytic.column(j) - numeric).abs().max();
+                prop_assert!(worst <= 2e-7, "column {j}: differs by {worst:e}");
+            }
+        }
+    }
+}
