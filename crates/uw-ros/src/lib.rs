@@ -1,0 +1,61 @@
+#![doc = include_str!("../README.md")]
+//!
+//! # Design notes
+//!
+//! - [`msg`]: the messages, plain serde structs in `.msg` field order; [`schema`] builds the
+//!   `ros2msg` schema text a bag stores with each channel; [`cdr`] the payloads.
+//! - [`bag`]: an MCAP writer that adds channels as topics first appear and ends a chunk when
+//!   asked (so a killed writer leaves every finished chunk readable), and a reader that goes
+//!   through a bag in file order and stops with a typed error at a truncated record.
+//! - [`convert`]: uwnav's types to and from the messages, with the frame conventions.
+//!
+//! Dependencies: `mcap` (Foxglove's MCAP library; zstd chunks only, no lz4, to keep one
+//! native compressor), `cdr-encoding` (RustDDS's serde CDR) with `byteorder` for its byte
+//! order parameter, `serde_bytes` (byte arrays as one block, not element by element),
+//! `serde-big-array` (the 36-element covariance arrays), `image` (JPEG and PNG for
+//! `CompressedImage`), `nalgebra`, `thiserror`.
+
+pub mod bag;
+pub mod cdr;
+pub mod convert;
+pub mod msg;
+pub mod schema;
+
+pub use bag::{BagMessage, BagReader, BagWriter};
+pub use msg::RosMessage;
+
+/// Errors of this crate, each naming the message type, topic or file concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum RosError {
+    /// A payload that does not decode as its type (or a message that cannot be encoded).
+    #[error("{type_name}: {reason}")]
+    Cdr {
+        /// The message type.
+        type_name: &'static str,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A schema names a type this crate has no definition of.
+    #[error("no definition of the message type {0}")]
+    UnknownType(String),
+    /// The MCAP library refused a record.
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What the system said.
+        source: std::io::Error,
+    },
+    /// A message whose content cannot be used (an unsupported image encoding, a non-finite
+    /// value, a negative stamp).
+    #[error("{topic}: {reason}")]
+    Content {
+        /// Topic or message type.
+        topic: String,
+        /// Why.
+        reason: String,
+    },
+}
