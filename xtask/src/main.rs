@@ -271,7 +271,15 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     if !status.success() {
         bail!("cargo doc failed ({status})");
     }
-    training::pytest(root, &tools.env())?;
+    training::pytest(root, training::TRAINING, "training/tests", &tools.env())?;
+    // The ROS 2 / MCAP checks run the debug `uwnav` the Rust tests built.
+    run("build uwnav", &["build", "-p", "uw-cli", "--bin", "uwnav"])?;
+    let mut env = tools.env();
+    env.push((
+        "UWNAV_BIN".into(),
+        root.join("target/debug/uwnav").display().to_string(),
+    ));
+    training::pytest(root, training::INTEROP, "interop/tests", &env)?;
     eprintln!("\n==> layering");
     layering::check_workspace(root)?;
     // cargo-deny reads the whole graph (all features, all targets) offline: fetch the crates a

@@ -22,11 +22,40 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-pub fn venv_dir(root: &Path) -> Result<PathBuf> {
-    if let Some(dir) = std::env::var_os("UWNAV_TRAIN_VENV").filter(|d| !d.is_empty()) {
+/// A Python environment made from a pinned requirements file.
+#[derive(Clone, Copy)]
+pub struct Venv {
+    /// Its name in messages and in the cache folder.
+    pub name: &'static str,
+    /// The requirements file, from the repository root.
+    pub requirements: &'static str,
+    /// A variable that names the folder instead.
+    pub override_var: &'static str,
+    /// What it holds, for the message while it is made.
+    pub what: &'static str,
+}
+
+/// torch and ultralytics, for `cargo xtask train` and `training/tests`.
+pub const TRAINING: Venv = Venv {
+    name: "train",
+    requirements: "training/requirements.txt",
+    override_var: "UWNAV_TRAIN_VENV",
+    what: "torch + ultralytics, about 6 GB",
+};
+
+/// The readers we did not write (`mcap`, `mcap-ros2-support`, `rosbags`) for `interop/tests`.
+pub const INTEROP: Venv = Venv {
+    name: "interop",
+    requirements: "interop/requirements.txt",
+    override_var: "UWNAV_INTEROP_VENV",
+    what: "mcap, mcap-ros2-support, rosbags, about 160 MB",
+};
+
+pub fn venv_dir(root: &Path, venv: Venv) -> Result<PathBuf> {
+    if let Some(dir) = std::env::var_os(venv.override_var).filter(|d| !d.is_empty()) {
         return Ok(PathBuf::from(dir));
     }
-    let requirements = root.join("training/requirements.txt");
+    let requirements = root.join(venv.requirements);
     let text = std::fs::read(&requirements)
         .with_context(|| format!("reading {}", requirements.display()))?;
     // Without a home (some CI environments), inside the clone's ignored target/.
@@ -36,20 +65,26 @@ pub fn venv_dir(root: &Path) -> Result<PathBuf> {
         .unwrap_or_else(|| root.join("target"));
     Ok(cache
         .join("uwnav")
-        .join(format!("train-venv-{:016x}", fnv1a(&text))))
+        .join(format!("{}-venv-{:016x}", venv.name, fnv1a(&text))))
 }
 
 /// The environment's Python, installing the environment first when needed.
-pub fn ensure_venv(root: &Path) -> Result<PathBuf> {
-    let dir = venv_dir(root)?;
+pub fn ensure_venv(root: &Path, venv: Venv) -> Result<PathBuf> {
+    let dir = venv_dir(root, venv)?;
     let python = dir.join("bin/python");
     if dir.join(MARKER).is_file() && python.is_file() {
-        eprintln!("provision: training environment {} present", dir.display());
+        eprintln!(
+            "provision: {} environment {} present",
+            venv.name,
+            dir.display()
+        );
         return Ok(python);
     }
     eprintln!(
-        "provision: creating the training environment {} (torch + ultralytics, about 6 GB)",
-        dir.display()
+        "provision: creating the {} environment {} ({})",
+        venv.name,
+        dir.display(),
+        venv.what
     );
     let base = ["python3", "python"]
         .into_iter()
@@ -59,9 +94,7 @@ pub fn ensure_venv(root: &Path) -> Result<PathBuf> {
                 .output()
                 .is_ok_and(|o| o.status.success())
         })
-        .context(
-            "python3 with venv is needed for training; run: apt-get install -y python3-venv",
-        )?;
+        .context("python3 with venv is needed; run: apt-get install -y python3-venv")?;
     let run = |cmd: &mut Command, what: &str| -> Result<()> {
         let status = cmd
             .status()
@@ -86,38 +119,32 @@ pub fn ensure_venv(root: &Path) -> Result<PathBuf> {
                 "off",
                 "-r",
             ])
-            .arg(root.join("training/requirements.txt")),
-        "pip install -r training/requirements.txt",
+            .arg(root.join(venv.requirements)),
+        &format!("pip install -r {}", venv.requirements),
     )?;
     std::fs::write(dir.join(MARKER), "")?;
     Ok(python)
 }
 
-/// pytest over `training/tests`, with the environment the Rust tests get. `UWNAV_SKIP_PYTHON=1`
-/// skips it (with a message) on a machine that cannot hold the environment.
-pub fn pytest(root: &Path, env: &[(String, String)]) -> Result<()> {
+/// pytest over `tests` (`training/tests`, `interop/tests`) in `venv`, with the environment
+/// the Rust tests get. `UWNAV_SKIP_PYTHON=1` skips it (with a message) on a machine that
+/// cannot hold the environments.
+pub fn pytest(root: &Path, venv: Venv, tests: &str, env: &[(String, String)]) -> Result<()> {
     if std::env::var("UWNAV_SKIP_PYTHON").as_deref() == Ok("1") {
-        eprintln!("\n==> pytest skipped: UWNAV_SKIP_PYTHON=1");
+        eprintln!("\n==> pytest {tests} skipped: UWNAV_SKIP_PYTHON=1");
         return Ok(());
     }
-    let python = ensure_venv(root)?;
-    eprintln!("\n==> pytest training/tests");
+    let python = ensure_venv(root, venv)?;
+    eprintln!("\n==> pytest {tests}");
     let status = Command::new(&python)
-        .args([
-            "-m",
-            "pytest",
-            "-q",
-            "-p",
-            "no:cacheprovider",
-            "training/tests",
-        ])
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", tests])
         .current_dir(root)
         .envs(env.iter().cloned())
         .env("YOLO_OFFLINE", "1")
         .status()
         .with_context(|| format!("could not start {}", python.display()))?;
     if !status.success() {
-        bail!("pytest failed ({status})");
+        bail!("pytest {tests} failed ({status})");
     }
     Ok(())
 }
@@ -126,7 +153,7 @@ pub fn pytest(root: &Path, env: &[(String, String)]) -> Result<()> {
 /// lists the images of the split (`--split`, default `train`) and their boxes with the VOC
 /// `truncated` flags, so Rust and Python share one definition of the splits and one VOC reader.
 pub fn train(root: &Path, args: &[String], env: &[(String, String)]) -> Result<()> {
-    let python = ensure_venv(root)?;
+    let python = ensure_venv(root, TRAINING)?;
     let mut args = args.to_vec();
     let split = match args.iter().position(|a| a == "--split") {
         Some(i) => {

@@ -139,6 +139,8 @@ pub struct PipelineConfig {
     pub grid: GridConfig,
     /// The route planner (`[planner]`).
     pub planner: PlannerConfig,
+    /// What `run.mcap` holds (`[mcap]`).
+    pub mcap: crate::mcap_out::McapConfig,
 }
 
 impl Default for PipelineConfig {
@@ -162,6 +164,7 @@ impl Default for PipelineConfig {
             },
             grid: GridConfig::default(),
             planner: PlannerConfig::default(),
+            mcap: crate::mcap_out::McapConfig::default(),
         }
     }
 }

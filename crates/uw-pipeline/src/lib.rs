@@ -18,9 +18,10 @@
 //! - [`sim`] drives a `uw-sim` mission through the pipeline (the renderer on its own thread),
 //!   with the simulator's box sensor as an optional [`uw_core::Detector`].
 //! - [`output`] writes a run's folder: TUM trajectories, detections as JSON lines, the
-//!   semantic map (PLY), the grid (JSON + PNG), the route (JSON + PNG) and `run.json`.
+//!   semantic map (PLY), the grid (JSON + PNG), the route (JSON + PNG) and `run.json`;
+//!   [`mcap_out`] the same run as a ROS 2 bag, `run.mcap`.
 //!
-//! Dependencies: `uw-*` for the stages; `nalgebra` (poses); `serde`/`serde_json`/`toml`
+//! Dependencies: `uw-*` for the stages (`uw-ros` for the ROS 2 messages and MCAP bags); `nalgebra` (poses); `serde`/`serde_json`/`toml`
 //! (configuration and outputs); `thiserror` (the library's error enum). The command-line tools
 //! that run it (`uwnav`, `uwnav-eval`) live in the `uw-cli` crate.
 
@@ -28,6 +29,7 @@ pub mod anchor;
 pub mod config;
 mod detection;
 pub mod euroc;
+pub mod mcap_out;
 pub mod output;
 mod pipeline;
 mod record;

@@ -3,6 +3,7 @@
 //! | file | what |
 //! |---|---|
 //! | `trajectory_fused.tum` | the estimator's `world_from_body` at every frame |
+//! | `covariance_fused.txt` | the covariance of each of those poses: the stamp, then the 6x6 of `[position in world, world rotation vector]` row-major (m², m·rad, rad²) |
 //! | `trajectory_slam.tum` | SLAM alone, put in the world by the map anchor (`world_from_body`) |
 //! | `trajectory_slam_map.tum` | SLAM's raw `map_from_camera` (map units) |
 //! | `ground_truth.tum` | the reference, when there is one |
@@ -10,6 +11,7 @@
 //! | `map.ply` | the semantic map in the world, class colours |
 //! | `grid.json`, `grid.png` | the semantic grid (`SemanticGrid::load` reads it back) |
 //! | `route.json`, `route.png` | every (re)plan and the last route over the grid |
+//! | `run.mcap` | the run as a ROS 2 bag (see [`crate::mcap_out`]), unless `[mcap] enabled = false` |
 //!
 //! While a run goes, [`RunStream`] appends the fused and raw SLAM trajectories and the
 //! detections to their files, whole lines, flushed at least once a second: a run killed part
@@ -27,11 +29,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Point2};
-use uw_core::SemanticWorldPoint;
+use uw_core::{ImageFrame, SemanticWorldPoint};
 use uw_grid::{Overlay, SemanticGrid};
 use uw_traj::Trajectory;
 
-use crate::{PipelineError, RunRecord, Stages};
+use crate::mcap_out::{McapRecorder, McapSummary};
+use crate::{Pipeline, PipelineError, RunRecord, Stages};
 
 fn out_err(path: &Path, reason: impl ToString) -> PipelineError {
     PipelineError::Output {
@@ -41,8 +44,9 @@ fn out_err(path: &Path, reason: impl ToString) -> PipelineError {
 }
 
 /// Every file a run writes, `run.json` included: what [`prepare_folder`] replaces.
-pub const RUN_FILES: [&str; 12] = [
+pub const RUN_FILES: [&str; 14] = [
     "trajectory_fused.tum",
+    "covariance_fused.txt",
     "trajectory_slam.tum",
     "trajectory_slam_map.tum",
     "ground_truth.tum",
@@ -53,6 +57,7 @@ pub const RUN_FILES: [&str; 12] = [
     "route.json",
     "route.png",
     "cost_map.json",
+    "run.mcap",
     "run.json",
 ];
 
@@ -132,6 +137,9 @@ pub struct RunStream {
     last_flush: Instant,
     /// Why streaming stopped, if it did (the record still holds everything).
     pub failed: Option<String>,
+    mcap: Option<McapRecorder>,
+    /// Why `run.mcap` stopped growing, if it did (the other files go on).
+    pub mcap_failed: Option<String>,
 }
 
 impl RunStream {
@@ -160,7 +168,41 @@ impl RunStream {
             written: [0; 3],
             last_flush: Instant::now(),
             failed: None,
+            mcap: None,
+            mcap_failed: None,
         })
+    }
+
+    /// Also writes `run.mcap` as the run goes.
+    pub fn with_mcap(mut self, recorder: McapRecorder) -> Self {
+        self.mcap = Some(recorder);
+        self
+    }
+
+    /// Takes what the pipeline gained with `frame`, the frame it just processed: the
+    /// streamed files and, when there is one, the bag.
+    pub fn after_frame(&mut self, pipeline: &Pipeline, frame: &ImageFrame) {
+        self.append(&pipeline.record);
+        if let Some(recorder) = &mut self.mcap
+            && let Err(e) = recorder.record(pipeline, frame)
+        {
+            self.mcap_failed = Some(format!("{}: {e}", recorder.path().display()));
+            self.mcap = None;
+        }
+    }
+
+    /// Completes `run.mcap` with what the end of the run added; `None` when there is no bag
+    /// (not asked for, or it failed: see [`RunStream::mcap_failed`]).
+    pub fn finish_mcap(&mut self, record: &RunRecord, stages: &Stages) -> Option<McapSummary> {
+        let recorder = self.mcap.take()?;
+        let path = recorder.path().to_path_buf();
+        match recorder.finish(record, stages) {
+            Ok(summary) => Some(summary),
+            Err(e) => {
+                self.mcap_failed = Some(format!("{}: {e}", path.display()));
+                None
+            }
+        }
     }
 
     /// Takes what `record` gained since the last call; writes it when a second has passed.
@@ -244,6 +286,9 @@ pub fn write_run(
             written.push(path);
         }
     }
+    let path = dir.join("covariance_fused.txt");
+    write_atomically(&path, covariance_text(record).as_bytes())?;
+    written.push(path);
     let path = dir.join("detections.jsonl");
     let mut lines = Vec::new();
     for d in &record.detections {
@@ -304,6 +349,24 @@ pub fn write_run(
         }
     }
     Ok(written)
+}
+
+/// `covariance_fused.txt` (see the module docs).
+fn covariance_text(record: &RunRecord) -> String {
+    let mut text = String::from(
+        "# timestamp, then the covariance of [position in world, world rotation vector], \
+         6x6 row-major\n",
+    );
+    for (pose, covariance) in record.fused.poses.iter().zip(&record.fused_covariance) {
+        text.push_str(&format!("{:.9}", pose.stamp.as_secs()));
+        for row in 0..6 {
+            for col in 0..6 {
+                text.push_str(&format!(" {}", covariance[(row, col)]));
+            }
+        }
+        text.push('\n');
+    }
+    text
 }
 
 /// Mean, 95th percentile and max of a list of milliseconds.

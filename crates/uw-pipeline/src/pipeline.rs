@@ -141,6 +141,11 @@ impl Pipeline {
         body_from_camera: Isometry3<f64>,
         start_fix: Option<PoseWithCovariance>,
     ) -> Result<Self, PipelineError> {
+        let class_names: Vec<String> = stages
+            .detector
+            .as_ref()
+            .map(|d| d.class_names().to_vec())
+            .unwrap_or_default();
         let worker = match stages.detector {
             Some(d) => Some(
                 DetectionWorker::spawn(d, run.detection_queue.max(1)).map_err(|source| {
@@ -174,7 +179,10 @@ impl Pipeline {
             last_frame_stamp: None,
             last_plan_stamp: None,
             known_targets: Vec::new(),
-            record: RunRecord::default(),
+            record: RunRecord {
+                class_names,
+                ..RunRecord::default()
+            },
         };
         if p.worker.is_none() {
             p.record.note(
@@ -319,6 +327,7 @@ impl Pipeline {
                 stamp: frame.stamp,
                 world_from_body: e.world_from_body,
             });
+            self.record.fused_covariance.push(e.covariance);
         }
         let fuse_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
@@ -594,22 +603,47 @@ impl Pipeline {
 
     /// The whole SLAM map, in the world, to the grid (once the map is anchored and scaled).
     fn send_map(&mut self) {
-        let Some(mut anchor) = self.record.anchor.filter(|_| self.scale_fixed) else {
+        let Some(points) = self.map_in_world() else {
             return;
         };
+        self.record.counts.map_snapshots += 1;
+        self.integrate(&MapObservation::MapSnapshot(points));
+    }
+
+    /// The SLAM map in the world as the grid gets it, once the map is anchored and scaled:
+    /// points seen from enough keyframes, through the anchor with the estimator's scale.
+    pub fn map_in_world(&self) -> Option<Vec<SemanticWorldPoint>> {
+        let mut anchor = self.record.anchor.filter(|_| self.scale_fixed)?;
         if let Some(scale) = self.estimator.map_scale() {
             anchor.scale = scale;
         }
-        let points: Vec<SemanticWorldPoint> = self
-            .tracker
-            .map_points()
-            .iter()
-            // A point seen from few views is often a bad triangulation, and would be an obstacle.
-            .filter(|p| p.observations >= self.run.min_point_observations)
-            .map(|p| SemanticWorldPoint::from_map_point(p, anchor.point_in_world(&p.point_in_map)))
-            .collect();
-        self.record.counts.map_snapshots += 1;
-        self.integrate(&MapObservation::MapSnapshot(points));
+        Some(
+            self.tracker
+                .map_points()
+                .iter()
+                // A point seen from few views is often a bad triangulation, and would be an
+                // obstacle.
+                .filter(|p| p.observations >= self.run.min_point_observations)
+                .map(|p| {
+                    SemanticWorldPoint::from_map_point(p, anchor.point_in_world(&p.point_in_map))
+                })
+                .collect(),
+        )
+    }
+
+    /// The estimator's current `world_from_body` with its covariance.
+    pub fn estimate(&self) -> Option<PoseWithCovariance> {
+        self.estimator.estimate()
+    }
+
+    /// The grid's current cost map.
+    pub fn cost_map(&self) -> uw_core::CostMap {
+        self.mapper.cost_map()
+    }
+
+    /// Where the camera is on the body.
+    pub fn body_from_camera(&self) -> &Isometry3<f64> {
+        &self.body_from_camera
     }
 
     /// Plans the collection tour when targets first appear, when a new one appears or when

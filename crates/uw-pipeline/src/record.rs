@@ -125,6 +125,8 @@ pub struct RunRecord {
     pub slam_map: Vec<StampedMapPose>,
     /// The estimator's `world_from_body` after each frame.
     pub fused: Trajectory,
+    /// The covariance of each of those poses (`[position in world, world rotation vector]`).
+    pub fused_covariance: Vec<nalgebra::Matrix6<f64>>,
     /// Every plan.
     pub plans: Vec<PlanRecord>,
     /// What happened, counted.
@@ -141,6 +143,8 @@ pub struct RunRecord {
     pub fusing_since: Option<Timestamp>,
     /// Seconds spent in the estimator on non-camera measurements.
     pub measurement_seconds: f64,
+    /// The detector's class names, indexed by class id (empty without a detector).
+    pub class_names: Vec<String>,
 }
 
 /// Kinds of note a run keeps the text of.

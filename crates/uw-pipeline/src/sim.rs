@@ -151,7 +151,7 @@ pub fn drive(
         }
         let result = pipeline.process_frame(i, &frame);
         if let Some(s) = stream.as_deref_mut() {
-            s.append(&pipeline.record);
+            s.after_frame(pipeline, &frame);
         }
         if let Err(e) = result {
             return Some(e.to_string());

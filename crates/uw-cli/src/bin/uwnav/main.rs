@@ -23,6 +23,7 @@ use uw_cli::PresetArg;
 use uw_core::Planner;
 use uw_detect::{DetectorConfig, YoloDetector};
 use uw_grid::{Overlay, SemanticGrid};
+use uw_pipeline::mcap_out::McapRecorder;
 use uw_pipeline::output::{RunStream, prepare_folder, write_atomically, write_run};
 use uw_pipeline::sim::{Faults, run_mission};
 use uw_pipeline::{DetectorChoice, PipelineConfig};
@@ -262,9 +263,14 @@ fn run_command(command: Command) -> Result<()> {
 /// The output folder made ready (refused when it holds another run, unless `replace`) and its
 /// streamed files opened, before the mission starts: a folder that cannot be written is found
 /// now, not after the run.
-fn open_run_folder(out: &Path, replace: bool) -> Result<RunStream> {
+fn open_run_folder(out: &Path, replace: bool, config: &PipelineConfig) -> Result<RunStream> {
     prepare_folder(out, replace)?;
-    Ok(RunStream::create(out)?)
+    let stream = RunStream::create(out)?;
+    Ok(if config.mcap.enabled {
+        stream.with_mcap(McapRecorder::create(out, &config.mcap)?)
+    } else {
+        stream
+    })
 }
 
 fn run_euroc(dir: &Path, config: &PipelineConfig, out: &Path, replace: bool) -> Result<()> {
@@ -276,14 +282,14 @@ fn run_euroc(dir: &Path, config: &PipelineConfig, out: &Path, replace: bool) -> 
         config.detector = DetectorChoice::None;
     }
     let config = &config;
-    let mut stream = open_run_folder(out, replace)?;
+    let mut stream = open_run_folder(out, replace, config)?;
     let bar = progress_bar(seq.camera.frames.len());
     let outcome =
         uw_pipeline::euroc::run_sequence(&seq, config, Some(&mut stream), &mut |done, _| {
             bar.set_position(done as u64)
         })?;
     bar.finish_and_clear();
-    finish_run(outcome, config, out)
+    finish_run(outcome, config, out, &mut stream)
 }
 
 fn progress_bar(frames: usize) -> ProgressBar {
@@ -305,7 +311,7 @@ fn run_sim(
     let mut sim_config = uw_sim::SimConfig::preset(preset, seed);
     sim_config.duration_s = duration;
     sim_config.validate()?;
-    let mut stream = open_run_folder(out, replace)?;
+    let mut stream = open_run_folder(out, replace, config)?;
     let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
     let bar = progress_bar(sim.frame_count());
     let outcome = run_mission(
@@ -316,23 +322,32 @@ fn run_sim(
         &mut |done, _| bar.set_position(done as u64),
     )?;
     bar.finish_and_clear();
-    finish_run(outcome, config, out)
+    finish_run(outcome, config, out, &mut stream)
 }
 
 /// Writes the run folder and `run.json`, prints the summary.
 fn finish_run(
-    outcome: uw_pipeline::sim::SimOutcome,
+    mut outcome: uw_pipeline::sim::SimOutcome,
     config: &PipelineConfig,
     out: &Path,
+    stream: &mut RunStream,
 ) -> Result<()> {
-    let written = write_run(
+    let bag = stream.finish_mcap(&outcome.record, &outcome.stages);
+    if let Some(why) = &stream.mcap_failed {
+        outcome
+            .record
+            .note("run.mcap stopped", format!("run.mcap stopped: {why}"));
+    }
+    let mut written = write_run(
         out,
         &outcome.record,
         &outcome.stages,
         &outcome.body_from_camera,
         Some(&outcome.ground_truth),
     )?;
+    written.extend(bag.as_ref().map(|b| b.path.clone()));
     let mut run_json = uw_pipeline::output::run_json(&outcome.record, config, &outcome.data)?;
+    run_json["mcap"] = serde_json::to_value(&bag)?;
     run_json["metrics"] = serde_json::to_value(&outcome.metrics)?;
     run_json["error"] = serde_json::to_value(&outcome.error)?;
     let path = out.join("run.json");

@@ -1,0 +1,34 @@
+"""Shared fixtures: the `uwnav` binary and one simulated run with its `run.mcap`."""
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def uwnav() -> Path:
+    """The binary `cargo xtask test` built (UWNAV_BIN), or the debug build beside the clone."""
+    path = Path(os.environ.get("UWNAV_BIN", ROOT / "target" / "debug" / "uwnav"))
+    if not path.is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"{path} is missing: cargo build -p uw-cli --bin uwnav")
+        pytest.skip(f"{path} is missing: cargo build -p uw-cli --bin uwnav")
+    return path
+
+
+@pytest.fixture(scope="session")
+def sim_run(uwnav, tmp_path_factory) -> Path:
+    """`uwnav run --sim 1 --duration 20`, lockstep so the run is reproducible."""
+    out = tmp_path_factory.mktemp("run-sim1")
+    subprocess.run(
+        [uwnav, "run", "--sim", "1", "--duration", "20", "--lockstep", "--out", out, "--force"],
+        check=True,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        timeout=600,
+    )
+    return out
