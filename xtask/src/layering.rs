@@ -1,6 +1,6 @@
 //! The layering rules, checked on `cargo metadata`:
 //! - the light crates never pull in the heavy native dependencies, so a user can take
-//!   `uw-ekf`, `uw-grid`, `uw-plan` or `uw-traj` from crates.io without ONNX Runtime or OpenCV
+//!   `uw-ekf`, `uw-grid`, `uw-plan`, `uw-traj` or `uw-ros` from crates.io without ONNX Runtime or OpenCV
 //!   on the machine;
 //! - stage crates meet only through `uw-core`: none depends (normally) on another workspace
 //!   crate, so each can be swapped, versioned and tested alone (dev-dependencies on the
@@ -17,7 +17,9 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 /// Crates that must stay light.
-pub const GUARDED: &[&str] = &["uw-core", "uw-ekf", "uw-grid", "uw-plan", "uw-traj"];
+pub const GUARDED: &[&str] = &[
+    "uw-core", "uw-ekf", "uw-grid", "uw-plan", "uw-traj", "uw-ros",
+];
 /// Packages they must not reach through normal dependencies.
 pub const FORBIDDEN: &[&str] = &["ort", "ort-sys", "opencv", "opencv-binding-generator"];
 

@@ -163,7 +163,7 @@ fn run_bin(
 }
 
 /// Readers in `crates/uw-cli/tests/fuzz_readers.rs`: the time is shared among them.
-const FUZZED_READERS: f64 = 14.0;
+const FUZZED_READERS: f64 = 15.0;
 
 /// The fuzz test, optimised, with `minutes` shared among the readers.
 fn fuzz(root: &std::path::Path, minutes: f64) -> Result<()> {

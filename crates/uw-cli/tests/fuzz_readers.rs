@@ -5,7 +5,7 @@
 //! `MAX_IMAGE_PIXELS`).
 //!
 //! `cargo xtask test` runs a short pass (`UWNAV_FUZZ_SECONDS`, default 2 s a reader);
-//! `cargo xtask fuzz --minutes N` a long one. A failing input is shrunk by proptest and saved
+//! `cargo xtask fuzz --minutes N` a long one (`UWNAV_FUZZ_ONLY=<reader>` for one reader). A failing input is shrunk by proptest and saved
 //! under `tests/fuzz-findings/<reader>-<kind>-<hash>.bin` (a read that hangs is saved by a
 //! watchdog, which then ends the test); every saved finding is replayed first, so it stays a
 //! regression test once fixed. Executions per reader are printed.
@@ -117,6 +117,7 @@ fn readers() -> Vec<Reader> {
     // The results reader is fuzzed against the fixture's (unfuzzed) ground truth.
     let coco_truth =
         uw_detect::coco::read_ground_truth(&root().join("fixtures/coco/ground_truth.json")).ok();
+    let bag = sample_bag();
     let config = uw_pipeline::PipelineConfig::default()
         .to_toml()
         .unwrap_or_default()
@@ -227,6 +228,20 @@ fn readers() -> Vec<Reader> {
             }),
         },
         Reader {
+            name: "mcap-bag",
+            sample: bag,
+            read: Box::new(|b, dir| {
+                let path = put(dir, "bag.mcap", b);
+                let config = uw_pipeline::mcap_in::BagInputConfig::default();
+                if let Ok(seq) = uw_pipeline::mcap_in::BagSequence::open(&path, &config) {
+                    use uw_pipeline::recorded::Recorded;
+                    for i in 0..seq.frame_stamps().len() {
+                        let _ = seq.frame(i);
+                    }
+                }
+            }),
+        },
+        Reader {
             name: "image-decoding",
             sample: jpeg,
             read: Box::new(|b, dir| {
@@ -236,6 +251,81 @@ fn readers() -> Vec<Reader> {
             }),
         },
     ]
+}
+
+/// A small bag of every type `uwnav run --mcap` reads (image, camera info, IMU, pressure, DVL,
+/// thrust, ground truth, static transform), as `uw-ros` writes it.
+fn sample_bag() -> Vec<u8> {
+    use uw_ros::{convert, msg};
+    let dir = scratch("bag-sample");
+    let _ = std::fs::create_dir_all(&dir);
+    let path = dir.join("bag.mcap");
+    let config = uw_pipeline::mcap_in::BagInputConfig::default();
+    let written = (|| -> Result<(), uw_ros::RosError> {
+        let mut bag = uw_ros::BagWriter::create(&path)?;
+        let stamp = uw_core::Timestamp::from_nanos(1_000);
+        let intrinsics = uw_core::CameraIntrinsics {
+            fx: 4.0,
+            fy: 4.0,
+            cx: 2.0,
+            cy: 1.0,
+            width_px: 4,
+            height_px: 2,
+        };
+        let frame =
+            uw_core::ImageFrame::new(stamp, "cam0", 4, 2, uw_core::PixelFormat::Gray8, vec![7; 8])
+                .map_err(|e| uw_ros::RosError::UnknownType(e.to_string()))?;
+        bag.write(&config.image_topic, 1, &convert::image(&frame))?;
+        bag.write(
+            &config.camera_info_topic,
+            1,
+            &convert::camera_info(stamp, &intrinsics),
+        )?;
+        bag.write(
+            &config.imu_topic,
+            2,
+            &msg::Imu {
+                header: convert::header(stamp, "base_link"),
+                ..msg::Imu::default()
+            },
+        )?;
+        bag.write(
+            &config.depth_topic,
+            3,
+            &msg::FluidPressure {
+                header: convert::header(stamp, "base_link"),
+                fluid_pressure: 2e5,
+                variance: 1.0,
+            },
+        )?;
+        bag.write(
+            &config.dvl_topic,
+            4,
+            &msg::TwistWithCovarianceStamped::default(),
+        )?;
+        bag.write(&config.thrust_topic, 5, &msg::WrenchStamped::default())?;
+        bag.write(
+            &config.ground_truth_topic,
+            6,
+            &convert::slam_pose(stamp, &nalgebra::Isometry3::identity()),
+        )?;
+        bag.write(
+            "/tf_static",
+            7,
+            &msg::TfMessage {
+                transforms: vec![convert::transform_stamped(
+                    stamp,
+                    "base_link",
+                    "camera",
+                    &nalgebra::Isometry3::identity(),
+                )],
+            },
+        )?;
+        bag.finish()
+    })();
+    let bytes = written.map(|()| std::fs::read(&path).unwrap_or_default());
+    let _ = std::fs::remove_dir_all(&dir);
+    bytes.unwrap_or_default()
 }
 
 /// One edit of a sample.
@@ -418,7 +508,12 @@ fn readers_of_outside_bytes_never_panic_or_allocate_without_bound() {
     watchdog();
     let budget = Duration::from_secs_f64(seconds_per_reader());
     let mut failures = Vec::new();
-    for reader in readers() {
+    // `UWNAV_FUZZ_ONLY=<name>` fuzzes one reader (a long pass on a new one).
+    let only = std::env::var("UWNAV_FUZZ_ONLY").ok();
+    for reader in readers()
+        .into_iter()
+        .filter(|r| only.as_deref().is_none_or(|o| o == r.name))
+    {
         assert!(
             !reader.sample.is_empty(),
             "{}: no sample to mutate",

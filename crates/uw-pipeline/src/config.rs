@@ -141,6 +141,8 @@ pub struct PipelineConfig {
     pub planner: PlannerConfig,
     /// What `run.mcap` holds (`[mcap]`).
     pub mcap: crate::mcap_out::McapConfig,
+    /// Where `uwnav run --mcap` finds each sensor in a bag (`[mcap_input]`).
+    pub mcap_input: crate::mcap_in::BagInputConfig,
 }
 
 impl Default for PipelineConfig {
@@ -165,6 +167,7 @@ impl Default for PipelineConfig {
             grid: GridConfig::default(),
             planner: PlannerConfig::default(),
             mcap: crate::mcap_out::McapConfig::default(),
+            mcap_input: crate::mcap_in::BagInputConfig::default(),
         }
     }
 }

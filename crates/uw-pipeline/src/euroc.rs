@@ -176,87 +176,40 @@ impl EurocSequence {
     }
 }
 
-/// Runs the sequence through the pipeline; the grid is centred on the start, whose pose is the
-/// first ground-truth pose (the start fix; identity without ground truth). Metrics against the
-/// ground truth when there is one.
+impl crate::recorded::Recorded for EurocSequence {
+    fn describe(&self) -> String {
+        format!(
+            "EuRoC-layout sequence {} ({} frames)",
+            self.dir.display(),
+            self.camera.frames.len()
+        )
+    }
+    fn intrinsics(&self) -> uw_core::CameraIntrinsics {
+        self.camera.intrinsics
+    }
+    fn body_from_camera(&self) -> Isometry3<f64> {
+        self.camera.body_from_camera
+    }
+    fn frame_stamps(&self) -> Vec<Timestamp> {
+        self.camera.frames.iter().map(|f| f.0).collect()
+    }
+    fn frame(&self, index: usize) -> Result<uw_core::ImageFrame, String> {
+        self.camera.frame(index).map_err(|e| e.to_string())
+    }
+    fn measurements(&self) -> &[Measurement] {
+        &self.measurements
+    }
+    fn ground_truth(&self) -> Option<&Trajectory> {
+        self.ground_truth.as_ref()
+    }
+}
+
+/// Runs the sequence through the pipeline (see [`crate::recorded::run_recorded`]).
 pub fn run_sequence(
     seq: &EurocSequence,
     config: &crate::PipelineConfig,
     stream: Option<&mut crate::output::RunStream>,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<crate::sim::SimOutcome, PipelineError> {
-    let first = seq
-        .camera
-        .frames
-        .first()
-        .map(|f| f.0)
-        .ok_or_else(|| PipelineError::Config(format!("{}: no frames", seq.dir.display())))?;
-    let start = seq
-        .ground_truth
-        .as_ref()
-        .and_then(|t| {
-            t.poses
-                .iter()
-                .find(|p| p.stamp.as_secs() >= first.as_secs() - 0.05)
-        })
-        .map_or(Isometry3::identity(), |p| p.world_from_body);
-    let sigma = config.run.start_fix_sigma_m;
-    let mut cov = nalgebra::Matrix6::identity() * (sigma * sigma);
-    for i in 3..6 {
-        cov[(i, i)] = 1e-4;
-    }
-    let fix = uw_core::PoseWithCovariance::new(first, start, cov)
-        .map_err(|e| PipelineError::Config(e.to_string()))?;
-    let g = &config.grid;
-    let grid = uw_grid::GridConfig {
-        origin_m: [
-            start.translation.x - 0.5 * g.width_m,
-            start.translation.y - 0.5 * g.height_m,
-        ],
-        ..g.clone()
-    };
-    let stages = crate::sim::build_stages(config, seq.camera.intrinsics, grid, None)?;
-    let mut pipeline = crate::Pipeline::new(
-        stages,
-        config.run.clone(),
-        config.planner,
-        seq.camera.body_from_camera,
-        Some(fix),
-    )?;
-    if seq.ground_truth.is_none() {
-        pipeline.record.note(
-            "no ground truth",
-            "no ground truth: the start fix is the identity".into(),
-        );
-    }
-    let n = seq.camera.frames.len();
-    let started = std::time::Instant::now();
-    let frames = (0..n).map(|i| {
-        seq.camera
-            .frame(i)
-            .map(|f| (i, f))
-            .map_err(|e| e.to_string())
-    });
-    let error = crate::sim::drive(&mut pipeline, &seq.measurements, frames, stream, &mut |i| {
-        progress(i + 1, n)
-    });
-    let (record, stages) = pipeline.finish();
-    let wall_s = started.elapsed().as_secs_f64();
-    let ground_truth = seq.ground_truth.clone().unwrap_or_default();
-    let metrics = crate::sim::mission_metrics(
-        &record,
-        &stages,
-        &ground_truth,
-        &seq.camera.body_from_camera,
-        wall_s,
-    )?;
-    Ok(crate::sim::SimOutcome {
-        record,
-        stages,
-        ground_truth,
-        metrics,
-        data: format!("EuRoC-layout sequence {} ({n} frames)", seq.dir.display()),
-        body_from_camera: seq.camera.body_from_camera,
-        error,
-    })
+    crate::recorded::run_recorded(seq, config, stream, progress)
 }

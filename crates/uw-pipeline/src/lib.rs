@@ -20,6 +20,8 @@
 //! - [`output`] writes a run's folder: TUM trajectories, detections as JSON lines, the
 //!   semantic map (PLY), the grid (JSON + PNG), the route (JSON + PNG) and `run.json`;
 //!   [`mcap_out`] the same run as a ROS 2 bag, `run.mcap`.
+//! - [`recorded`] runs a recorded sequence: a EuRoC-layout folder ([`euroc`]) or a ROS 2 bag
+//!   ([`mcap_in`]).
 //!
 //! Dependencies: `uw-*` for the stages (`uw-ros` for the ROS 2 messages and MCAP bags); `nalgebra` (poses); `serde`/`serde_json`/`toml`
 //! (configuration and outputs); `thiserror` (the library's error enum). The command-line tools
@@ -29,10 +31,12 @@ pub mod anchor;
 pub mod config;
 mod detection;
 pub mod euroc;
+pub mod mcap_in;
 pub mod mcap_out;
 pub mod output;
 mod pipeline;
 mod record;
+pub mod recorded;
 pub mod sim;
 
 pub use anchor::{MapAnchor, ScaleFit};

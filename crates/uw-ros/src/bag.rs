@@ -197,10 +197,22 @@ impl BagReader {
     /// Every message whose topic `keep` accepts; a bad start is an error, a bad end is
     /// [`BagContents::truncated`] (everything before it is kept).
     pub fn read(&self, keep: impl Fn(&str) -> bool) -> Result<BagContents, RosError> {
-        let stream = mcap::MessageStream::new(&self.bytes).map_err(|e| RosError::Content {
+        let not_mcap = |why: String| RosError::Content {
             topic: self.path.display().to_string(),
-            reason: format!("not an MCAP file: {e}"),
+            reason: format!("not an MCAP file: {why}"),
+        };
+        if !self.bytes.starts_with(mcap::MAGIC) {
+            return Err(not_mcap(format!(
+                "it starts with {:02x?}, not the MCAP magic",
+                &self.bytes[..self.bytes.len().min(8)]
+            )));
+        }
+        let whole = crate::bag_check::check(&self.bytes).map_err(|e| RosError::Content {
+            topic: self.path.display().to_string(),
+            reason: format!("refused before reading: {e}"),
         })?;
+        let stream =
+            mcap::MessageStream::new(&self.bytes[..whole]).map_err(|e| not_mcap(e.to_string()))?;
         let mut contents = BagContents::default();
         for message in stream {
             match message {

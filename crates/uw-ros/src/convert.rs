@@ -406,6 +406,21 @@ pub fn dvl_sample(
     Ok(sample)
 }
 
+/// A commanded force (body frame) as a thrust sample.
+pub fn thrust_sample(wrench: &WrenchStamped) -> Result<uw_core::ThrustSample, RosError> {
+    let force_in_body_n = vector(&wrench.wrench.force);
+    if force_in_body_n.iter().any(|v| !v.is_finite()) {
+        return Err(content(
+            WrenchStamped::NAME,
+            format!("force {force_in_body_n:?} is not finite"),
+        ));
+    }
+    Ok(uw_core::ThrustSample {
+        stamp: stamp_from_time(wrench.header.stamp)?,
+        force_in_body_n,
+    })
+}
+
 /// A raw image as a frame: `mono8`, `rgb8` and `bgr8` (converted to RGB); any other encoding
 /// (16-bit, Bayer, YUV) is refused by name.
 pub fn image_frame(image: &Image, camera: &str) -> Result<ImageFrame, RosError> {
@@ -491,19 +506,38 @@ pub fn compressed_image(frame: &ImageFrame, quality: u8) -> Result<CompressedIma
     })
 }
 
-/// A JPEG or PNG image as a frame (grey stays grey, colour becomes RGB).
+/// A JPEG or PNG image as a frame (grey stays grey, colour becomes RGB). Its size must be
+/// `width_px` x `height_px` (the camera's): the header is read first, so an image claiming
+/// another size is refused before anything is allocated for it.
 pub fn image_frame_from_compressed(
     image: &CompressedImage,
     camera: &str,
+    (width_px, height_px): (u32, u32),
 ) -> Result<ImageFrame, RosError> {
-    let decoded = image::load_from_memory(&image.data).map_err(|e| {
+    let fail = |e: &dyn std::fmt::Display| {
         content(
             CompressedImage::NAME,
             format!("format {:?}: {e}", image.format),
         )
-    })?;
+    };
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(&image.data))
+            .with_guessed_format()
+            .map_err(|e| fail(&e))
+    };
+    let (w, h) = reader()?.into_dimensions().map_err(|e| fail(&e))?;
+    if (w, h) != (width_px, height_px) {
+        return Err(fail(&format!(
+            "{w}x{h} px, but the camera is {width_px}x{height_px}"
+        )));
+    }
+    let mut limits = image::Limits::default();
+    // Decoded RGBA at most, with room for the decoder's own buffers.
+    limits.max_alloc = Some(2 * 4 * u64::from(w) * u64::from(h) + (1 << 20));
+    let mut decoder = reader()?;
+    decoder.limits(limits);
+    let decoded = decoder.decode().map_err(|e| fail(&e))?;
     let stamp = stamp_from_time(image.header.stamp)?;
-    let (w, h) = (decoded.width(), decoded.height());
     let frame = match decoded {
         image::DynamicImage::ImageLuma8(g) => {
             ImageFrame::new(stamp, camera, w, h, PixelFormat::Gray8, g.into_raw())
@@ -643,12 +677,15 @@ mod tests {
             vec![128; 128],
         )
         .map_err(|e| content("test", e.to_string()))?;
-        let back = image_frame_from_compressed(&compressed_image(&gray, 90)?, "cam0")?;
+        let jpeg = compressed_image(&gray, 90)?;
+        let back = image_frame_from_compressed(&jpeg, "cam0", (16, 8))?;
         assert_eq!(
             (back.width_px, back.height_px, back.format),
             (16, 8, PixelFormat::Gray8)
         );
         assert!(back.data.iter().all(|v| v.abs_diff(128) <= 2));
+        let e = image_frame_from_compressed(&jpeg, "cam0", (640, 480)).err();
+        assert!(e.is_some_and(|e| e.to_string().contains("16x8 px, but the camera is 640x480")));
         Ok(())
     }
 

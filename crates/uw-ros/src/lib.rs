@@ -6,16 +6,19 @@
 //!   `ros2msg` schema text a bag stores with each channel; [`cdr`] the payloads.
 //! - [`bag`]: an MCAP writer that adds channels as topics first appear and ends a chunk when
 //!   asked (so a killed writer leaves every finished chunk readable), and a reader that goes
-//!   through a bag in file order and stops with a typed error at a truncated record.
+//!   through a bag in file order and stops with a typed error at a truncated record, after
+//!   [`bag_check`] has refused any length field that reaches past its record.
 //! - [`convert`]: uwnav's types to and from the messages, with the frame conventions.
 //!
 //! Dependencies: `mcap` (Foxglove's MCAP library; zstd chunks only, no lz4, to keep one
 //! native compressor), `cdr-encoding` (RustDDS's serde CDR) with `byteorder` for its byte
 //! order parameter, `serde_bytes` (byte arrays as one block, not element by element),
 //! `serde-big-array` (the 36-element covariance arrays), `image` (JPEG and PNG for
-//! `CompressedImage`), `nalgebra`, `thiserror`.
+//! `CompressedImage`), `zstd` (the bounds check decompresses chunks, streaming), `nalgebra`,
+//! `thiserror`.
 
 pub mod bag;
+pub mod bag_check;
 pub mod cdr;
 pub mod convert;
 pub mod msg;

@@ -227,6 +227,34 @@ ros_message!(
     "std_msgs/Header header\ngeometry_msgs/TwistWithCovariance twist\n"
 );
 
+/// `geometry_msgs/msg/Wrench`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Wrench {
+    /// Force, N.
+    pub force: Vector3,
+    /// Torque, N·m.
+    pub torque: Vector3,
+}
+ros_message!(
+    Wrench,
+    "geometry_msgs/msg/Wrench",
+    "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n"
+);
+
+/// `geometry_msgs/msg/WrenchStamped`: the thrusters' commanded force.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct WrenchStamped {
+    /// Stamp and the frame the force is in.
+    pub header: Header,
+    /// Force and torque.
+    pub wrench: Wrench,
+}
+ros_message!(
+    WrenchStamped,
+    "geometry_msgs/msg/WrenchStamped",
+    "std_msgs/Header header\ngeometry_msgs/Wrench wrench\n"
+);
+
 /// `geometry_msgs/msg/Transform`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Transform {

@@ -19,6 +19,8 @@ pub const DEFINITIONS: &[(&str, &str)] = &[
     definition::<Twist>(),
     definition::<TwistWithCovariance>(),
     definition::<TwistWithCovarianceStamped>(),
+    definition::<Wrench>(),
+    definition::<WrenchStamped>(),
     definition::<Transform>(),
     definition::<TransformStamped>(),
     definition::<TfMessage>(),

@@ -1,7 +1,8 @@
 //! `uwnav`: the mission pipeline from the command line.
 //!
 //! - `uwnav run --sim <seed> [--preset calm|current|turbid]`: a simulated mission through
-//!   every stage; writes the run folder (see `uw_pipeline::output`) and `run.json`.
+//!   every stage; writes the run folder (see `uw_pipeline::output`), `run.mcap` and `run.json`.
+//!   `--euroc <dir>` runs a EuRoC-layout folder, `--mcap <bag.mcap>` a ROS 2 bag.
 //! - `uwnav detect <image|dir> --model <onnx>`: boxes drawn to PNG, detections as JSON lines.
 //! - `uwnav plan --grid <grid.json> --from x,y --to x,y`: one route on a saved grid.
 //! - `uwnav config --print-default`: every parameter with its default, as TOML.
@@ -88,6 +89,9 @@ enum Command {
         /// A EuRoC MAV sequence folder (mav0/).
         #[arg(long)]
         euroc: Option<PathBuf>,
+        /// A ROS 2 bag (MCAP): topics in `[mcap_input]` of --config.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "current")]
         preset: PresetArg,
         /// Mission length, seconds (default 60).
@@ -185,6 +189,7 @@ fn run_command(command: Command) -> Result<()> {
         Command::Run {
             sim,
             euroc,
+            mcap,
             preset,
             duration,
             config,
@@ -223,17 +228,23 @@ fn run_command(command: Command) -> Result<()> {
             // The default folder is uwnav's own and each run replaces it; one the user names
             // is never mixed into.
             let replace = force || out.is_none();
-            match (sim, euroc) {
-                (Some(seed), None) => {
+            match (sim, euroc, mcap) {
+                (Some(seed), None, None) => {
                     let out =
                         out.unwrap_or_else(|| PathBuf::from(format!("target/uwnav/run-sim{seed}")));
                     run_sim(seed, preset, duration, &config, &out, replace)
                 }
-                (None, Some(dir)) => {
+                (None, Some(dir), None) => {
                     let out = out.unwrap_or_else(|| PathBuf::from("target/uwnav/run-euroc"));
-                    run_euroc(&dir, &config, &out, replace)
+                    let seq = uw_pipeline::euroc::EurocSequence::open(&dir)?;
+                    run_recorded(&seq, &config, &out, replace)
                 }
-                _ => bail!("give one of --sim <seed> or --euroc <dir>"),
+                (None, None, Some(bag)) => {
+                    let out = out.unwrap_or_else(|| PathBuf::from("target/uwnav/run-mcap"));
+                    let seq = uw_pipeline::mcap_in::BagSequence::open(&bag, &config.mcap_input)?;
+                    run_recorded(&seq, &config, &out, replace)
+                }
+                _ => bail!("give one of --sim <seed>, --euroc <dir> or --mcap <bag.mcap>"),
             }
         }
         Command::Detect {
@@ -273,8 +284,13 @@ fn open_run_folder(out: &Path, replace: bool, config: &PipelineConfig) -> Result
     })
 }
 
-fn run_euroc(dir: &Path, config: &PipelineConfig, out: &Path, replace: bool) -> Result<()> {
-    let seq = uw_pipeline::euroc::EurocSequence::open(dir)?;
+/// A recorded sequence (EuRoC folder, ROS 2 bag) through the pipeline.
+fn run_recorded(
+    seq: &dyn uw_pipeline::recorded::Recorded,
+    config: &PipelineConfig,
+    out: &Path,
+    replace: bool,
+) -> Result<()> {
     let mut config = config.clone();
     if config.detector == DetectorChoice::Sim {
         // The box sensor exists only inside the simulator; recorded data gets a model or none.
@@ -283,9 +299,9 @@ fn run_euroc(dir: &Path, config: &PipelineConfig, out: &Path, replace: bool) -> 
     }
     let config = &config;
     let mut stream = open_run_folder(out, replace, config)?;
-    let bar = progress_bar(seq.camera.frames.len());
+    let bar = progress_bar(seq.frame_stamps().len());
     let outcome =
-        uw_pipeline::euroc::run_sequence(&seq, config, Some(&mut stream), &mut |done, _| {
+        uw_pipeline::recorded::run_recorded(seq, config, Some(&mut stream), &mut |done, _| {
             bar.set_position(done as u64)
         })?;
     bar.finish_and_clear();
