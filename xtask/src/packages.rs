@@ -5,7 +5,7 @@
 //!   dependencies through its temporary local registry);
 //! - a downstream workspace outside ours (`xtask/downstream/`, copied to `target/downstream/`)
 //!   builds on the unpacked packages with default features off, and runs: a route planned with
-//!   uw-core + uw-grid + uw-plan, and COCO mAP from a JSON pair with uw-detect, which must
+//!   uw-core + uw-grid + uw-plan and read back from a ROS 2 bag with uw-ros, and COCO mAP from a JSON pair with uw-detect, which must
 //!   equal pycocotools' figure on the same files. `cargo tree` of each must hold none of the
 //!   heavy dependencies.
 
@@ -23,6 +23,7 @@ const PUBLISHED: &[&str] = &[
     "uw-grid",
     "uw-plan",
     "uw-sim",
+    "uw-ros",
     "uw-detect",
     "uw-slam",
     "uw-pipeline",
@@ -183,7 +184,8 @@ fn downstream(root: &Path) -> Result<()> {
         bail!("downstream-plan: route of {length_m} m, expected 7.2-10 m around the wall");
     }
     eprintln!(
-        "downstream: uw-core + uw-grid + uw-plan from their packages plan a {length_m:.2} m route"
+        "downstream: uw-core + uw-grid + uw-plan + uw-ros from their packages plan a \
+         {length_m:.2} m route and read it back from a bag"
     );
 
     let coco = root.join("fixtures/coco");

@@ -1,5 +1,5 @@
-//! A route around a wall on a grid built from map points, with the packaged crates alone.
-//! Prints the route length in metres.
+//! A route around a wall on a grid built from map points, with the packaged crates alone, sent
+//! through a ROS 2 bag (uw-ros) and read back. Prints the length of the route read back, metres.
 
 use nalgebra::{Point2, Point3};
 use uw_core::SemanticWorldPoint;
@@ -30,6 +30,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Point2::new(1.0, 1.0),
         Point2::new(4.0, 1.0),
     )?;
-    println!("{}", route.length_m);
+    let bag = std::env::temp_dir().join(format!("downstream-route-{}.mcap", std::process::id()));
+    let stamp = uw_core::Timestamp::new(1.0)?;
+    let mut writer = uw_ros::BagWriter::create(&bag)?;
+    writer.write("/route", 1_000_000_000, &uw_ros::convert::path(stamp, &route.waypoints, 0.0))?;
+    writer.finish()?;
+    let contents = uw_ros::BagReader::open(&bag)?.read(|topic| topic == "/route")?;
+    std::fs::remove_file(&bag)?;
+    let path: uw_ros::msg::Path = contents.messages.first().ok_or("no route in the bag")?.decode()?;
+    let length_m: f64 = path
+        .poses
+        .windows(2)
+        .map(|w| {
+            let (a, b) = (w[0].pose.position, w[1].pose.position);
+            (b.x - a.x).hypot(b.y - a.y)
+        })
+        .sum();
+    println!("{length_m}");
     Ok(())
 }
