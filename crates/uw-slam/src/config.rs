@@ -62,6 +62,8 @@ pub struct SlamConfig {
     /// tracks every frame at 0.259 m against the descriptor path's 0.232 m
     /// (`docs/results.md`).
     pub optical_flow: bool,
+    /// Burned-in overlays (a date stamp) found from the images and kept free of features.
+    pub static_mask: crate::static_mask::StaticMaskConfig,
 }
 
 impl Default for SlamConfig {
@@ -87,6 +89,7 @@ impl Default for SlamConfig {
             stereo_row_px: 1.5,
             stereo_min_depth_m: 0.3,
             optical_flow: false,
+            static_mask: crate::static_mask::StaticMaskConfig::default(),
         }
     }
 }

@@ -31,6 +31,7 @@
 //! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
 //! - [`vocabulary`]: the ORB vocabulary tree (trained on our data, embedded) and tf-idf scores.
 //! - [`ply`]: the semantic map as a PLY point cloud with class colours.
+//! - [`static_mask`]: burned-in overlays (a date stamp) found from the images and masked.
 //! - [`kitti`]: the KITTI odometry layout (`image_0/`, `calib.txt`, `times.txt`).
 //! - [`euroc`]: EuRoC camera streams (`mav0/cam0`, `cam1`; uw-sim writes the same layout).
 //!
@@ -51,6 +52,7 @@ mod local_mapping;
 pub mod loop_closure;
 mod map;
 pub mod ply;
+pub mod static_mask;
 #[cfg(test)]
 mod test_scene;
 pub mod tracker;

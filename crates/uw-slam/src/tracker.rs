@@ -13,7 +13,7 @@
 //! camera, with the monocular scale of the initialisation. uw-pipeline ties it to the world.
 
 use nalgebra::{Isometry3, Matrix6, Point2, UnitVector3};
-use opencv::core::{self, Mat};
+use opencv::core::{self, Mat, MatTraitConst, MatTraitConstManual};
 use opencv::imgproc;
 use uw_core::{
     CameraIntrinsics, Detection, ImageFrame, SemanticMapPoint, StageError, StageErrorKind,
@@ -79,6 +79,8 @@ pub struct MonoTracker {
     pub(crate) down_in_camera: Option<UnitVector3<f64>>,
     /// The previous frame's grey image, for optical flow.
     pub(crate) previous_grey: Option<Mat>,
+    /// Burned-in overlays found so far (`static_mask.rs`).
+    pub(crate) static_mask: crate::static_mask::StaticMask,
     /// The previous frame's features and, of those it tracked, `(map point, feature)`
     /// (empty unless it was tracked).
     pub(crate) previous_features: Features,
@@ -109,6 +111,7 @@ impl MonoTracker {
             late_poses: Vec::new(),
             down_in_camera: None,
             previous_grey: None,
+            static_mask: crate::static_mask::StaticMask::default(),
             previous_features: Features::default(),
             previous_tracks: Vec::new(),
             keyframe_chains: Vec::new(),
@@ -215,6 +218,27 @@ impl MonoTracker {
         Ok((grey, mask))
     }
 
+    /// Updates the overlay detector with `grey` and clears its blocks from `mask`.
+    fn mask_overlays(&mut self, grey: &Mat, mask: &mut Mat) -> Result<(), SlamError> {
+        let config = &self.config.static_mask;
+        if !config.enabled {
+            return Ok(());
+        }
+        let (w, h) = (grey.cols() as usize, grey.rows() as usize);
+        self.static_mask.observe(config, grey.data_bytes()?, w, h);
+        for (x, y, bw, bh) in self.static_mask.rectangles(config) {
+            imgproc::rectangle(
+                mask,
+                core::Rect::new(x as i32, y as i32, bw as i32, bh as i32),
+                core::Scalar::all(0.0),
+                imgproc::FILLED,
+                imgproc::LINE_8,
+                0,
+            )?;
+        }
+        Ok(())
+    }
+
     fn frame_result(
         &self,
         stamp: Timestamp,
@@ -276,7 +300,8 @@ impl MonoTracker {
         detections: &[Detection],
     ) -> Result<TrackedFrame, SlamError> {
         self.check_frame(frame)?;
-        let (grey, mask) = self.grey_and_mask(frame, detections)?;
+        let (grey, mut mask) = self.grey_and_mask(frame, detections)?;
+        self.mask_overlays(&grey, &mut mask)?;
         let interval_s = self.last_stamp.map(|last| frame.stamp - last);
         let (followed, sources) = self.follow(&grey, interval_s)?;
         let (features, feature_of) = self.extractor.extract_with(&grey, &mask, &followed)?;
