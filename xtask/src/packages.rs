@@ -108,6 +108,7 @@ pub fn check(root: &Path, env: &[(String, String)]) -> Result<()> {
     }
     eprintln!("packages: file lists match {PACKAGES_DOC}");
 
+    forget_extracted_packages(root)?;
     let mut package = Command::new(cargo());
     package
         .args(["package", "--allow-dirty"])
@@ -120,6 +121,37 @@ pub fn check(root: &Path, env: &[(String, String)]) -> Result<()> {
         bail!("cargo package failed ({status})");
     }
     downstream(root)
+}
+
+/// Removes cargo's extracted copies of our packages from its temporary local registry.
+///
+/// `cargo package` verifies each package against the others through a local registry under
+/// `target/package/tmp-registry`, and cargo extracts a registry's crates once, into
+/// `$CARGO_HOME/registry/src/<hash of the registry's path>/<crate>-<version>`, never again for the
+/// same version: a later run (a later commit, or CI in a clone at the same path) would verify
+/// against the sources of the first. Only our crates' folders are removed, and only outside
+/// crates.io's own (`index.*`).
+fn forget_extracted_packages(root: &Path) -> Result<()> {
+    let home = std::env::var_os("CARGO_HOME")
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cargo")));
+    let Some(src) = home.map(|h| h.join("registry/src")) else {
+        return Ok(());
+    };
+    let version = version(root)?;
+    for registry in std::fs::read_dir(&src).into_iter().flatten().flatten() {
+        if registry.file_name().to_string_lossy().starts_with("index.") {
+            continue;
+        }
+        for name in PUBLISHED {
+            let extracted = registry.path().join(format!("{name}-{version}"));
+            if extracted.is_dir() {
+                std::fs::remove_dir_all(&extracted)
+                    .with_context(|| format!("removing {}", extracted.display()))?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The workspace version, from `cargo metadata`.
