@@ -49,13 +49,7 @@ pub fn run_recorded(
                 .find(|p| p.stamp.as_secs() >= first.as_secs() - 0.05)
         })
         .map_or(Isometry3::identity(), |p| p.world_from_body);
-    let sigma = config.run.start_fix_sigma_m;
-    let mut cov = nalgebra::Matrix6::identity() * (sigma * sigma);
-    for i in 3..6 {
-        cov[(i, i)] = 1e-4;
-    }
-    let fix = uw_core::PoseWithCovariance::new(first, start, cov)
-        .map_err(|e| PipelineError::Config(e.to_string()))?;
+    let fix = crate::sim::start_fix(&config.run, first, start)?;
     let g = &config.grid;
     let grid = uw_grid::GridConfig {
         origin_m: [

@@ -254,6 +254,25 @@ pub struct Faults {
     pub corrupt_frame: Option<usize>,
 }
 
+/// Attitude variance of the start fix, rad² (a compass and the IMU's gravity at the surface).
+const START_FIX_ATTITUDE_VARIANCE: f64 = 1e-4;
+
+/// The pose the mission starts from (a surface GNSS fix and compass), with the configured
+/// position sigma.
+pub(crate) fn start_fix(
+    run: &crate::RunConfig,
+    stamp: uw_core::Timestamp,
+    world_from_body: nalgebra::Isometry3<f64>,
+) -> Result<PoseWithCovariance, PipelineError> {
+    let sigma = run.start_fix_sigma_m;
+    let mut cov = Matrix6::identity() * (sigma * sigma);
+    for i in 3..6 {
+        cov[(i, i)] = START_FIX_ATTITUDE_VARIANCE;
+    }
+    PoseWithCovariance::new(stamp, world_from_body, cov)
+        .map_err(|e| PipelineError::Config(e.to_string()))
+}
+
 /// Runs the mission; `progress(done, total)` after each frame. A fatal stage error ends the
 /// run early: the outcome keeps what was computed and says why in `error`.
 ///
@@ -273,13 +292,7 @@ pub fn run_mission(
     let start = sim
         .frame_ground_truth(0)
         .ok_or_else(|| PipelineError::Config("the simulation has no frames".into()))?;
-    let sigma = config.run.start_fix_sigma_m;
-    let mut cov = Matrix6::identity() * (sigma * sigma);
-    for i in 3..6 {
-        cov[(i, i)] = 1e-4;
-    }
-    let fix = PoseWithCovariance::new(start.stamp, start.world_from_body, cov)
-        .map_err(|e| PipelineError::Config(e.to_string()))?;
+    let fix = start_fix(&config.run, start.stamp, start.world_from_body)?;
     let mut pipeline = Pipeline::new(
         stages,
         config.run.clone(),
