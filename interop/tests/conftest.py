@@ -1,4 +1,5 @@
-"""Shared fixtures: the `uwnav` binary and one simulated run with its `run.mcap`."""
+"""Shared fixtures: the `uwnav` and `uwnav-eval` binaries and one simulated run with its
+`run.mcap`."""
 
 import os
 import subprocess
@@ -17,6 +18,18 @@ def uwnav() -> Path:
         if os.environ.get("CI"):
             pytest.fail(f"{path} is missing: cargo build -p uw-cli --bin uwnav")
         pytest.skip(f"{path} is missing: cargo build -p uw-cli --bin uwnav")
+    return path
+
+
+@pytest.fixture(scope="session")
+def uwnav_eval() -> Path:
+    """The `uwnav-eval` binary `cargo xtask test` built (UWNAV_EVAL_BIN), or the debug build."""
+    path = Path(os.environ.get("UWNAV_EVAL_BIN", ROOT / "target" / "debug" / "uwnav-eval"))
+    if not path.is_file():
+        message = f"{path} is missing: cargo build -p uw-cli --bin uwnav-eval"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
     return path
 
 

@@ -272,13 +272,27 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
         bail!("cargo doc failed ({status})");
     }
     training::pytest(root, training::TRAINING, "training/tests", &tools.env())?;
-    // The ROS 2 / MCAP checks run the debug `uwnav` the Rust tests built.
-    run("build uwnav", &["build", "-p", "uw-cli", "--bin", "uwnav"])?;
+    // The ROS 2 / MCAP checks and the differential test against evo run the debug binaries
+    // the Rust tests built.
+    run(
+        "build uwnav, uwnav-eval",
+        &[
+            "build",
+            "-p",
+            "uw-cli",
+            "--bin",
+            "uwnav",
+            "--bin",
+            "uwnav-eval",
+        ],
+    )?;
     let mut env = tools.env();
-    env.push((
-        "UWNAV_BIN".into(),
-        root.join("target/debug/uwnav").display().to_string(),
-    ));
+    for (var, bin) in [("UWNAV_BIN", "uwnav"), ("UWNAV_EVAL_BIN", "uwnav-eval")] {
+        env.push((
+            var.into(),
+            root.join("target/debug").join(bin).display().to_string(),
+        ));
+    }
     training::pytest(root, training::INTEROP, "interop/tests", &env)?;
     eprintln!("\n==> layering");
     layering::check_workspace(root)?;

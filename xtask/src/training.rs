@@ -43,12 +43,13 @@ pub const TRAINING: Venv = Venv {
     what: "torch + ultralytics, about 6 GB",
 };
 
-/// The readers we did not write (`mcap`, `mcap-ros2-support`, `rosbags`) for `interop/tests`.
+/// The tools we did not write (`mcap`, `mcap-ros2-support`, `rosbags`, `evo`) for
+/// `interop/tests`.
 pub const INTEROP: Venv = Venv {
     name: "interop",
     requirements: "interop/requirements.txt",
     override_var: "UWNAV_INTEROP_VENV",
-    what: "mcap, mcap-ros2-support, rosbags, about 160 MB",
+    what: "mcap, mcap-ros2-support, rosbags, evo, about 480 MB",
 };
 
 pub fn venv_dir(root: &Path, venv: Venv) -> Result<PathBuf> {

@@ -16,6 +16,8 @@
 //!   detections per image and class) and ultralytics-style (matching by IoU, 101-point
 //!   interpolation integrated with the trapezoid rule, the way most YOLO papers report mAP), and a
 //!   bootstrap over video sequences for intervals and paired differences between models.
+//! - [`coco_summary`]: all twelve figures of pycocotools' `COCOeval.summarize()` (AP, AP50,
+//!   AP75, AP by object size, AR at 1/10/100 detections and by size).
 //! - [`coco`]: COCO ground-truth and results JSON, so pycocotools can recompute our figures.
 //! - [`postprocess`]: ultralytics' letterbox geometry, decoding of `[1, 4 + nc, N]` outputs,
 //!   class-aware NMS and the map back to image pixels with cleaning priorities. The detector's
@@ -36,6 +38,7 @@
 #[cfg(feature = "opencv")]
 pub mod augment;
 pub mod coco;
+pub mod coco_summary;
 pub mod dataset;
 #[cfg(feature = "opencv")]
 pub mod enhance;

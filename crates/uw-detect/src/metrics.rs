@@ -61,7 +61,7 @@ pub struct ApReport {
 }
 
 /// `[x, y, w, h]` in `f64` exactly as the COCO files carry it.
-fn xywh(b: &BoundingBox) -> (f64, f64, f64, f64) {
+pub(crate) fn xywh(b: &BoundingBox) -> (f64, f64, f64, f64) {
     (
         f64::from(b.x_min),
         f64::from(b.y_min),
@@ -71,7 +71,7 @@ fn xywh(b: &BoundingBox) -> (f64, f64, f64, f64) {
 }
 
 /// IoU as pycocotools computes it from `[x, y, w, h]`.
-fn iou(a: &BoundingBox, b: &BoundingBox) -> f64 {
+pub(crate) fn iou(a: &BoundingBox, b: &BoundingBox) -> f64 {
     let ((ax0, ay0, aw, ah), (bx0, by0, bw, bh)) = (xywh(a), xywh(b));
     let (ax1, ay1, bx1, by1) = (ax0 + aw, ay0 + ah, bx0 + bw, by0 + bh);
     let w = (ax1.min(bx1) - ax0.max(bx0)).max(0.0);
@@ -82,16 +82,20 @@ fn iou(a: &BoundingBox, b: &BoundingBox) -> f64 {
 }
 
 /// IoU thresholds 0.50, 0.55, ..., 0.95, computed as NumPy's `linspace` does.
-fn iou_thresholds() -> [f64; 10] {
+pub(crate) fn iou_thresholds() -> [f64; 10] {
     std::array::from_fn(|k| 0.5 + k as f64 * (0.45 / 9.0))
 }
 
 /// Recall thresholds 0, 0.01, ..., 1, as `linspace(0, 1, 101)`.
-fn recall_thresholds() -> [f64; 101] {
+pub(crate) fn recall_thresholds() -> [f64; 101] {
     std::array::from_fn(|k| k as f64 * 0.01)
 }
 
-fn class_count(images: &[ImageRecord], predictions: &[Prediction], classes: usize) -> usize {
+pub(crate) fn class_count(
+    images: &[ImageRecord],
+    predictions: &[Prediction],
+    classes: usize,
+) -> usize {
     let seen = images
         .iter()
         .flat_map(|i| &i.boxes)

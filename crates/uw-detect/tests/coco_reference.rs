@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use proptest::prelude::*;
 use uw_core::BoundingBox;
 use uw_detect::coco as coco_json;
+use uw_detect::coco_summary::coco_summary;
 use uw_detect::dataset::ImageRecord;
 use uw_detect::metrics::{Prediction, coco, precision_recall, sequence_bootstrap, ultralytics};
 
@@ -29,6 +30,40 @@ fn load() -> Result<(Vec<ImageRecord>, Vec<Prediction>), Box<dyn std::error::Err
     let truth = coco_json::read_ground_truth(&fixture_path("ground_truth.json"))?;
     let predictions = coco_json::read_results(&fixture_path("predictions.json"), &truth)?;
     Ok((truth.images, predictions))
+}
+
+#[test]
+fn all_twelve_coco_figures_match_pycocotools() -> TestResult {
+    let (images, predictions) = load()?;
+    let reference = fixture("pycocotools.json")?;
+    let ours = coco_summary(&images, &predictions, 3);
+    let keys = [
+        "ap",
+        "ap50",
+        "ap75",
+        "ap_small",
+        "ap_medium",
+        "ap_large",
+        "ar1",
+        "ar10",
+        "ar100",
+        "ar_small",
+        "ar_medium",
+        "ar_large",
+    ];
+    for ((name, value), key) in ours.named().into_iter().zip(keys) {
+        let expected = reference["stats"][key].as_f64().ok_or(key)?;
+        eprintln!("{name:>9}: ours {value:.6}, pycocotools {expected:.6}");
+        assert!(
+            (value - expected).abs() <= 1e-9,
+            "{name}: ours {value}, pycocotools {expected}"
+        );
+    }
+    // The summary's area-"all" figures are the bootstrap path's, computed apart.
+    let fast = coco(&images, &predictions, 3);
+    assert!((ours.ap - fast.map50_95).abs() <= 1e-12);
+    assert!((ours.ap50 - fast.map50).abs() <= 1e-12);
+    Ok(())
 }
 
 #[test]

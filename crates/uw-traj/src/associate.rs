@@ -22,30 +22,37 @@ impl Matches {
     }
 }
 
-/// Nearest-time association, as evo's `associate_trajectories`: each pose of the shorter
-/// trajectory takes the nearest-in-time pose of the longer one (ties to the earlier), kept if
-/// `|Δt| <= max_diff_s`; `offset_s` is added to the estimate's times before matching. Both
-/// inputs must be sorted by time (the readers guarantee it).
+/// Nearest-time association, exactly as evo 1.38's `associate_trajectories` (nearest time):
+/// each pose of the shorter trajectory (the estimate when both are as long) takes the
+/// nearest-in-time pose of the longer one, kept if `|Δt| <= max_diff_s`. `offset_s` is added
+/// to the estimate's times (evo subtracts it from the reference's when the estimate is the
+/// shorter one, and so does this, for the same rounding). Ties go to the earlier pose, except
+/// that among repeated times of the longer trajectory the last one is taken (evo's binary
+/// search lands after them). Both inputs must be sorted by time (the readers guarantee it).
 pub fn associate(
     reference: &Trajectory,
     estimate: &Trajectory,
     max_diff_s: f64,
     offset_s: f64,
 ) -> Result<Matches, TrajError> {
-    let reference_stamps: Vec<f64> = reference.stamps_s().collect();
-    let estimate_stamps: Vec<f64> = estimate.stamps_s().map(|t| t + offset_s).collect();
     let estimate_longer = estimate.len() > reference.len();
-    let (short, long) = if estimate_longer {
-        (&reference_stamps, &estimate_stamps)
+    let (short, long): (Vec<f64>, Vec<f64>) = if estimate_longer {
+        (
+            reference.stamps_s().collect(),
+            estimate.stamps_s().map(|t| t + offset_s).collect(),
+        )
     } else {
-        (&estimate_stamps, &reference_stamps)
+        (
+            estimate.stamps_s().collect(),
+            reference.stamps_s().map(|t| t - offset_s).collect(),
+        )
     };
     let mut pairs = Vec::with_capacity(short.len());
     for (i, &t) in short.iter().enumerate() {
-        let Some(j) = nearest(long, t) else { continue };
-        if (long[j] - t).abs() <= max_diff_s {
-            pairs.push(if estimate_longer { (i, j) } else { (j, i) });
-        }
+        let Some(j) = nearest(&long, t, max_diff_s) else {
+            continue;
+        };
+        pairs.push(if estimate_longer { (i, j) } else { (j, i) });
     }
     if pairs.is_empty() {
         return Err(TrajError::NoMatches {
@@ -87,19 +94,26 @@ pub fn match_by_index(reference: &Trajectory, estimate: &Trajectory) -> Result<M
 }
 
 /// Index of the value nearest `t` in sorted `stamps`; the earlier one on a tie, as argmin.
-fn nearest(stamps: &[f64], t: f64) -> Option<usize> {
-    if stamps.is_empty() {
+/// The index in sorted `stamps` nearest `t` within `max_diff_s`, by evo's rule: the first
+/// stamp after `t` (binary search to the right) against the one before it, the earlier winning
+/// ties.
+fn nearest(stamps: &[f64], t: f64, max_diff_s: f64) -> Option<usize> {
+    let (first, last) = (stamps.first()?, stamps.last()?);
+    if t < first - max_diff_s || t > last + max_diff_s {
         return None;
     }
-    let upper = stamps.partition_point(|&s| s < t);
-    if upper == 0 {
-        return Some(0);
+    let above = stamps.partition_point(|&s| s <= t).min(stamps.len() - 1);
+    let diff_above = stamps[above] - t;
+    let diff_below = above
+        .checked_sub(1)
+        .map_or(f64::INFINITY, |b| t - stamps[b]);
+    if diff_above <= max_diff_s && diff_above < diff_below {
+        Some(above)
+    } else if diff_below <= max_diff_s && diff_below <= diff_above {
+        Some(above - 1)
+    } else {
+        None
     }
-    if upper == stamps.len() {
-        return Some(upper - 1);
-    }
-    let (below, above) = (t - stamps[upper - 1], stamps[upper] - t);
-    Some(if below <= above { upper - 1 } else { upper })
 }
 
 #[cfg(test)]
@@ -126,11 +140,15 @@ mod tests {
     #[test]
     fn nearest_with_ties_and_bounds() {
         let s = [1.0, 2.0, 3.0];
-        assert_eq!(nearest(&s, 0.0), Some(0));
-        assert_eq!(nearest(&s, 1.5), Some(0));
-        assert_eq!(nearest(&s, 1.6), Some(1));
-        assert_eq!(nearest(&s, 9.0), Some(2));
-        assert_eq!(nearest(&[], 1.0), None);
+        assert_eq!(nearest(&s, 0.0, 1.0), Some(0));
+        assert_eq!(nearest(&s, 0.0, 0.5), None);
+        assert_eq!(nearest(&s, 1.5, 1.0), Some(0));
+        assert_eq!(nearest(&s, 1.6, 1.0), Some(1));
+        assert_eq!(nearest(&s, 3.9, 1.0), Some(2));
+        assert_eq!(nearest(&s, 9.0, 1.0), None);
+        assert_eq!(nearest(&[], 1.0, 1.0), None);
+        // Repeated times: the last of them, as evo's binary search to the right.
+        assert_eq!(nearest(&[1.0, 2.0, 2.0, 2.0, 3.0], 2.0, 0.01), Some(3));
     }
 
     #[test]

@@ -21,10 +21,12 @@
 //! - **RPE** ([`rpe`]): for index pairs `(i, j)` chosen on the estimate (as evo; optionally on the reference),
 //!   `E = (P_ref_i⁻¹ P_ref_j)⁻¹ (P_est_i⁻¹ P_est_j)` and `e = |trans(E)|` (or the angle of
 //!   `rot(E)`). Pairs by frames: consecutive `(0, δ), (δ, 2δ), …`, or all `(i, i + δ)`. Pairs by
-//!   metres, consecutive: walking the trajectory, an index is marked each time the path
-//!   accumulated since the last mark reaches δ (the first mark is the first such index, not 0,
-//!   exactly as evo), and consecutive marks form pairs; all pairs: for each `i`, the first `j`
-//!   whose path from `i` reaches δ, kept when within `δ ± 0.1 δ`.
+//!   metres, consecutive: index 0 is marked, then, walking the trajectory, each index where
+//!   the path accumulated since the last mark (a sum of step lengths) reaches δ, and
+//!   consecutive marks form pairs; all pairs: for each `i`, the later `j` whose path from `i`
+//!   is nearest δ (the first of equals), kept when within `δ ± 0.1 δ`. A fractional step in
+//!   frames counts its whole part. These are evo 1.38's rules (`filters.filter_pairs_by_path`
+//!   and `filter_pairs_by_index`), checked against evo itself by `interop/tests/test_evo.py`.
 //! - **Statistics** ([`Stats`]): `rmse = sqrt(Σe²/n)`, mean, median (mean of the two middle
 //!   values for even `n`), population `std`, min, max, `sse = Σe²`.
 //! - **Drift** ([`drift`]), as the KITTI odometry devkit: for every start frame (every

@@ -128,16 +128,26 @@ impl Default for RpeConfig {
     }
 }
 
-/// Cumulative path length of the reference at each pose.
-fn cumulative_path(trajectory: &Trajectory) -> Vec<f64> {
-    let mut total = 0.0;
+/// Distance between consecutive poses, metres (`steps[0]` is 0).
+fn steps(trajectory: &Trajectory) -> Vec<f64> {
     let mut previous = None;
     trajectory
         .isometries()
         .map(|p| {
-            if let Some(q) = previous.replace(p.translation.vector) {
-                total += (p.translation.vector - q).norm();
-            }
+            previous
+                .replace(p.translation.vector)
+                .map_or(0.0, |q| (p.translation.vector - q).norm())
+        })
+        .collect()
+}
+
+/// Cumulative path length at each pose, metres.
+fn cumulative_path(trajectory: &Trajectory) -> Vec<f64> {
+    let mut total = 0.0;
+    steps(trajectory)
+        .into_iter()
+        .map(|step| {
+            total += step;
             total
         })
         .collect()
@@ -148,12 +158,16 @@ pub fn path_length_m(trajectory: &Trajectory) -> f64 {
     cumulative_path(trajectory).last().copied().unwrap_or(0.0)
 }
 
+/// Relative tolerance of an all-pairs step in metres (evo's default `delta_tol`).
+const ALL_PAIRS_RELATIVE_TOLERANCE: f64 = 0.1;
+
+/// RPE index pairs, chosen as evo 1.38 chooses them (see the crate docs).
 fn rpe_pairs(trajectory: &Trajectory, config: &RpeConfig) -> Vec<(usize, usize)> {
     let n = trajectory.len();
     match config.unit {
         DeltaUnit::Frames => {
-            // Frames are whole numbers; a fractional delta is rounded, at least 1.
-            let delta = (config.delta.round() as usize).max(1);
+            // evo takes the whole part of a fractional step; at least 1 here.
+            let delta = (config.delta.trunc() as usize).max(1);
             if config.all_pairs {
                 (0..n.saturating_sub(delta))
                     .map(|i| (i, i + delta))
@@ -163,29 +177,45 @@ fn rpe_pairs(trajectory: &Trajectory, config: &RpeConfig) -> Vec<(usize, usize)>
                 ids.windows(2).map(|w| (w[0], w[1])).collect()
             }
         }
-        DeltaUnit::Meters => {
+        DeltaUnit::Meters if config.all_pairs => {
             let path = cumulative_path(trajectory);
-            if config.all_pairs {
-                let tolerance = 0.1 * config.delta;
-                (0..n)
-                    .filter_map(|i| {
-                        let target = path[i] + config.delta;
-                        let j = i + path[i..].partition_point(|&d| d < target);
-                        (j < n && path[j] - path[i] <= config.delta + tolerance).then_some((i, j))
-                    })
-                    .collect()
-            } else {
-                let mut ids = Vec::new();
-                let mut since_mark = 0.0;
-                for i in 1..n {
-                    since_mark += path[i] - path[i - 1];
-                    if since_mark >= config.delta {
-                        ids.push(i);
-                        since_mark = 0.0;
-                    }
+            let tolerance = ALL_PAIRS_RELATIVE_TOLERANCE * config.delta;
+            // For each i, the later pose whose path from i is nearest δ (the first of equals),
+            // kept within δ ± tolerance. The path only grows, so the nearest is the first pose
+            // at or past δ or the first pose at the path of the one before it.
+            (0..n.saturating_sub(1))
+                .filter_map(|i| {
+                    let target = path[i] + config.delta;
+                    let later = &path[i + 1..];
+                    let past = later.partition_point(|&d| d < target);
+                    let before = past
+                        .checked_sub(1)
+                        .map(|b| later.partition_point(|&d| d < later[b]));
+                    let error = |k: usize| (later[k] - path[i] - config.delta).abs();
+                    let nearest = match (before, (past < later.len()).then_some(past)) {
+                        (Some(b), Some(p)) => Some(if error(b) <= error(p) { b } else { p }),
+                        (b, p) => b.or(p),
+                    }?;
+                    (error(nearest) <= tolerance).then_some((i, i + 1 + nearest))
+                })
+                .collect()
+        }
+        DeltaUnit::Meters => {
+            // Consecutive: index 0, then each index where the path walked since the last mark
+            // reaches δ; consecutive marks pair.
+            let mut ids = vec![0];
+            let mut since_mark = 0.0;
+            for (i, step) in steps(trajectory).into_iter().enumerate().skip(1) {
+                since_mark += step;
+                if since_mark >= config.delta {
+                    ids.push(i);
+                    since_mark = 0.0;
                 }
-                ids.windows(2).map(|w| (w[0], w[1])).collect()
             }
+            if n == 0 {
+                ids.clear();
+            }
+            ids.windows(2).map(|w| (w[0], w[1])).collect()
         }
     }
 }
@@ -410,8 +440,18 @@ mod tests {
             unit: DeltaUnit::Meters,
             ..RpeConfig::default()
         };
-        // As evo: the first mark is where 10 m have accumulated, not index 0.
-        assert_eq!(rpe_pairs(&m.reference, &metres)[..2], [(10, 20), (20, 30)]);
+        // As evo 1.38: index 0 is the first mark, then every 10 m.
+        assert_eq!(rpe_pairs(&m.reference, &metres)[..2], [(0, 10), (10, 20)]);
+        // All pairs by metres: the nearest pose to 10 m on, within 1 m.
+        let all_metres = RpeConfig {
+            all_pairs: true,
+            ..metres
+        };
+        let pairs = rpe_pairs(&m.reference, &all_metres);
+        assert_eq!(pairs[..2], [(0, 10), (1, 11)]);
+        // Near the end the nearest is under 10 m: 9 m is kept (within the tolerance), as evo.
+        assert_eq!(pairs[pairs.len() - 2..], [(990, 1000), (991, 1000)]);
+        assert_eq!(pairs.len(), 992);
         assert!(
             rpe(
                 &m,

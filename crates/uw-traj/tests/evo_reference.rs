@@ -62,6 +62,16 @@ fn kitti_00_orb_ape_se3_matches_evo() -> TestResult {
     )
 }
 
+/// evo 1.38.1's figures, full precision, from `fixtures/trajectory/evo_figures.py` (the shared
+/// folder's RPE file is from an older evo, whose consecutive pairs by path started at the
+/// first pose 10 m on; 1.38 starts them at pose 0).
+fn evo_1_38(name: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/trajectory/evo-1.38.1.json");
+    let figures = evo_stats(&path)?;
+    Ok(figures[name].clone())
+}
+
 #[test]
 fn kitti_00_orb_rpe_10m_matches_evo() -> TestResult {
     let Some(dir) = reference_dir()? else {
@@ -85,10 +95,33 @@ fn kitti_00_orb_rpe_10m_matches_evo() -> TestResult {
     };
     let stats = Stats::of(&rpe(&matches, &config)?).ok_or("no errors")?;
     eprintln!("KITTI 00 ORB RPE (10 m): {stats:?}");
-    assert_stats(
-        &stats,
-        &evo_stats(&dir.join("evo_KITTI_00_ORB_rpe_delta10m.json"))?,
-    )
+    let evo = evo_1_38("kitti_00_orb_rpe_10m")?;
+    assert_eq!(Some(stats.count as u64), evo["count"].as_u64());
+    // The file's rotations have 6 digits and are orthonormal to about 1e-6, which our
+    // quaternions make exact and evo's matrices keep: hence 1e-4, not 1e-6.
+    assert_stats(&stats, &evo)
+}
+
+#[test]
+fn fr2_desk_rpe_1m_matches_evo() -> TestResult {
+    let Some(dir) = reference_dir()? else {
+        return Ok(());
+    };
+    let matches = associate(
+        &read_tum(&dir.join("fr2_desk_groundtruth.txt"))?,
+        &read_tum(&dir.join("fr2_desk_ORB.txt"))?,
+        0.01,
+        0.0,
+    )?;
+    let config = RpeConfig {
+        delta: 1.0,
+        unit: DeltaUnit::Meters,
+        ..RpeConfig::default()
+    };
+    let stats = Stats::of(&rpe(&matches, &config)?).ok_or("no errors")?;
+    let evo = evo_1_38("fr2_desk_orb_rpe_1m")?;
+    assert_eq!(Some(stats.count as u64), evo["count"].as_u64());
+    assert_stats(&stats, &evo)
 }
 
 fn finite_figures(

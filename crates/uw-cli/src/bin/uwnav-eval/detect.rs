@@ -228,6 +228,7 @@ pub fn evaluate(root: &Path, args: &DetectArgs, out: &Path) -> Result<DetectResu
 
     let nc = class_names.len();
     let coco_ap = metrics::coco(&images, &predictions, nc);
+    let summary = uw_detect::coco_summary::coco_summary(&images, &predictions, nc);
     let ultra = metrics::ultralytics(&images, &predictions, nc);
     let pr = metrics::precision_recall(&images, &predictions, nc, 0.25, 0.5);
     coco::write(
@@ -309,6 +310,7 @@ pub fn evaluate(root: &Path, args: &DetectArgs, out: &Path) -> Result<DetectResu
         "tta": detector.config().tta,
         "map50": coco_ap.map50,
         "map50_95": coco_ap.map50_95,
+        "coco_summary": summary,
         "map50_ultralytics": ultra.map50,
         "map50_95_ultralytics": ultra.map50_95,
         "per_class": per_class,
@@ -446,6 +448,38 @@ pub fn row(json: &Value) -> Vec<String> {
         ),
     ]
 }
+
+/// The twelve `COCOeval.summarize()` figures of a report, in percent, as one row (`-` where
+/// COCOeval defines none, -1).
+pub fn summary_row(json: &Value) -> Vec<String> {
+    SUMMARY_KEYS
+        .iter()
+        .map(|key| match json["coco_summary"][key].as_f64() {
+            Some(v) if v >= 0.0 => format!("{:.1}", 100.0 * v),
+            _ => "-".into(),
+        })
+        .collect()
+}
+
+/// The keys of `coco_summary` in report.json, in pycocotools' order.
+const SUMMARY_KEYS: [&str; 12] = [
+    "ap",
+    "ap50",
+    "ap75",
+    "ap_small",
+    "ap_medium",
+    "ap_large",
+    "ar1",
+    "ar10",
+    "ar100",
+    "ar_small",
+    "ar_medium",
+    "ar_large",
+];
+/// Their column names, pycocotools' own.
+pub const SUMMARY_HEADER: [&str; 12] = [
+    "AP", "AP50", "AP75", "AP_S", "AP_M", "AP_L", "AR1", "AR10", "AR100", "AR_S", "AR_M", "AR_L",
+];
 
 pub fn per_class_rows(json: &Value) -> Vec<Vec<String>> {
     let names = json["class_names"].as_array().into_iter().flatten();

@@ -458,6 +458,8 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
                 row
             }),
     );
+    let summary_rows = vec![crate::detect::summary_row(&detect.json)];
+    let summary_json = detect.json["coco_summary"].clone();
     let sections = vec![
         Section {
             title: "Table 1: detection".into(),
@@ -472,6 +474,20 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
             header: crate::detect::HEADER.to_vec(),
             rows: detect_rows,
             json: detect.json,
+        },
+        Section {
+            title: "Table 1b: the full COCO summary of Table 1's detections".into(),
+            data: "as Table 1".into(),
+            settings: "pycocotools' COCOeval.summarize() for boxes, in percent: AP over IoU \
+                       0.50:0.95, at 0.50 and 0.75, for small (area < 32²), medium and large \
+                       (> 96²) boxes at 100 detections per image; AR at 1, 10 and 100 \
+                       detections, and by size; computed by uw_detect::coco_summary, equal to \
+                       pycocotools on fixtures/coco (the exported detect/*.coco.json re-score \
+                       the same); - where no ground truth of the size exists"
+                .into(),
+            header: crate::detect::SUMMARY_HEADER.to_vec(),
+            rows: summary_rows,
+            json: summary_json,
         },
         traj_reference_section(root, out)?,
         Section {
@@ -571,7 +587,18 @@ fn traj_reference_section(root: &Path, out: &Path) -> Result<Section> {
         )?)?))
     };
     let evo_ape = evo("evo_KITTI_00_ORB_ape_se3.json")?;
-    let evo_rpe = evo("evo_KITTI_00_ORB_rpe_delta10m.json")?;
+    // The shared folder's RPE figures are from an older evo, which started consecutive pairs
+    // by path at the first pose 10 m on; evo 1.38.1's, computed by
+    // fixtures/trajectory/evo_figures.py, start at pose 0 as uw-traj does. On the fixture's
+    // 300 poses neither applies.
+    let evo_rpe = match evo("evo_KITTI_00_ORB_rpe_delta10m.json")? {
+        Some(_) => {
+            let path = root.join("fixtures/trajectory/evo-1.38.1.json");
+            let figures: Value = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
+            Some(figures["kitti_00_orb_rpe_10m"].clone())
+        }
+        None => None,
+    };
     let mut rows = Vec::new();
     for (metric, ours, published) in [
         (
@@ -620,11 +647,11 @@ fn traj_reference_section(root: &Path, out: &Path) -> Result<Section> {
             "{source}: {} poses, {:.1} m",
             ape_report.matched_poses, ape_report.length_m
         ),
-        settings:
-            "APE translation part after SE(3) Umeyama; RPE translation, delta 10 m, pairs on the \
-                   estimate, unaligned; plots in traj_kitti00/"
-                .into(),
-        header: vec!["metric", "uwnav", "evo (published)", "relative difference"],
+        settings: "APE translation part after SE(3) Umeyama, against evo's published figures; RPE \
+                   translation, delta 10 m, pairs on the estimate, unaligned, against evo 1.38.1 \
+                   (fixtures/trajectory/evo-1.38.1.json); plots in traj_kitti00/"
+            .into(),
+        header: vec!["metric", "uwnav", "evo", "relative difference"],
         rows,
         json: json!({ "ape": ape_report, "rpe": rpe_report, "evo_ape": evo_ape, "evo_rpe": evo_rpe }),
     })
