@@ -116,12 +116,10 @@ pub fn coco_summary(
             .or_default()
             .push(p);
     }
-    // [area][class] -> per image with ground truth or detections.
-    let mut evaluated: Vec<Vec<Vec<Evaluated>>> = (0..AREA_RANGES.len())
-        .map(|_| (0..nc).map(|_| Vec::new()).collect())
-        .collect();
+    // [class][area] -> per image with ground truth or detections.
+    let mut evaluated: Vec<[Vec<Evaluated>; 4]> = (0..nc).map(|_| Default::default()).collect();
     for image in order {
-        for c in 0..nc {
+        for (c, by_area) in evaluated.iter_mut().enumerate() {
             let class = ClassId(c as u16);
             let truth: Vec<_> = image
                 .boxes
@@ -148,7 +146,7 @@ pub fn coco_summary(
                 let mut ranked: Vec<(bool, _)> =
                     truth.iter().map(|g| (outside(area_of(g)), *g)).collect();
                 ranked.sort_by_key(|(ignored, _)| *ignored);
-                evaluated[a][c].push(Evaluated {
+                by_area[a].push(Evaluated {
                     detections: match_image(&found, &ranked, outside),
                     ground_truth: ranked.iter().filter(|(ignored, _)| !ignored).count(),
                 });
@@ -156,9 +154,9 @@ pub fn coco_summary(
         }
     }
     let ap = |a: usize, threshold: Option<usize>| -> f64 {
-        let values: Vec<f64> = evaluated[a]
+        let values: Vec<f64> = evaluated
             .iter()
-            .filter_map(|e| accumulate(e, MAX_DETECTIONS[2]))
+            .filter_map(|by_area| accumulate(&by_area[a], MAX_DETECTIONS[2]))
             .flat_map(|(precision, _)| match threshold {
                 Some(t) => precision[t].to_vec(),
                 None => precision.iter().flatten().copied().collect(),
@@ -167,9 +165,9 @@ pub fn coco_summary(
         mean_or_undefined(&values)
     };
     let ar = |a: usize, k: usize| -> f64 {
-        let values: Vec<f64> = evaluated[a]
+        let values: Vec<f64> = evaluated
             .iter()
-            .filter_map(|e| accumulate(e, k))
+            .filter_map(|by_area| accumulate(&by_area[a], k))
             .flat_map(|(_, recall)| recall)
             .collect();
         mean_or_undefined(&values)
