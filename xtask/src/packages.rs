@@ -108,7 +108,7 @@ pub fn check(root: &Path, env: &[(String, String)]) -> Result<()> {
     }
     eprintln!("packages: file lists match {PACKAGES_DOC}");
 
-    forget_extracted_packages(root)?;
+    forget_packaged_copies(root)?;
     let mut package = Command::new(cargo());
     package
         .args(["package", "--allow-dirty"])
@@ -123,32 +123,54 @@ pub fn check(root: &Path, env: &[(String, String)]) -> Result<()> {
     downstream(root)
 }
 
-/// Removes cargo's extracted copies of our packages from its temporary local registry.
+/// Makes `cargo package` verify against this run's packages, not an earlier run's.
 ///
 /// `cargo package` verifies each package against the others through a local registry under
-/// `target/package/tmp-registry`, and cargo extracts a registry's crates once, into
+/// `target/package/tmp-registry`. Cargo extracts a registry's crates once, into
 /// `$CARGO_HOME/registry/src/<hash of the registry's path>/<crate>-<version>`, never again for the
-/// same version: a later run (a later commit, or CI in a clone at the same path) would verify
-/// against the sources of the first. Only our crates' folders are removed, and only outside
-/// crates.io's own (`index.*`).
-fn forget_extracted_packages(root: &Path) -> Result<()> {
+/// same version, and it treats what it built from a registry as up to date whatever the sources
+/// say: the files of a `.crate` all carry cargo's fixed timestamp, older than any build. So a
+/// later run (a later commit, or CI in a clone at the same path) would verify against the first
+/// run's sources, or against its build of them (which hid `uw_detect::coco_summary` from
+/// `uw-cli`'s verification). Our crates' extracted folders are removed, outside crates.io's own
+/// (`index.*`), and so are the build fingerprints of our crates in `target/debug`: they are
+/// rebuilt (path and registry builds alike), their dependencies are not.
+fn forget_packaged_copies(root: &Path) -> Result<()> {
+    let version = version(root)?;
     let home = std::env::var_os("CARGO_HOME")
         .map(std::path::PathBuf::from)
         .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cargo")));
-    let Some(src) = home.map(|h| h.join("registry/src")) else {
-        return Ok(());
-    };
-    let version = version(root)?;
-    for registry in std::fs::read_dir(&src).into_iter().flatten().flatten() {
-        if registry.file_name().to_string_lossy().starts_with("index.") {
-            continue;
-        }
-        for name in PUBLISHED {
-            let extracted = registry.path().join(format!("{name}-{version}"));
-            if extracted.is_dir() {
-                std::fs::remove_dir_all(&extracted)
-                    .with_context(|| format!("removing {}", extracted.display()))?;
+    if let Some(src) = home.map(|h| h.join("registry/src")) {
+        for registry in std::fs::read_dir(&src).into_iter().flatten().flatten() {
+            if registry.file_name().to_string_lossy().starts_with("index.") {
+                continue;
             }
+            for name in PUBLISHED {
+                let extracted = registry.path().join(format!("{name}-{version}"));
+                if extracted.is_dir() {
+                    std::fs::remove_dir_all(&extracted)
+                        .with_context(|| format!("removing {}", extracted.display()))?;
+                }
+            }
+        }
+    }
+    let fingerprints = root.join("target/debug/.fingerprint");
+    for entry in std::fs::read_dir(&fingerprints)
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let file_name = entry.file_name();
+        let file_name = file_name.to_string_lossy();
+        // `<crate>-<16 hex digits>`: ours exactly, not another crate whose name starts alike.
+        let ours = file_name.rsplit_once('-').is_some_and(|(name, hash)| {
+            PUBLISHED.contains(&name)
+                && hash.len() == 16
+                && hash.bytes().all(|b| b.is_ascii_hexdigit())
+        });
+        if ours {
+            std::fs::remove_dir_all(entry.path())
+                .with_context(|| format!("removing {}", entry.path().display()))?;
         }
     }
     Ok(())
