@@ -107,6 +107,10 @@ pub struct CostMap {
     pub bio_weight: Vec<f32>,
     /// Expected horizontal localisation error in metres where the vehicle would be in this cell.
     pub err_loc_m: Vec<f32>,
+    /// Litter density in [0, 1]: debris (targets) per area around the cell, divided by the
+    /// map's largest; 0 where none is known. Files written before the layer existed read as 0.
+    #[serde(default)]
+    pub litter_density: Vec<f32>,
 }
 
 impl CostMap {
@@ -118,6 +122,7 @@ impl CostMap {
             blocked: vec![false; n],
             bio_weight: vec![0.0; n],
             err_loc_m: vec![0.0; n],
+            litter_density: vec![0.0; n],
         }
     }
 
@@ -128,6 +133,7 @@ impl CostMap {
             ("blocked layer", self.blocked.len()),
             ("bio_weight layer", self.bio_weight.len()),
             ("err_loc layer", self.err_loc_m.len()),
+            ("litter_density layer", self.litter_density.len()),
         ] {
             if len != n {
                 return Err(CoreError::ShapeMismatch {

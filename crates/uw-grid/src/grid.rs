@@ -122,6 +122,9 @@ pub struct GridConfig {
     /// Biological things move: seabed a frame sees within this range (along the optical axis)
     /// and outside every biological box loses its biological votes. 0 keeps every vote.
     pub bio_clear_range_m: f64,
+    /// The cost map's litter density counts the targets within this distance of a cell,
+    /// metres (`litter.rs`); 0 leaves the layer empty.
+    pub litter_radius_m: f64,
 }
 
 impl Default for GridConfig {
@@ -144,6 +147,7 @@ impl Default for GridConfig {
             target_classes: vec![ClassId::PLASTIC],
             min_points_in_box: 3,
             bio_clear_range_m: 4.0,
+            litter_radius_m: 2.0,
         }
     }
 }
@@ -179,6 +183,7 @@ impl GridConfig {
             ("err_growth_per_m", self.err_growth_per_m),
             ("err_loc_max_m", self.err_loc_max_m),
             ("bio_clear_range_m", self.bio_clear_range_m),
+            ("litter_radius_m", self.litter_radius_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(GridError::Config(format!(
@@ -278,6 +283,7 @@ impl SemanticGrid {
             vehicle_radius_m,
             bio_clearance_m,
             bio_soft_margin_m,
+            litter_radius_m,
             min_obstacle_hits,
             obstacle_classes,
             bio_classes,
@@ -511,6 +517,8 @@ impl SemanticGrid {
                 }
             }
         }
+        map.litter_density =
+            crate::litter::density(&g, &self.targets(), self.config.litter_radius_m);
         map
     }
 

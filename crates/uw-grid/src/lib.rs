@@ -24,6 +24,8 @@
 //!   `err_loc_max_m`, where `σ_i` is the horizontal 1-σ position error of the fused pose `i`:
 //!   small along the trajectory, growing away from it. Cells never near the trajectory hold the
 //!   cap.
+//! - **litter_density**: the targets within `litter_radius_m` of the cell, per area, over the
+//!   map's largest (`litter.rs`), in [0, 1]: the paper's litter-density term reads it.
 //!
 //! Dependencies: `nalgebra` (points), `serde`/`serde_json` (save and load), `thiserror` (the
 //! crate's error); with the default `plot` feature, `plotters` (PNG render with a legend, pure
@@ -33,6 +35,7 @@ mod detections;
 mod distance;
 mod file;
 mod grid;
+mod litter;
 #[cfg(feature = "plot")]
 mod render;
 

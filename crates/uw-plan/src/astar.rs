@@ -116,6 +116,11 @@ pub struct PlannerConfig {
     pub w_bio: f64,
     /// Weight of `1 - cos(turn)` per move; the paper's 0.1.
     pub w_smooth: f64,
+    /// Weight of `1 - litter_density` per cell entered (the paper's litter-density term, its
+    /// weight unstated there): water with little litter costs more, so routes between targets
+    /// pass through litter-dense water, where the collector works. 0 (the default) leaves the
+    /// cost as the paper's f and Table 3 as it was.
+    pub w_litter: f64,
     /// Shortcut and B-spline the cell path.
     pub smoothing: bool,
     /// Grids with at least this many cells are searched from both ends at once, on two
@@ -133,6 +138,7 @@ impl Default for PlannerConfig {
             w_err_loc: 0.3,
             w_bio: 0.2,
             w_smooth: 0.1,
+            w_litter: 0.0,
             smoothing: true,
             parallel_min_cells: 1 << 16,
         }
@@ -349,13 +355,22 @@ impl LowerBound {
 pub(crate) struct EntryCost<'m> {
     err_loc_m: &'m [f32],
     bio_weight: &'m [f32],
+    litter_density: &'m [f32],
     w_err_loc: f64,
     w_bio: f64,
+    w_litter: f64,
 }
 
 impl EntryCost<'_> {
     pub(crate) fn at(&self, i: usize) -> f64 {
-        self.w_err_loc * f64::from(self.err_loc_m[i]) + self.w_bio * f64::from(self.bio_weight[i])
+        let paper = self.w_err_loc * f64::from(self.err_loc_m[i])
+            + self.w_bio * f64::from(self.bio_weight[i]);
+        // Without a litter weight the sum is the paper's, to the bit.
+        if self.w_litter == 0.0 {
+            paper
+        } else {
+            paper + self.w_litter * (1.0 - f64::from(self.litter_density[i]))
+        }
     }
 }
 
@@ -389,6 +404,7 @@ impl AStarPlanner {
             ("w_err_loc", c.w_err_loc),
             ("w_bio", c.w_bio),
             ("w_smooth", c.w_smooth),
+            ("w_litter", c.w_litter),
         ] {
             if !(w.is_finite() && w >= 0.0) {
                 return Err(PlanError::Config(format!(
@@ -420,14 +436,17 @@ impl AStarPlanner {
         EntryCost {
             err_loc_m: &map.err_loc_m,
             bio_weight: &map.bio_weight,
+            litter_density: &map.litter_density,
             w_err_loc: self.config.w_err_loc,
             w_bio: self.config.w_bio,
+            w_litter: self.config.w_litter,
         }
     }
 
     /// A lower bound on the semantic cost of entering a free cell (0 in plain mode): the
-    /// weighted least `err_loc` plus the weighted least `bio_weight` over free cells. Two
-    /// `f32` minima, exact and quick to take, where the least sum would cost a pass in `f64`.
+    /// weighted least `err_loc` plus the weighted least `bio_weight` over free cells, plus, with
+    /// a litter weight, the weighted least `1 - litter_density`. `f32` minima, exact and quick
+    /// to take, where the least sum would cost a pass in `f64`.
     /// The same pass refuses a free cell whose value is negative or not finite (naming it),
     /// which would break the heuristic's bound and the search's cost order.
     fn least_entry_cost(&self, map: &CostMap) -> Result<f64, PlanError> {
@@ -455,8 +474,25 @@ impl AStarPlanner {
                 0.0
             })
         };
-        Ok(self.config.w_err_loc * least("err_loc_m", &map.err_loc_m)?
-            + self.config.w_bio * least("bio_weight", &map.bio_weight)?)
+        let semantic = self.config.w_err_loc * least("err_loc_m", &map.err_loc_m)?
+            + self.config.w_bio * least("bio_weight", &map.bio_weight)?;
+        if self.config.w_litter == 0.0 {
+            return Ok(semantic);
+        }
+        let mut densest = 0.0f32;
+        for (i, (&v, &blocked)) in map.litter_density.iter().zip(&map.blocked).enumerate() {
+            if blocked {
+                continue;
+            }
+            if !(0.0..=1.0).contains(&v) {
+                let (col, row) = (i % map.geometry.width, i / map.geometry.width);
+                return Err(PlanError::Map(format!(
+                    "litter_density of free cell ({col}, {row}) is {v}; it must be in [0, 1]"
+                )));
+            }
+            densest = densest.max(v);
+        }
+        Ok(semantic + self.config.w_litter * (1.0 - f64::from(densest)))
     }
 
     fn lower_bound(&self, goal: (usize, usize), least_entry_cost: f64) -> LowerBound {

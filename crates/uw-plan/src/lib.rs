@@ -15,7 +15,10 @@
 //! - [`Mode::Semantic`]: the paper's cost. Entering cell `c'` from `c` costs
 //!   `step + w_err · err_loc(c') + w_bio · bio_weight(c') + w_smooth · (1 − cos θ)`, with `step`
 //!   1 or √2, `err_loc` in metres, `bio_weight` in [0, 1] and `θ` the turn between the incoming
-//!   and outgoing move (0 for the first move). Because the turn depends on the incoming
+//!   and outgoing move (0 for the first move). With `w_litter > 0` (default 0), the paper's
+//!   litter-density term `w_litter · (1 − litter_density(c'))` is added: `litter_density` in
+//!   [0, 1] (uw-grid's debris per area around the cell, over the map's largest), so a cell
+//!   far from litter costs up to `w_litter` more and routes pass through litter-dense water. Because the turn depends on the incoming
 //!   direction, the search runs over (cell, heading) states, 8 headings plus "no heading" at the
 //!   start, so that `g` is well defined (reading the turn off a parent pointer, as the paper
 //!   does, makes the cost depend on expansion order). Every added term is ≥ 0, and in this

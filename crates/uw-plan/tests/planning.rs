@@ -340,10 +340,11 @@ fn random_map() -> impl Strategy<Value = CostMap> {
             prop::collection::vec(prop::bool::weighted(0.2), w * h),
             prop::collection::vec(0.0f32..1.0, w * h),
             prop::collection::vec(0.0f32..1.0, w * h),
+            prop::collection::vec(0.0f32..=1.0, w * h),
             // A floor under err_loc, as after a survey: the heuristic's per-move term.
             0.0f32..0.5,
         )
-            .prop_map(move |(blocked, bio, err, floor)| {
+            .prop_map(move |(blocked, bio, err, litter, floor)| {
                 let geometry = GridGeometry {
                     origin_m: Point2::origin(),
                     resolution_m: 0.1,
@@ -355,6 +356,7 @@ fn random_map() -> impl Strategy<Value = CostMap> {
                     blocked,
                     bio_weight: bio,
                     err_loc_m: err.into_iter().map(|e| e + floor).collect(),
+                    litter_density: litter,
                 };
                 m.blocked[0] = false;
                 let last = w * h - 1;
@@ -414,7 +416,7 @@ proptest! {
         let goal = (m.geometry.width - 1, m.geometry.height - 1);
         let reference = dijkstra_length(&m);
         for (mode, parallel_min_cells) in [Mode::Plain, Mode::Semantic].into_iter().flat_map(|mode| [(mode, 0), (mode, usize::MAX)]) {
-            let mut p = AStarPlanner::new(PlannerConfig { mode, heuristic, w_err_loc: 0.0, w_bio: 0.0, w_smooth: 0.0, smoothing: false, parallel_min_cells });
+            let mut p = AStarPlanner::new(PlannerConfig { mode, heuristic, w_err_loc: 0.0, w_bio: 0.0, w_smooth: 0.0, w_litter: 0.0, smoothing: false, parallel_min_cells });
             match (p.search(&m, (0, 0), goal), reference) {
                 (Ok(path), Some(d)) => {
                     prop_assert!((path.cost - d).abs() < 1e-5, "{:?}: {} vs {}", mode, path.cost, d);
@@ -443,9 +445,24 @@ proptest! {
     }
 }
 
+/// The semantic cost's weights, for [`semantic_dijkstra`].
+#[derive(Debug, Clone, Copy)]
+struct Weights {
+    err: f64,
+    bio: f64,
+    smooth: f64,
+    litter: f64,
+}
+
 /// The semantic cost by brute force: `pathfinding`'s Dijkstra over every (cell, heading) state,
 /// costs in integer nano-units.
-fn semantic_dijkstra(m: &CostMap, w_err: f64, w_bio: f64, w_smooth: f64) -> Option<f64> {
+fn semantic_dijkstra(m: &CostMap, w: Weights) -> Option<f64> {
+    let Weights {
+        err: w_err,
+        bio: w_bio,
+        smooth: w_smooth,
+        litter: w_litter,
+    } = w;
     let (w, h) = (m.geometry.width as i64, m.geometry.height as i64);
     let free =
         |c: i64, r: i64| c >= 0 && r >= 0 && c < w && r < h && !m.blocked[(r * w + c) as usize];
@@ -465,7 +482,9 @@ fn semantic_dijkstra(m: &CostMap, w_err: f64, w_bio: f64, w_smooth: f64) -> Opti
                 } else {
                     1.0
                 };
-                cost += w_err * f64::from(m.err_loc_m[i]) + w_bio * f64::from(m.bio_weight[i]);
+                cost += w_err * f64::from(m.err_loc_m[i])
+                    + w_bio * f64::from(m.bio_weight[i])
+                    + w_litter * (1.0 - f64::from(m.litter_density[i]));
                 if heading != 8 {
                     let diff = (dir + 8 - heading) % 8;
                     cost += w_smooth
@@ -482,11 +501,12 @@ fn semantic_dijkstra(m: &CostMap, w_err: f64, w_bio: f64, w_smooth: f64) -> Opti
 
 proptest! {
     #[test]
-    fn semantic_mode_finds_the_semantic_optimum(m in random_map(), w_err in 0.0f64..1.0, w_bio in 0.0f64..1.0, w_smooth in 0.0f64..1.0, both_ends: bool) {
+    fn semantic_mode_finds_the_semantic_optimum(m in random_map(), w_err in 0.0f64..1.0, w_bio in 0.0f64..1.0, w_smooth in 0.0f64..1.0, w_litter in prop_oneof![Just(0.0f64), 0.0f64..1.0], both_ends: bool) {
         let goal = (m.geometry.width - 1, m.geometry.height - 1);
         let parallel_min_cells = if both_ends { 0 } else { usize::MAX };
-        let mut p = AStarPlanner::new(PlannerConfig { w_err_loc: w_err, w_bio, w_smooth, smoothing: false, parallel_min_cells, ..PlannerConfig::default() });
-        match (p.search(&m, (0, 0), goal), semantic_dijkstra(&m, w_err, w_bio, w_smooth)) {
+        let mut p = AStarPlanner::new(PlannerConfig { w_err_loc: w_err, w_bio, w_smooth, w_litter, smoothing: false, parallel_min_cells, ..PlannerConfig::default() });
+        let weights = Weights { err: w_err, bio: w_bio, smooth: w_smooth, litter: w_litter };
+        match (p.search(&m, (0, 0), goal), semantic_dijkstra(&m, weights)) {
             (Ok(path), Some(best)) => prop_assert!((path.cost - best).abs() < 1e-6 * best.max(1.0), "A* {} vs optimum {}", path.cost, best),
             (Err(PlanError::NoPath { .. }), None) => {}
             (got, want) => prop_assert!(false, "A* {:?} but Dijkstra {:?}", got, want),

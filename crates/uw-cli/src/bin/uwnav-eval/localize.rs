@@ -23,7 +23,7 @@ pub struct LocalizeResult {
 pub const HEADER: [&str; 6] = [
     "estimator",
     "inputs",
-    "RMSE [m]",
+    "RMSE [cm]",
     "drift [%]",
     "endpoint drift [%]",
     "updates accepted / rejected",
@@ -31,7 +31,10 @@ pub const HEADER: [&str; 6] = [
 
 /// Runs an estimator over the measurements, recording its pose after every pose-sensor
 /// instant (the rate SLAM-only is measured at).
-fn run(estimator: &mut dyn StateEstimator, measurements: &[Measurement]) -> (Trajectory, usize) {
+pub(crate) fn run(
+    estimator: &mut dyn StateEstimator,
+    measurements: &[Measurement],
+) -> (Trajectory, usize) {
     let mut out = Trajectory::default();
     let mut errors = 0;
     for m in measurements {
@@ -94,6 +97,21 @@ fn eval_config() -> EvalConfig {
         }),
         alignment: Alignment::None,
         ..EvalConfig::default()
+    }
+}
+
+/// APE RMSE (metres, unaligned) and drift (percent) of `estimate` against `truth`, as Table 2
+/// measures them; `None` for fewer than 3 poses or no association.
+pub(crate) fn rmse_and_drift(
+    truth: &Trajectory,
+    estimate: &Trajectory,
+) -> (Option<f64>, Option<f64>) {
+    if estimate.len() < 3 {
+        return (None, None);
+    }
+    match evaluate(truth, estimate, &eval_config()) {
+        Ok((report, _)) => (Some(report.ape.rmse), report.drift_pct),
+        Err(_) => (None, None),
     }
 }
 
@@ -191,7 +209,7 @@ pub fn evaluate_sim(
             rows.push(vec![
                 format!("{name}, {case}"),
                 inputs.to_string(),
-                format!("{:.3}", report.ape.rmse),
+                format!("{:.1}", 100.0 * report.ape.rmse),
                 report.drift_pct.map_or("-".into(), |d| format!("{d:.2}")),
                 report
                     .endpoint_drift_pct
@@ -331,7 +349,7 @@ pub fn evaluate_euroc(dir: &Path, out: &Path) -> Result<LocalizeResult> {
         rows.push(vec![
             name.into(),
             inputs.into(),
-            format!("{:.4}", report.ape.rmse),
+            format!("{:.2}", 100.0 * report.ape.rmse),
             report.drift_pct.map_or("-".into(), |d| format!("{d:.2}")),
             report
                 .endpoint_drift_pct

@@ -114,6 +114,14 @@ pub fn evaluate(seed: u64, out: &Path) -> Result<PlanResult> {
             (230, 20, 200),
         ),
         (
+            "semantic + litter density (w_litter 0.2)",
+            PlannerConfig {
+                w_litter: LITTER_WEIGHT,
+                ..PlannerConfig::default()
+            },
+            (20, 150, 60),
+        ),
+        (
             "plain A* (f = g + h, no smoothing)",
             PlannerConfig {
                 mode: Mode::Plain,
@@ -202,6 +210,10 @@ pub fn evaluate(seed: u64, out: &Path) -> Result<PlanResult> {
         ),
     })
 }
+
+/// The litter-density weight Table 3's extra row measures (the paper gives none): as large as
+/// the biological weight, so that the term can move routes as much.
+const LITTER_WEIGHT: f64 = 0.2;
 
 pub const HEADER: [&str; 8] = [
     "planner",

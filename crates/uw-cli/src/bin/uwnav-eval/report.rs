@@ -493,7 +493,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         Section {
             title: "Table 2: localisation, SLAM alone against fusion".into(),
             data: localize.data,
-            settings: "pose input: the simulator's noisy-pose sensor (5 cm, 0.6 deg white noise plus a 1 cm/sqrt(s) random-walk drift, 2 % dropout) standing in for uw-slam; IMU 200 Hz, depth 10 Hz, DVL 5 Hz with bottom-lock loss; RMSE is APE translation without alignment; drift over 10-80 % path segments; plot in localize/localize_top.png".into(),
+            settings: "pose input: the simulator's noisy-pose sensor (5 cm, 0.6 deg white noise plus a 1 cm/sqrt(s) random-walk drift, 2 % dropout) standing in for uw-slam; IMU 200 Hz, depth 10 Hz, DVL 5 Hz with bottom-lock loss; RMSE is APE translation without alignment, in cm; drift over 10-80 % path segments (the paper's columns); plot in localize/localize_top.png".into(),
             header: crate::localize::HEADER.to_vec(),
             rows: localize.rows,
             json: localize.json,
@@ -501,7 +501,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         Section {
             title: "Table 2b: the whole pipeline (uw-slam + UwEkf + grid + planner) on simulated missions".into(),
             data: mission.data,
-            settings: "detector: the simulator's box sensor on the detection thread (lockstep); monocular uw-slam anchored in the world by the fused pose at its origin frame, scale fitted to the dead-reckoned (IMU, DVL, depth) displacement over the first 2 m, fused only if that fit explains 95 % of it; SLAM alone = those anchored poses, fused = UwEkf on the same frames; RMSE is APE translation without alignment against the truth; targets and bio cells from the grid the run built; run folders in mission/seed*/".into(),
+            settings: "detector: the simulator's box sensor on the detection thread (lockstep); monocular uw-slam anchored in the world by the fused pose at its origin frame, scale fitted to the dead-reckoned (IMU, DVL, depth) displacement over the first 2 m, fused only if that fit explains 95 % of it; SLAM alone = those anchored poses, PaperEkf = the paper's filter on those poses and the commanded thrust (run after the mission on the same inputs), fused = UwEkf on the same frames; RMSE is APE translation without alignment against the truth, in cm, drift over 10-80 % path segments (the paper's columns); targets, route and bio cells from the grid the run built, priority per 100 m = the visited targets' priorities per 100 m of the final route (Table 3's collection efficiency); run folders in mission/seed*/".into(),
             header: crate::mission::HEADER.to_vec(),
             rows: mission.rows,
             json: mission.json,
@@ -509,7 +509,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         Section {
             title: "Table 3: planning on a simulated mission".into(),
             data: plan.data,
-            settings: "10 cm grid, vehicle radius 0.3 m, bio clearance 1.0 m; semantic: f = g + h + 0.3 err_loc + 0.2 w_bio + 0.1 (1 - cos turn) over (cell, heading), shortcut + B-spline; tour by priority-weighted nearest neighbour + 2-opt; map points and poses from the simulator (the grid the pipeline builds itself from SLAM, detections and fused poses is measured in Table 2b); plot in plan/plan.png".into(),
+            settings: "10 cm grid, vehicle radius 0.3 m, bio clearance 1.0 m; semantic: f = g + h + 0.3 err_loc + 0.2 w_bio + 0.1 (1 - cos turn) over (cell, heading), shortcut + B-spline; the litter row adds 0.2 (1 - litter_density) per cell entered (targets within 2 m per area, over the map's largest; the paper's litter term, off by default); tour by priority-weighted nearest neighbour + 2-opt; map points and poses from the simulator (the grid the pipeline builds itself from SLAM, detections and fused poses is measured in Table 2b); plot in plan/plan.png".into(),
             header: crate::plan::HEADER.to_vec(),
             rows: plan.rows,
             json: plan.json,
