@@ -19,13 +19,13 @@
 //! [`crate::metrics::coco`] is the same matching for area "all" and 100 detections, kept apart
 //! because the sequence bootstrap calls it thousands of times.
 
-use std::collections::HashMap;
-
 use serde::{Deserialize, Serialize};
 use uw_core::ClassId;
 
 use crate::dataset::ImageRecord;
-use crate::metrics::{Prediction, class_count, iou, iou_thresholds, recall_thresholds, xywh};
+use crate::metrics::{
+    Prediction, by_image, class_count, iou, iou_thresholds, recall_thresholds, xywh,
+};
 
 /// COCOeval's area ranges, pixels²: all, small, medium, large.
 const AREA_RANGES: [(f64, f64); 4] = [
@@ -72,6 +72,22 @@ pub struct CocoSummary {
 }
 
 impl CocoSummary {
+    /// The fields' names (as serialized), in pycocotools' order.
+    pub const FIELDS: [&'static str; 12] = [
+        "ap",
+        "ap50",
+        "ap75",
+        "ap_small",
+        "ap_medium",
+        "ap_large",
+        "ar1",
+        "ar10",
+        "ar100",
+        "ar_small",
+        "ar_medium",
+        "ar_large",
+    ];
+
     /// The twelve figures with pycocotools' names for them, in its order.
     pub fn named(&self) -> [(&'static str, f64); 12] {
         [
@@ -107,15 +123,7 @@ pub fn coco_summary(
     classes: usize,
 ) -> CocoSummary {
     let nc = class_count(images, predictions, classes);
-    let mut order: Vec<&ImageRecord> = images.iter().collect();
-    order.sort_by_key(|i| i.id);
-    let mut by_image_class: HashMap<(u64, ClassId), Vec<&Prediction>> = HashMap::new();
-    for p in predictions {
-        by_image_class
-            .entry((p.image_id, p.class_id))
-            .or_default()
-            .push(p);
-    }
+    let (order, by_image_class) = by_image(images, predictions);
     // [class][area] -> per image with ground truth or detections.
     let mut evaluated: Vec<[Vec<Evaluated>; 4]> = (0..nc).map(|_| Default::default()).collect();
     for image in order {

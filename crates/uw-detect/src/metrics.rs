@@ -104,6 +104,27 @@ pub(crate) fn class_count(
     seen.max().unwrap_or(0).max(classes)
 }
 
+/// Predictions by image id and class.
+pub(crate) type ByImageClass<'a> = HashMap<(u64, ClassId), Vec<&'a Prediction>>;
+
+/// The images in ascending id order (as COCOeval iterates them), and the predictions by image
+/// and class.
+pub(crate) fn by_image<'a>(
+    images: &'a [ImageRecord],
+    predictions: &'a [Prediction],
+) -> (Vec<&'a ImageRecord>, ByImageClass<'a>) {
+    let mut order: Vec<&ImageRecord> = images.iter().collect();
+    order.sort_by_key(|i| i.id);
+    let mut by_image_class = ByImageClass::new();
+    for p in predictions {
+        by_image_class
+            .entry((p.image_id, p.class_id))
+            .or_default()
+            .push(p);
+    }
+    (order, by_image_class)
+}
+
 /// COCO-style AP, as `pycocotools.COCOeval` with `iouType="bbox"`, area "all", maxDets 100.
 pub fn coco(images: &[ImageRecord], predictions: &[Prediction], classes: usize) -> ApReport {
     let matched = Matched::new(
@@ -185,15 +206,7 @@ struct Matched {
 impl Matched {
     fn new(images: &[ImageRecord], predictions: &[Prediction], nc: usize) -> Self {
         let thresholds = iou_thresholds();
-        let mut order: Vec<&ImageRecord> = images.iter().collect();
-        order.sort_by_key(|i| i.id);
-        let mut by_image_class: HashMap<(u64, ClassId), Vec<&Prediction>> = HashMap::new();
-        for p in predictions {
-            by_image_class
-                .entry((p.image_id, p.class_id))
-                .or_default()
-                .push(p);
-        }
+        let (order, by_image_class) = by_image(images, predictions);
         let per_image = order
             .iter()
             .map(|image| {

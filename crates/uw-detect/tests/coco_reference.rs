@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use proptest::prelude::*;
 use uw_core::BoundingBox;
 use uw_detect::coco as coco_json;
-use uw_detect::coco_summary::coco_summary;
+use uw_detect::coco_summary::{CocoSummary, coco_summary};
 use uw_detect::dataset::ImageRecord;
 use uw_detect::metrics::{Prediction, coco, precision_recall, sequence_bootstrap, ultralytics};
 
@@ -37,21 +37,7 @@ fn all_twelve_coco_figures_match_pycocotools() -> TestResult {
     let (images, predictions) = load()?;
     let reference = fixture("pycocotools.json")?;
     let ours = coco_summary(&images, &predictions, 3);
-    let keys = [
-        "ap",
-        "ap50",
-        "ap75",
-        "ap_small",
-        "ap_medium",
-        "ap_large",
-        "ar1",
-        "ar10",
-        "ar100",
-        "ar_small",
-        "ar_medium",
-        "ar_large",
-    ];
-    for ((name, value), key) in ours.named().into_iter().zip(keys) {
+    for ((name, value), key) in ours.named().into_iter().zip(CocoSummary::FIELDS) {
         let expected = reference["stats"][key].as_f64().ok_or(key)?;
         eprintln!("{name:>9}: ours {value:.6}, pycocotools {expected:.6}");
         assert!(

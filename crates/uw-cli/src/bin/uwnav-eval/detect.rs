@@ -452,7 +452,7 @@ pub fn row(json: &Value) -> Vec<String> {
 /// The twelve `COCOeval.summarize()` figures of a report, in percent, as one row (`-` where
 /// COCOeval defines none, -1).
 pub fn summary_row(json: &Value) -> Vec<String> {
-    SUMMARY_KEYS
+    uw_detect::coco_summary::CocoSummary::FIELDS
         .iter()
         .map(|key| match json["coco_summary"][key].as_f64() {
             Some(v) if v >= 0.0 => format!("{:.1}", 100.0 * v),
@@ -461,22 +461,7 @@ pub fn summary_row(json: &Value) -> Vec<String> {
         .collect()
 }
 
-/// The keys of `coco_summary` in report.json, in pycocotools' order.
-const SUMMARY_KEYS: [&str; 12] = [
-    "ap",
-    "ap50",
-    "ap75",
-    "ap_small",
-    "ap_medium",
-    "ap_large",
-    "ar1",
-    "ar10",
-    "ar100",
-    "ar_small",
-    "ar_medium",
-    "ar_large",
-];
-/// Their column names, pycocotools' own.
+/// The summary's column names, pycocotools' own.
 pub const SUMMARY_HEADER: [&str; 12] = [
     "AP", "AP50", "AP75", "AP_S", "AP_M", "AP_L", "AR1", "AR10", "AR100", "AR_S", "AR_M", "AR_L",
 ];
