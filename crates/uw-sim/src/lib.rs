@@ -40,6 +40,7 @@ mod noise;
 mod output;
 mod render;
 mod sensors;
+mod surface;
 mod vehicle;
 mod world;
 
@@ -47,6 +48,7 @@ pub use config::{CurrentConfig, MAX_STEPS, NoiseConfig, Preset, SimConfig, Water
 pub use output::write_sequence;
 pub use render::RenderedFrame;
 pub use sensors::GroundTruthState;
+pub use surface::{SurfaceErrors, SurfaceKind, object_distance};
 pub use world::{ObjectKind, SimObject, World};
 
 use nalgebra::Isometry3;

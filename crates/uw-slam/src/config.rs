@@ -38,6 +38,12 @@ pub struct SlamConfig {
     pub local_map_frames: usize,
     /// Keyframes in the local bundle adjustment.
     pub ba_window: usize,
+    /// Cull redundant keyframes as they leave the bundle-adjustment window (ORB-SLAM's rule;
+    /// `local_mapping.rs`). Off by default: with a keyframe every three frames it culls about
+    /// one in five on the simulated survey and moved Table 2b's fused RMSE from 11.0 / 5.0 /
+    /// 2.8 cm to 10.5 / 5.9 / 4.1 cm (seeds 1-3); slimming the retired keyframes, which moves
+    /// nothing, already takes most of their memory.
+    pub cull_keyframes: bool,
     /// Older keyframes observing the window's points that join the bundle adjustment, fixed
     /// (the nearest ones first).
     pub ba_fixed_neighbours: usize,
@@ -82,6 +88,7 @@ impl Default for SlamConfig {
             keyframe_tracked_ratio: 0.6,
             local_map_frames: 15,
             ba_window: 8,
+            cull_keyframes: false,
             ba_fixed_neighbours: 4,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,

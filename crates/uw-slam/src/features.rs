@@ -85,6 +85,16 @@ impl Features {
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
+
+    /// The keypoints at `indices`, in that order.
+    pub fn select(&self, indices: &[usize]) -> Features {
+        Features {
+            points: indices.iter().map(|&k| self.points[k]).collect(),
+            octaves: indices.iter().map(|&k| self.octaves[k]).collect(),
+            angles: indices.iter().map(|&k| self.angles[k]).collect(),
+            descriptors: indices.iter().map(|&k| self.descriptors[k]).collect(),
+        }
+    }
 }
 
 #[derive(Debug)]

@@ -360,6 +360,7 @@ impl MonoTracker {
             camera_from_map: reference_pose,
             point_of: vec![None; reference_features.len()],
             bow: self.bow_of(&reference_features),
+            culled: false,
             features: reference_features,
         };
         let mut second_kf = Keyframe {
@@ -367,6 +368,7 @@ impl MonoTracker {
             camera_from_map: second,
             point_of: vec![None; features.len()],
             bow: self.bow_of(features),
+            culled: false,
             features: features.clone(),
         };
         for (i, j, p) in kept {
@@ -466,6 +468,7 @@ impl MonoTracker {
             camera_from_map: Isometry3::identity(),
             point_of: vec![None; features.len()],
             bow: self.bow_of(&features),
+            culled: false,
             features: features.clone(),
         };
         for (i, point) in points {

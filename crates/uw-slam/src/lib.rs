@@ -36,7 +36,8 @@
 //! - [`euroc`]: EuRoC camera streams (`mav0/cam0`, `cam1`; uw-sim writes the same layout).
 //!
 //! Dependencies: `opencv` (ORB, essential matrix, PnP, triangulation, image decoding,
-//! undistortion), `nalgebra` (poses), `nalgebra-sparse` (the pose graph's sparse Cholesky),
+//! undistortion), `nalgebra` (poses), `faer` (the pose graph's sparse Cholesky with a
+//! fill-reducing ordering, which nalgebra-sparse lacks),
 //! `rand` (seeded RANSAC samples, vocabulary training), `serde` (configuration),
 //! `serde_json` (uw-sim's `sim.json` camera), `thiserror`.
 

@@ -17,6 +17,11 @@ use crate::tracker::MonoTracker;
 /// A young map, with no older keyframes to hold it, fixes this many window keyframes (gauge
 /// and scale); otherwise the oldest alone is fixed.
 const YOUNG_MAP_FIXED_KEYFRAMES: usize = 2;
+/// Keyframe culling ([`MonoTracker::is_redundant`]): ORB-SLAM's 90 % and 3 observers, among
+/// the live keyframes from this many before the keyframe to the newest.
+const CULL_REDUNDANT_FRACTION: f64 = 0.9;
+const CULL_MIN_OTHER_OBSERVERS: usize = 3;
+const CULL_NEIGHBOURS: usize = 16;
 /// Observations reprojecting farther than this many Huber widths after adjustment are dropped.
 const OUTLIER_HUBER_WIDTHS: f64 = 2.0;
 
@@ -85,10 +90,85 @@ impl MonoTracker {
             features: features.clone(),
             point_of,
             bow: self.bow_of(features),
+            culled: false,
         });
         self.frames_since_keyframe = 0;
         self.local_bundle_adjustment();
+        self.retire_keyframe_leaving_window();
         self.close_loop()
+    }
+
+    /// What happens to the keyframe that has just left the bundle-adjustment window: it is
+    /// culled if redundant ([`Self::is_redundant`]), else slimmed to the features that hold a
+    /// map point. Past the window nothing reads a keyframe's other features (bundle adjustment
+    /// reads an older keyframe's observations, loop verification its points' descriptors), so
+    /// slimming moves no result; it takes a keyframe from about 80 to about 20 KiB. A culled
+    /// keyframe keeps its stamp and pose (the keyframe trajectory stays whole; a loop
+    /// correction moves it with the live keyframe before it) and drops its features, points
+    /// and bag of words. The map's first keyframe and the ends of loop edges are never culled.
+    pub(crate) fn retire_keyframe_leaving_window(&mut self) {
+        let Some(k) = self
+            .map
+            .keyframes
+            .len()
+            .checked_sub(self.config.ba_window + 1)
+        else {
+            return;
+        };
+        if self.map.keyframes[k].culled {
+            return;
+        }
+        let cull = self.config.cull_keyframes
+            && k > 0
+            && !self.loop_edges.iter().any(|e| e.i == k || e.j == k)
+            && self.is_redundant(k);
+        let kf = &mut self.map.keyframes[k];
+        if cull {
+            kf.culled = true;
+            kf.features = Features::default();
+            kf.point_of = Vec::new();
+            kf.bow = Vec::new();
+            return;
+        }
+        let observed: Vec<usize> = (0..kf.point_of.len())
+            .filter(|&f| kf.point_of[f].is_some())
+            .collect();
+        if observed.len() < kf.point_of.len() {
+            kf.features = kf.features.select(&observed);
+            kf.point_of = observed.iter().map(|&f| kf.point_of[f]).collect();
+        }
+    }
+
+    /// ORB-SLAM's redundancy test: at least [`CULL_REDUNDANT_FRACTION`] of the keyframe's
+    /// points are seen by [`CULL_MIN_OTHER_OBSERVERS`] other live keyframes among those from
+    /// [`CULL_NEIGHBOURS`] before it to the newest. Points only one other keyframe shares do
+    /// not count: ORB-SLAM's map-point culling would already have removed them (seen by at
+    /// most two keyframes).
+    fn is_redundant(&self, k: usize) -> bool {
+        let mut seen_by: HashMap<usize, usize> = self.map.keyframes[k]
+            .point_of
+            .iter()
+            .flatten()
+            .filter(|&&p| self.map.points[p].alive)
+            .map(|&p| (p, 0))
+            .collect();
+        let first = k.saturating_sub(CULL_NEIGHBOURS);
+        for (j, kf) in self.map.keyframes.iter().enumerate().skip(first) {
+            if j == k || kf.culled {
+                continue;
+            }
+            for p in kf.point_of.iter().flatten() {
+                if let Some(count) = seen_by.get_mut(p) {
+                    *count += 1;
+                }
+            }
+        }
+        let counted = seen_by.values().filter(|&&c| c >= 2).count();
+        let redundant = seen_by
+            .values()
+            .filter(|&&c| c >= CULL_MIN_OTHER_OBSERVERS)
+            .count();
+        counted > 0 && redundant as f64 >= CULL_REDUNDANT_FRACTION * counted as f64
     }
 
     /// Bundle adjustment of the last `ba_window` keyframes and their points, with up to
@@ -201,6 +281,58 @@ mod tests {
 
     use super::*;
     use crate::test_scene::{Scene, TestResult, add_keyframe, camera_at, stamp, tracker};
+
+    #[test]
+    fn a_keyframe_whose_points_others_see_is_culled_and_one_seeing_its_own_is_kept() -> TestResult {
+        let (shared, own) = (Scene::new(200, 9), Scene::new(200, 10));
+        let mut t = tracker(false)?;
+        t.config.cull_keyframes = true;
+        let mut index = Vec::new();
+        let window = t.config.ba_window;
+        // Keyframe 1 alone sees `own`; every other keyframe sees `shared`.
+        for k in 0..window + 3 {
+            let scene = if k == 1 { &own } else { &shared };
+            let pose = camera_at(Vector3::new(0.02 * k as f64, 0.0, 0.0));
+            let mut scene_index = if k == 1 { Vec::new() } else { index.clone() };
+            add_keyframe(&mut t, scene, &mut scene_index, pose, k as f64)?;
+            if k != 1 {
+                index = scene_index;
+            } else {
+                // Two features of its own without a map point: slimmed away on retirement.
+                let kf = t.map.keyframes.last_mut().ok_or("no keyframe")?;
+                let extra = kf.features.select(&[0, 1]);
+                kf.features.points.extend(extra.points);
+                kf.features.octaves.extend(extra.octaves);
+                kf.features.angles.extend(extra.angles);
+                kf.features.descriptors.extend(extra.descriptors);
+                kf.point_of.extend([None, None]);
+            }
+            t.retire_keyframe_leaving_window();
+        }
+        let kfs = &t.map.keyframes;
+        // Keyframe 0 is the map's origin; 1 is the only view of its points; 2 left the
+        // window with every point seen by many others.
+        assert_eq!(
+            kfs.iter().map(|k| k.culled).collect::<Vec<_>>()[..3],
+            [false, false, true]
+        );
+        assert!(kfs[2].features.is_empty() && kfs[2].point_of.is_empty());
+        assert_eq!(
+            kfs[1].features.len(),
+            own.points.len(),
+            "slimmed to its points"
+        );
+        assert!(kfs[1].point_of.iter().all(Option::is_some));
+        assert_eq!(
+            kfs[2].camera_from_map,
+            camera_at(Vector3::new(0.04, 0.0, 0.0))
+        );
+        assert!(
+            kfs[3..].iter().all(|k| !k.culled),
+            "only keyframes out of the window"
+        );
+        Ok(())
+    }
 
     #[test]
     fn a_keyframe_triangulates_what_the_previous_one_saw_unmapped() -> TestResult {

@@ -14,15 +14,16 @@
 //! are too noisy to measure a drift of under 1 %. Accepted, the correction goes into a Sim(3)
 //! pose graph over
 //! all keyframes (sequential edges from the current estimates plus every loop edge so far),
-//! optimised by Levenberg-Marquardt on a sparse Cholesky (`nalgebra-sparse`); points follow
+//! optimised by Levenberg-Marquardt on faer's sparse Cholesky (AMD ordering); points follow
 //! their reference keyframe, and matched duplicates are fused into the old points.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 
-use nalgebra::{
-    DMatrix, DVector, SMatrix, SVector, Similarity3, Translation3, UnitQuaternion, Vector3,
-};
-use nalgebra_sparse::{CooMatrix, CscMatrix, factorization::CscCholesky};
+use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Mat, Side};
+use nalgebra::{SMatrix, SVector, Similarity3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use uw_core::Timestamp;
 
@@ -151,9 +152,41 @@ fn cost(nodes: &[Similarity3<f64>], edges: &[GraphEdge]) -> f64 {
         .sum()
 }
 
+/// The damped normal matrix's lower triangle (`v + λ·max(v, 1e-9) + 1e-12` on the diagonal),
+/// in a pattern fixed by the blocks' keys: every entry of a block is kept, zero or not, so one
+/// symbolic factorisation serves every damping of the optimisation.
+fn damped_lower(
+    blocks: &BTreeMap<(usize, usize), Matrix7>,
+    dim: usize,
+    lambda: f64,
+) -> Option<SparseColMat<usize, f64>> {
+    let mut triplets = Vec::with_capacity(blocks.len() * 49);
+    for (&(ca, cb), block) in blocks {
+        if ca < cb {
+            continue;
+        }
+        for r in 0..7 {
+            for c in 0..7 {
+                if ca == cb && r < c {
+                    continue;
+                }
+                let mut v = block[(r, c)];
+                if ca == cb && r == c {
+                    v += lambda * v.max(1e-9) + 1e-12;
+                }
+                triplets.push(Triplet::new(ca + r, cb + c, v));
+            }
+        }
+    }
+    SparseColMat::try_new_from_triplets(dim, dim, &triplets).ok()
+}
+
 /// Levenberg-Marquardt over the poses, node 0 fixed (the map frame); returns the final cost.
 /// Jacobians are numerical (forward differences of the 7 perturbation coordinates), the normal
-/// equations sparse: a chain of keyframes plus a few loop edges.
+/// equations sparse: a chain of keyframes plus loop edges. They are solved by faer's sparse
+/// Cholesky with its fill-reducing (AMD) ordering, analysed once per call: without an
+/// ordering, each loop edge fills the factor along the whole chain between its ends, and that
+/// was three quarters of a 7-minute soak's time.
 pub(crate) fn optimise_pose_graph(
     nodes: &mut [Similarity3<f64>],
     edges: &[GraphEdge],
@@ -167,10 +200,12 @@ pub(crate) fn optimise_pose_graph(
     let column = |node: usize| (node > 0).then(|| 7 * (node - 1));
     let mut current = cost(nodes, edges);
     let mut lambda = 1e-4;
+    let mut symbolic: Option<SymbolicLlt<usize>> = None;
     const H: f64 = 1e-7;
     for _ in 0..iterations {
-        let mut blocks: HashMap<(usize, usize), Matrix7> = HashMap::new();
-        let mut gradient = DVector::zeros(dim);
+        // Keyed by the blocks' first rows and columns in the normal matrix.
+        let mut blocks: BTreeMap<(usize, usize), Matrix7> = BTreeMap::new();
+        let mut gradient = vec![0.0; dim];
         for e in edges {
             let r = residual(nodes, e);
             let (si, sj) = (&nodes[e.i], &nodes[e.j]);
@@ -183,43 +218,41 @@ pub(crate) fn optimise_pose_graph(
             }
             for (a, ja) in [(e.i, &ji), (e.j, &jj)] {
                 let Some(ca) = column(a) else { continue };
-                let mut g = gradient.rows_mut(ca, 7);
-                g += ja.transpose() * r;
+                let g = ja.transpose() * r;
+                for (k, v) in g.iter().enumerate() {
+                    gradient[ca + k] += v;
+                }
                 for (b, jb) in [(e.i, &ji), (e.j, &jj)] {
-                    if column(b).is_some() {
-                        *blocks.entry((a, b)).or_insert_with(Matrix7::zeros) += ja.transpose() * jb;
+                    if let Some(cb) = column(b) {
+                        *blocks.entry((ca, cb)).or_insert_with(Matrix7::zeros) +=
+                            ja.transpose() * jb;
                     }
                 }
             }
         }
+        let rhs = Mat::from_fn(dim, 1, |i, _| -gradient[i]);
         let mut improved = false;
         for _ in 0..6 {
-            let mut coo = CooMatrix::new(dim, dim);
-            for (&(a, b), block) in &blocks {
-                let (Some(ca), Some(cb)) = (column(a), column(b)) else {
-                    continue;
-                };
-                for r in 0..7 {
-                    for c in 0..7 {
-                        let mut v = block[(r, c)];
-                        if a == b && r == c {
-                            v += lambda * v.max(1e-9) + 1e-12;
-                        }
-                        if v != 0.0 {
-                            coo.push(ca + r, cb + c, v);
-                        }
-                    }
-                }
-            }
-            let Ok(factor) = CscCholesky::factor(&CscMatrix::from(&coo)) else {
+            let Some(matrix) = damped_lower(&blocks, dim, lambda) else {
+                return current;
+            };
+            let analysed = match &symbolic {
+                Some(s) => s.clone(),
+                None => match SymbolicLlt::try_new(matrix.symbolic(), Side::Lower) {
+                    Ok(s) => symbolic.insert(s).clone(),
+                    Err(_) => return current,
+                },
+            };
+            let Ok(factor) = Llt::try_new_with_symbolic(analysed, matrix.as_ref(), Side::Lower)
+            else {
                 lambda *= 10.0;
                 continue;
             };
-            let step: DMatrix<f64> = factor.solve(&(-&gradient));
+            let step = factor.solve(&rhs);
             let mut candidate = nodes.to_vec();
             for node in 1..n {
-                let d =
-                    Vector7::from_iterator(step.column(0).rows(7 * (node - 1), 7).iter().copied());
+                let c = 7 * (node - 1);
+                let d = Vector7::from_fn(|k, _| step[(c + k, 0)]);
                 candidate[node] = perturbed(&nodes[node], &d);
             }
             let next = cost(&candidate, edges);
@@ -260,6 +293,7 @@ impl MonoTracker {
         let neighbour = Vocabulary::score(bow, &self.map.keyframes[current - 1].bow);
         let threshold = config.min_score.max(config.min_score_ratio * neighbour);
         let mut scored: Vec<(usize, f32)> = (0..=current - config.min_keyframe_gap)
+            .filter(|&j| !self.map.keyframes[j].culled)
             .map(|j| (j, Vocabulary::score(bow, &self.map.keyframes[j].bow)))
             .filter(|&(_, score)| score >= threshold)
             .collect();
@@ -409,26 +443,50 @@ impl MonoTracker {
             j: current,
             measured: poses[candidate].inverse() * corrected_current,
         });
-        let mut edges: Vec<GraphEdge> = (1..poses.len())
-            .map(|i| GraphEdge {
-                i: i - 1,
-                j: i,
-                measured: poses[i - 1].inverse() * poses[i],
+        // The graph is over the live keyframes (the ends of loop edges are never culled):
+        // consecutive ones chained by their current relative poses, plus every loop edge.
+        let live: Vec<usize> = (0..poses.len())
+            .filter(|&k| !self.map.keyframes[k].culled)
+            .collect();
+        let mut node_of = vec![0; poses.len()];
+        for (node, &k) in live.iter().enumerate() {
+            node_of[k] = node;
+        }
+        let mut edges: Vec<GraphEdge> = live
+            .windows(2)
+            .enumerate()
+            .map(|(node, pair)| GraphEdge {
+                i: node,
+                j: node + 1,
+                measured: poses[pair[0]].inverse() * poses[pair[1]],
             })
             .collect();
-        edges.extend(self.loop_edges.iter().copied());
-        let mut nodes = poses.clone();
+        edges.extend(self.loop_edges.iter().map(|e| GraphEdge {
+            i: node_of[e.i],
+            j: node_of[e.j],
+            measured: e.measured,
+        }));
+        let mut nodes: Vec<Similarity3<f64>> = live.iter().map(|&k| poses[k]).collect();
         optimise_pose_graph(
             &mut nodes,
             &edges,
             self.config.loop_closure.graph_iterations,
         );
-        for point in self.map.points.iter_mut().filter(|p| p.alive) {
-            let r = point.reference_keyframe.min(nodes.len() - 1);
-            let point_in_camera = self.map.keyframes[r].camera_from_map * point.position;
-            point.position = nodes[r] * point_in_camera;
+        // A culled keyframe moves with the live one before it (keyframe 0 is never culled).
+        let mut corrected = Vec::with_capacity(poses.len());
+        let mut correction = Similarity3::identity();
+        for (k, pose) in poses.iter().enumerate() {
+            if !self.map.keyframes[k].culled {
+                correction = nodes[node_of[k]] * pose.inverse();
+            }
+            corrected.push(correction * pose);
         }
-        for (kf, node) in self.map.keyframes.iter_mut().zip(&nodes) {
+        for point in self.map.points.iter_mut().filter(|p| p.alive) {
+            let r = point.reference_keyframe.min(corrected.len() - 1);
+            let point_in_camera = self.map.keyframes[r].camera_from_map * point.position;
+            point.position = corrected[r] * point_in_camera;
+        }
+        for (kf, node) in self.map.keyframes.iter_mut().zip(&corrected) {
             kf.camera_from_map = node.isometry.inverse();
         }
         // Fuse the current duplicates into the old points.
@@ -459,8 +517,8 @@ impl MonoTracker {
             }
         }
         let before = poses[current].isometry.translation.vector;
-        let after = nodes[current].isometry.translation.vector;
-        self.velocity.translation.vector *= nodes[current].scaling();
+        let after = corrected[current].isometry.translation.vector;
+        self.velocity.translation.vector *= corrected[current].scaling();
         self.camera_from_map = self.map.keyframes[current].camera_from_map;
         self.loop_closures.push(LoopClosure {
             stamp: self.map.keyframes[current].stamp,
@@ -604,6 +662,42 @@ mod tests {
         assert_eq!(closure.fused_points, scene.points.len());
         assert_eq!(t.map_point_count(), points_before - scene.points.len());
         assert!(error(&t) < 0.1 * before, "{} -> {}", before, error(&t));
+        Ok(())
+    }
+
+    #[test]
+    fn a_culled_keyframe_is_corrected_with_the_live_one_before_it() -> TestResult {
+        let drift = Vector3::new(0.3, 0.0, 0.1);
+        let scene = Scene::new(300, 11);
+        let mut t = revisit(&scene, &scene, drift)?;
+        let current = t.map.keyframes.len() - 1;
+        let culled: Vec<usize> = (2..current - 1).step_by(2).collect();
+        for &k in &culled {
+            t.map.keyframes[k].culled = true;
+        }
+        let before: Vec<Isometry3<f64>> =
+            t.map.keyframes.iter().map(|k| k.camera_from_map).collect();
+        t.close_loop()?;
+        assert_eq!(t.loop_closures().len(), 1);
+        let correction = |k: usize| t.map.keyframes[k].camera_from_map.inverse() * before[k];
+        for &k in &culled {
+            // Its correction is its predecessor's (up to the similarity's scale, which a
+            // keyframe's rigid pose does not keep); the identity would mean it was left behind.
+            let (ours, theirs) = (correction(k), correction(k - 1));
+            let size = theirs.translation.vector.norm();
+            let apart = (ours.inverse() * theirs).translation.vector.norm();
+            assert!(size > 1e-3, "keyframe {k} not corrected");
+            assert!(
+                apart < 1e-3 * size,
+                "keyframe {k}: {apart} m from its predecessor's"
+            );
+        }
+        let error = t.map.keyframes[current]
+            .camera_from_map
+            .translation
+            .vector
+            .norm();
+        assert!(error < 0.1 * drift.norm(), "{error}");
         Ok(())
     }
 

@@ -44,6 +44,8 @@ pub(crate) struct Keyframe {
     pub(crate) point_of: Vec<Option<usize>>,
     /// Bag-of-words vector (empty without loop closure).
     pub(crate) bow: BowVector,
+    /// Culled as redundant (`local_mapping.rs`): stamp and pose only, no features.
+    pub(crate) culled: bool,
 }
 
 /// Every point and keyframe, indexed by position (a fused point stays, marked dead, so that

@@ -132,6 +132,7 @@ pub(crate) fn add_keyframe(
         features,
         point_of,
         bow,
+        culled: false,
     });
     Ok(())
 }

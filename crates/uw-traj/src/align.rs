@@ -53,6 +53,11 @@ impl Sim3 {
             + r * (world_from_body.translation.vector * self.scale);
         Isometry3::from_parts(Translation3::from(p), r * world_from_body.rotation)
     }
+
+    /// Applies the similarity to a point: `s R p + t`.
+    pub fn apply_point(&self, point_in_estimate: &Point3<f64>) -> Point3<f64> {
+        self.reference_from_estimate * (point_in_estimate * self.scale)
+    }
 }
 
 /// Umeyama (1991) alignment of the matched estimate onto the reference, fitted on the first

@@ -111,6 +111,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let mut right: Option<RightSource> = None;
     // The accelerometer's gravity and `camera_from_body`, where the data has an IMU.
     let mut gravity: Option<(ImuGravity, UnitQuaternion<f64>)> = None;
+    // The simulation, when the frames are simulated: its world scores the map.
+    let mut truth: Option<std::sync::Arc<uw_sim::Simulation>> = None;
     // Frames, detections and the reference camera trajectory, per source.
     let (frames, count, reference, intrinsics, data): (FrameSource, usize, Trajectory, _, String) =
         match (&args.kitti, &args.euroc, args.sim) {
@@ -221,6 +223,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 }
                 sim_config.stereo_baseline_m = args.stereo;
                 let sim = std::sync::Arc::new(uw_sim::Simulation::new(sim_config)?);
+                truth = Some(sim.clone());
                 if args.stereo.is_some() {
                     let sim = sim.clone();
                     right = Some(Box::new(move |i| Ok(sim.render_right(i)?.image)));
@@ -388,6 +391,15 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     uw_traj::write_tum(&out.join("slam_keyframes.tum"), &keyframes)?;
     // The keyframe trajectory as it ends, after every loop correction.
     let (keyframe_report, _) = uw_traj::evaluate(&reference, &keyframes, &eval)?;
+    // The map as it ends, put in the world by the keyframes' Sim(3) alignment, against the
+    // simulator's true surfaces.
+    let mapping_accuracy = truth.map(|sim| {
+        let points: Vec<_> = map
+            .iter()
+            .map(|p| keyframe_report.sim3.apply_point(&p.point_in_map))
+            .collect();
+        sim.world.mapping_accuracy(&points)
+    });
     // A stereo map is metric: the error without fitting a scale.
     let metric_ape_m = match args.stereo {
         Some(_) => Some(
@@ -425,6 +437,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "semantic_gating": !args.no_gating,
         "gravity_hint": gravity.is_some(),
         "keyframe_ape_rmse_m": keyframe_report.ape.rmse,
+        "mapping_accuracy": mapping_accuracy,
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
         "stereo_baseline_m": args.stereo,

@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use serde_json::json;
+use uw_pipeline::FrameRecord;
 use uw_pipeline::PipelineConfig;
 use uw_pipeline::sim::{Faults, run_mission};
 
@@ -51,20 +52,39 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
+/// The `q`-quantile of a stage's times over some frames.
+fn stage_quantile(frames: &[FrameRecord], ms: impl Fn(&FrameRecord) -> f64, q: f64) -> f64 {
+    let mut values: Vec<f64> = frames.iter().map(ms).collect();
+    values.sort_by(f64::total_cmp);
+    quantile(&values, q)
+}
+
 /// The figures of one row (a simulated minute by default): `(frame, wall ms, resident MiB)`
-/// samples.
-fn minute_row(minute: usize, chunk: &[(usize, f64, Option<f64>)]) -> serde_json::Value {
+/// samples, and, once the mission is done, the pipeline's records of the same frames (each
+/// stage's p99, to tell which stage a slow frame was slow in).
+fn minute_row(
+    minute: usize,
+    chunk: &[(usize, f64, Option<f64>)],
+    frames: &[FrameRecord],
+) -> serde_json::Value {
     let mut ms: Vec<f64> = chunk.iter().map(|s| s.1).collect();
     ms.sort_by(f64::total_cmp);
     let rss = chunk.iter().filter_map(|s| s.2).fold(f64::NAN, f64::max);
-    json!({
+    let mut row = json!({
         "minute": minute,
         "frames": chunk.len(),
         "resident_max_mib": rss,
         "frame_ms_p50": quantile(&ms, 0.5),
         "frame_ms_p99": quantile(&ms, 0.99),
         "frame_ms_max": ms.last().copied().unwrap_or(f64::NAN),
-    })
+    });
+    if !frames.is_empty() {
+        row["track_ms_p99"] = json!(stage_quantile(frames, |f| f.track_ms, 0.99));
+        row["map_ms_p99"] = json!(stage_quantile(frames, |f| f.map_ms, 0.99));
+        row["plan_ms_p99"] = json!(stage_quantile(frames, |f| f.plan_ms, 0.99));
+        row["track_ms_max"] = json!(stage_quantile(frames, |f| f.track_ms, 1.0));
+    }
+    row
 }
 
 pub fn run(args: &SoakArgs) -> Result<()> {
@@ -100,7 +120,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
             last = now;
             if samples.len().is_multiple_of(frames_per_minute) {
                 let minute = samples.len() / frames_per_minute;
-                let row = minute_row(minute, &samples[samples.len() - frames_per_minute..]);
+                let row = minute_row(minute, &samples[samples.len() - frames_per_minute..], &[]);
                 let written = writeln!(stream, "{row}").and_then(|()| stream.flush());
                 if let (Err(e), None) = (written, &stream_error) {
                     stream_error = Some(e);
@@ -117,7 +137,15 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     let rows: Vec<serde_json::Value> = samples
         .chunks(frames_per_minute)
         .enumerate()
-        .map(|(k, chunk)| minute_row(k + 1, chunk))
+        .map(|(k, chunk)| {
+            let first = k * frames_per_minute;
+            let frames = outcome
+                .record
+                .frames
+                .get(first..(first + chunk.len()).min(outcome.record.frames.len()))
+                .unwrap_or_default();
+            minute_row(k + 1, chunk, frames)
+        })
         .collect();
     let rss_of = |row: Option<&serde_json::Value>| {
         row.and_then(|r| r["resident_max_mib"].as_f64())
@@ -130,6 +158,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
         "frames": samples.len(),
         "frames_tracked": outcome.record.counts.frames_tracked,
         "map_points_final": outcome.stages.tracker.map_points().len(),
+        "plans": outcome.record.counts.plans,
         "fused_rmse_m": outcome.metrics.fused_rmse_m,
         "resident_growth_after_first_minute_mib": growth_mib,
         "minutes": rows,
@@ -138,17 +167,24 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     let path = args.out.join("soak.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
         .with_context(|| path.display().to_string())?;
-    println!("| minute | frames | resident max [MiB] | frame p50 [ms] | p99 [ms] | max [ms] |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| minute | frames | resident max [MiB] | frame p50 [ms] | p99 [ms] | max [ms] | \
+         p99 track / map / plan [ms] |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     for r in summary["minutes"].as_array().into_iter().flatten() {
+        let figure = |key: &str| r[key].as_f64().unwrap_or(f64::NAN);
         println!(
-            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} / {:.1} / {:.1} |",
             r["minute"],
             r["frames"],
-            r["resident_max_mib"].as_f64().unwrap_or(f64::NAN),
-            r["frame_ms_p50"].as_f64().unwrap_or(f64::NAN),
-            r["frame_ms_p99"].as_f64().unwrap_or(f64::NAN),
-            r["frame_ms_max"].as_f64().unwrap_or(f64::NAN),
+            figure("resident_max_mib"),
+            figure("frame_ms_p50"),
+            figure("frame_ms_p99"),
+            figure("frame_ms_max"),
+            figure("track_ms_p99"),
+            figure("map_ms_p99"),
+            figure("plan_ms_p99"),
         );
     }
     println!(
