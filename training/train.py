@@ -274,9 +274,11 @@ def main() -> None:
     shutil.copy(onnx, a.out / f"{name}.onnx")
     shutil.copy(best, a.out / f"{name}.pt")
     params = sum(t.numel() for t in trained.model.parameters())
-    # With --hours the trainer picks the epoch count; results.csv has a row per finished epoch.
+    # With --hours the trainer picks the epoch count. results.csv numbers each finished epoch;
+    # the last number, not the row count: a resumed run's file may start part way.
     results = run / "results.csv"
-    epochs = len(results.read_text().splitlines()) - 1 if results.is_file() else a.epochs
+    rows = results.read_text().splitlines()[1:] if results.is_file() else []
+    epochs = int(float(rows[-1].split(",")[0])) if rows else a.epochs
     meta = {
         "architecture": a.arch,
         "imgsz": a.imgsz,

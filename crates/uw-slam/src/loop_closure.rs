@@ -137,6 +137,16 @@ fn perturbed(s: &Similarity3<f64>, d: &Vector7) -> Similarity3<f64> {
     ) * s
 }
 
+/// The most a node's log-scale may change in one step (a factor of 10). A wilder step comes
+/// from a near-singular system; taken, it once drove a scale to exactly zero (nalgebra refuses
+/// that with a panic, 9 minutes into a soak). It is refused like a step that raises the cost.
+const MAX_LOG_SCALE_STEP: f64 = std::f64::consts::LN_10;
+
+/// [`perturbed`], or `None` for a step that is not finite or changes the scale too much.
+fn stepped(s: &Similarity3<f64>, d: &Vector7) -> Option<Similarity3<f64>> {
+    (d.iter().all(|v| v.is_finite()) && d[6].abs() <= MAX_LOG_SCALE_STEP).then(|| perturbed(s, d))
+}
+
 fn edge_residual(e: &GraphEdge, si: &Similarity3<f64>, sj: &Similarity3<f64>) -> Vector7 {
     log7(&(e.measured.inverse() * si.inverse() * sj))
 }
@@ -249,12 +259,18 @@ pub(crate) fn optimise_pose_graph(
                 continue;
             };
             let step = factor.solve(&rhs);
-            let mut candidate = nodes.to_vec();
-            for node in 1..n {
-                let c = 7 * (node - 1);
-                let d = Vector7::from_fn(|k, _| step[(c + k, 0)]);
-                candidate[node] = perturbed(&nodes[node], &d);
-            }
+            let candidate: Option<Vec<Similarity3<f64>>> = (0..n)
+                .map(|node| match node.checked_sub(1) {
+                    None => Some(nodes[0]),
+                    Some(c) => {
+                        stepped(&nodes[node], &Vector7::from_fn(|k, _| step[(7 * c + k, 0)]))
+                    }
+                })
+                .collect();
+            let Some(candidate) = candidate else {
+                lambda *= 10.0;
+                continue;
+            };
             let next = cost(&candidate, edges);
             if next < current {
                 nodes.copy_from_slice(&candidate);
@@ -662,6 +678,42 @@ mod tests {
         assert_eq!(closure.fused_points, scene.points.len());
         assert_eq!(t.map_point_count(), points_before - scene.points.len());
         assert!(error(&t) < 0.1 * before, "{} -> {}", before, error(&t));
+        Ok(())
+    }
+
+    #[test]
+    fn a_wild_step_is_refused_not_taken() -> TestResult {
+        let s = sim(1.0, 2.0, 0.3, 1.5);
+        let mut d = Vector7::zeros();
+        d[6] = -800.0; // exp(-800) is 0.0 in f64: a similarity nalgebra would panic on.
+        assert!(stepped(&s, &d).is_none());
+        d[6] = f64::NAN;
+        assert!(stepped(&s, &d).is_none());
+        d[6] = 0.5;
+        let taken = stepped(&s, &d).ok_or("a modest step refused")?;
+        assert!((taken.scaling() - 1.5 * 0.5f64.exp()).abs() < 1e-12);
+        // Two edges that each ask for a scale of 1e-300: the undamped step takes node 2's
+        // log-scale to -1382, whose exp is 0.0. Optimised without a panic, to finite poses.
+        let tiny = Similarity3::from_scaling(1e-300);
+        let mut nodes = vec![Similarity3::identity(); 3];
+        let edges = [
+            GraphEdge {
+                i: 0,
+                j: 1,
+                measured: tiny,
+            },
+            GraphEdge {
+                i: 1,
+                j: 2,
+                measured: tiny,
+            },
+        ];
+        let final_cost = optimise_pose_graph(&mut nodes, &edges, 20);
+        assert!(final_cost.is_finite());
+        assert!(
+            nodes.iter().all(|n| n.scaling() > 0.0
+                && n.isometry.translation.vector.iter().all(|v| v.is_finite()))
+        );
         Ok(())
     }
 

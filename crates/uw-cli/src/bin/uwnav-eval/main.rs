@@ -13,6 +13,7 @@
 mod augment;
 mod detect;
 mod localize;
+mod mapping;
 mod mission;
 mod plan;
 mod report;

@@ -437,6 +437,10 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
     } else {
         crate::mission::evaluate(&[o.seed, o.seed + 1, o.seed + 2], 60.0, &mission_out)?
     };
+    let mapping_out = out.join("mapping");
+    std::fs::create_dir_all(&mapping_out)?;
+    let (mapping_data, mapping_rows, mapping_json) =
+        crate::mapping::evaluate_runs(o.seed, if o.quick { 30.0 } else { 60.0 }, &mapping_out)?;
     let detect_out = out.join("detect");
     std::fs::create_dir_all(&detect_out)?;
     let detect_args = crate::detect::DetectArgs {
@@ -490,6 +494,21 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
             json: summary_json,
         },
         traj_reference_section(root, out)?,
+        Section {
+            title: "Table 4: mapping (uw-slam alone), the map against the true surfaces".into(),
+            data: mapping_data,
+            settings: "monocular uw-slam with its defaults (simulator: true boxes gate features); \
+                       APE translation after Sim(3) alignment of the frame trajectory; the final \
+                       map put in the world by the keyframe trajectory's Sim(3) alignment, each \
+                       point's least distance to the nearest true surface (seabed height field, \
+                       debris, plant and ROV spheroids; fish left out), grouped by that \
+                       surface: RMSE, median, 90th percentile, shares within 5 and 10 cm; KITTI \
+                       has no surface truth; run folders in mapping/"
+                .into(),
+            header: crate::mapping::HEADER.to_vec(),
+            rows: mapping_rows,
+            json: mapping_json,
+        },
         Section {
             title: "Table 2: localisation, SLAM alone against fusion".into(),
             data: localize.data,
