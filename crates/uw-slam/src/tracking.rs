@@ -24,9 +24,12 @@ use crate::features::{
 };
 use crate::map::{class_at, project};
 use crate::tracker::MonoTracker;
+use crate::vocabulary::Vocabulary;
 
 /// Side of the cells that bucket features for the window search, pixels.
 const SEARCH_CELL_PX: f32 = 32.0;
+/// Keyframes, best bag-of-words scores first, whose points a relocalisation matches.
+const RELOCALISATION_CANDIDATES: usize = 5;
 /// Intervals within this fraction of the motion model's own count as the same rate.
 const RATE_JITTER: f64 = 0.05;
 /// The motion model is stretched over at most this many of its own intervals.
@@ -281,10 +284,42 @@ impl MonoTracker {
         )
     }
 
-    pub(crate) fn relocalise(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
-        let alive: Vec<usize> = (0..self.map.points.len())
-            .filter(|&p| self.map.points[p].alive)
+    /// The live points a relocalisation matches: those of the [`RELOCALISATION_CANDIDATES`]
+    /// keyframes whose bag of words scores best against the frame's (ORB-SLAM's keyframe
+    /// database), or every live point without a vocabulary. Matching every point made a lost
+    /// frame cost O(map): two thirds of a soak's time by minute 8, the median frame 42 -> 180 ms.
+    fn relocalisation_points(&self, features: &Features) -> Vec<usize> {
+        let every = || {
+            (0..self.map.points.len())
+                .filter(|&p| self.map.points[p].alive)
+                .collect()
+        };
+        if self.vocabulary.is_none() {
+            return every();
+        }
+        let bow = self.bow_of(features);
+        let mut scored: Vec<(usize, f32)> = self
+            .map
+            .keyframes
+            .iter()
+            .enumerate()
+            .filter(|(_, k)| !k.culled)
+            .map(|(j, k)| (j, Vocabulary::score(&bow, &k.bow)))
+            .filter(|&(_, score)| score > 0.0)
             .collect();
+        scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut seen = HashSet::new();
+        let points: Vec<usize> = scored
+            .iter()
+            .take(RELOCALISATION_CANDIDATES)
+            .flat_map(|&(j, _)| self.map.keyframes[j].point_of.iter().flatten().copied())
+            .filter(|&p| self.map.points[p].alive && seen.insert(p))
+            .collect();
+        if points.is_empty() { every() } else { points }
+    }
+
+    pub(crate) fn relocalise(&mut self, features: &Features) -> Result<Option<PoseFix>, SlamError> {
+        let alive = self.relocalisation_points(features);
         let descriptors: Vec<Descriptor> = alive
             .iter()
             .map(|&p| self.map.points[p].descriptor)
@@ -416,6 +451,38 @@ mod tests {
         let (elsewhere, _) = Scene::new(300, 7).seen_from(&truth);
         assert!(t.relocalise(&elsewhere)?.is_none());
         assert!(t.track_frame(&elsewhere, &[], None)?.is_none());
+        Ok(())
+    }
+
+    #[test]
+    fn with_a_vocabulary_relocalisation_matches_the_best_keyframes_points_only() -> TestResult {
+        let here = Scene::new(300, 6);
+        let mut t = tracker(true)?;
+        let mut index = Vec::new();
+        add_keyframe(&mut t, &here, &mut index, Isometry3::identity(), 0.0)?;
+        // More unrelated places than candidates are matched.
+        for k in 0..2 * RELOCALISATION_CANDIDATES {
+            let elsewhere = Scene::new(300, 100 + k as u64);
+            add_keyframe(
+                &mut t,
+                &elsewhere,
+                &mut Vec::new(),
+                Isometry3::identity(),
+                1.0 + k as f64,
+            )?;
+        }
+        t.state = State::Tracking;
+        let truth = Isometry3::new(Vector3::new(0.6, 0.1, 0.8), Vector3::new(0.0, 0.15, 0.05));
+        let (features, _) = here.seen_from(&truth);
+        let candidates = t.relocalisation_points(&features);
+        let ours: HashSet<usize> = index.iter().flatten().copied().collect();
+        assert!(
+            ours.iter().all(|p| candidates.contains(p)),
+            "the place's own points"
+        );
+        assert!(candidates.len() < t.map.alive_points(), "not every point");
+        let (pose, _) = t.relocalise(&features)?.ok_or("not relocalised")?;
+        assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         Ok(())
     }
 
