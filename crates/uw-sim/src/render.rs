@@ -21,6 +21,54 @@ pub struct RenderedFrame {
     pub object_ids: Vec<u16>,
     /// Per pixel, row-major: range along the ray, metres.
     pub range_m: Vec<f32>,
+    /// The camera's true pose.
+    pub world_from_camera: Isometry3<f64>,
+}
+
+/// A point counts as seen by a frame when the range of the pixel it projects to is within
+/// this fraction of the point's own range: nearer and something hides it.
+const VISIBLE_RANGE_FRACTION: f64 = 0.03;
+
+impl RenderedFrame {
+    /// The world point a pixel shows, the pixel in OpenCV's convention (pixel centres at
+    /// integer coordinates; the renderer casts each pixel's ray through its centre, at +0.5
+    /// in the intrinsics' continuous coordinates). `None` outside the image or for open water.
+    pub fn point_at(&self, k: &CameraIntrinsics, (u, v): (f32, f32)) -> Option<Point3<f64>> {
+        let (col, row) = (u.round(), v.round());
+        if col < 0.0 || row < 0.0 || col >= k.width_px as f32 || row >= k.height_px as f32 {
+            return None;
+        }
+        // Casts: inside the image, checked above.
+        let range = self.range_m[row as usize * k.width_px as usize + col as usize];
+        if !range.is_finite() {
+            return None;
+        }
+        let ray = Vector3::new(
+            (f64::from(u) + 0.5 - k.cx) / k.fx,
+            (f64::from(v) + 0.5 - k.cy) / k.fy,
+            1.0,
+        )
+        .normalize();
+        Some(self.world_from_camera * Point3::from(ray * f64::from(range)))
+    }
+
+    /// Where a world point appears in this frame (OpenCV's convention, as [`Self::point_at`]),
+    /// if it is in front of the camera, inside the image and not hidden by something nearer.
+    pub fn pixel_of(
+        &self,
+        k: &CameraIntrinsics,
+        point_in_world: &Point3<f64>,
+    ) -> Option<(f64, f64)> {
+        let point_in_camera = self.world_from_camera.inverse() * point_in_world;
+        let q = k.project(&point_in_camera)?;
+        if !k.contains(&q) {
+            return None;
+        }
+        // Casts: inside the image.
+        let range = f64::from(self.range_m[q.y as usize * k.width_px as usize + q.x as usize]);
+        let own = point_in_camera.coords.norm();
+        (range >= own * (1.0 - VISIBLE_RANGE_FRACTION)).then_some((q.x - 0.5, q.y - 0.5))
+    }
 }
 
 const MAX_RANGE_M: f64 = 40.0;
@@ -281,6 +329,7 @@ pub fn render(
         image,
         object_ids: ids,
         range_m: ranges,
+        world_from_camera: *world_from_camera,
     }
 }
 

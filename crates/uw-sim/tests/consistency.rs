@@ -200,6 +200,68 @@ fn stereo_pair_has_the_disparity_of_its_baseline() -> TestResult {
     Ok(())
 }
 
+/// The `q`-quantile of `values` (sorted in place).
+fn quantile(values: &mut [f64], q: f64) -> f64 {
+    values.sort_by(f64::total_cmp);
+    // Casts: an index into the slice.
+    values[((values.len() - 1) as f64 * q).round() as usize]
+}
+
+#[test]
+fn a_pixels_true_point_lands_on_its_pixel_in_this_frame_and_near_it_in_the_next() -> TestResult {
+    let sim = short(Preset::Calm, 4, NoiseConfig::none())?;
+    let k = *sim.intrinsics();
+    let (a, b) = (sim.render(20)?, sim.render(23)?);
+    let (mut off_seabed_m, mut between_views_m) = (Vec::new(), Vec::new());
+    for row in (10..k.height_px - 10).step_by(13) {
+        for col in (10..k.width_px - 10).step_by(17) {
+            let pixel = (col as f32, row as f32);
+            let i = (row * k.width_px + col) as usize;
+            // Seabed only: objects may move between the two frames.
+            let Some(point) = a.point_at(&k, pixel).filter(|_| a.object_ids[i] == 0) else {
+                continue;
+            };
+            let back = a
+                .pixel_of(&k, &point)
+                .ok_or("a frame's own point is hidden")?;
+            assert!(
+                (back.0 - f64::from(pixel.0)).hypot(back.1 - f64::from(pixel.1)) < 1e-3,
+                "{pixel:?} comes back at {back:?}"
+            );
+            off_seabed_m.push((point.z - sim.world.seabed_z(point.x, point.y)).abs());
+            // Seen again three frames later: the other frame's pixel shows nearly that point.
+            if let Some(seen) = b.pixel_of(&k, &point) {
+                let again = b
+                    .point_at(&k, (seen.0 as f32, seen.1 as f32))
+                    .ok_or("open water where the point projects")?;
+                between_views_m.push((again - point).norm());
+            }
+        }
+    }
+    assert!(
+        off_seabed_m.len() > 500 && between_views_m.len() > 300,
+        "{} points checked, {} seen again",
+        off_seabed_m.len(),
+        between_views_m.len()
+    );
+    // The renderer's seabed is the height field's after three fixed-point steps: close, not
+    // exact where ripples and rocks are steep (measured: median 0.8 mm, 95 % within 3.3 cm,
+    // the worst 35 cm; two views 1.9 mm apart at the median; `docs/results.md`, issue #26).
+    let (median, p95) = (
+        quantile(&mut off_seabed_m, 0.5),
+        quantile(&mut off_seabed_m, 0.95),
+    );
+    let views = quantile(&mut between_views_m, 0.5);
+    eprintln!(
+        "off the seabed: median {median:.4} m, p95 {p95:.4} m; between views: median {views:.4} m"
+    );
+    assert!(
+        median < 0.06 && p95 < 0.3 && views < 0.03,
+        "{median} {p95} {views}"
+    );
+    Ok(())
+}
+
 #[test]
 fn waypoint_missions_are_flown() -> TestResult {
     let mut config = SimConfig::preset(Preset::Calm, 2);

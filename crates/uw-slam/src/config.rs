@@ -3,6 +3,7 @@
 
 use uw_core::ClassId;
 
+use crate::contrast::ContrastConfig;
 use crate::features::FeatureConfig;
 use crate::loop_closure::LoopConfig;
 
@@ -11,6 +12,8 @@ use crate::loop_closure::LoopConfig;
 /// Every setting of [`crate::MonoTracker`]; the defaults serve KITTI, the simulator and the
 /// SUBVO pool footage alike.
 pub struct SlamConfig {
+    /// Contrast enhancement before extraction.
+    pub contrast: ContrastConfig,
     /// Feature extraction.
     pub features: FeatureConfig,
     /// Matches needed to try an initialisation.
@@ -75,6 +78,7 @@ pub struct SlamConfig {
 impl Default for SlamConfig {
     fn default() -> Self {
         Self {
+            contrast: ContrastConfig::default(),
             features: FeatureConfig::default(),
             init_min_matches: 100,
             init_min_parallax_px: 5.0,

@@ -371,6 +371,8 @@ impl MonoTracker {
             culled: false,
             features: features.clone(),
         };
+        let pairs: Vec<(usize, usize)> = kept.iter().map(|&(i, j, _)| (i, j)).collect();
+        self.record_triangulated(reference_stamp, &first_kf.features, features, pairs);
         for (i, j, p) in kept {
             let index = self.add_point(
                 p * s,

@@ -25,8 +25,10 @@
 //!   relocalisation.
 //! - `local_mapping`: keyframes, new points, local bundle adjustment.
 //! - [`loop_closure`]: loop detection, verification and correction (Sim(3) pose graph).
+//! - [`matches`]: the latest frame's accepted matches as pixels, for scoring against a truth.
 //! - `map`: points, keyframes, triangulation; `convert`: nalgebra to OpenCV and back.
 //! - [`config`]: the tracker settings, [`SlamConfig`].
+//! - [`contrast`]: optional CLAHE before extraction.
 //! - [`features`]: grid-spread ORB (OpenCV) and Hamming matching.
 //! - [`bundle`]: local bundle adjustment (Schur complement, LM, Huber).
 //! - [`vocabulary`]: the ORB vocabulary tree (trained on our data, embedded) and tf-idf scores.
@@ -43,6 +45,7 @@
 
 pub mod bundle;
 pub mod config;
+pub mod contrast;
 mod convert;
 pub mod euroc;
 pub mod features;
@@ -52,6 +55,7 @@ pub mod kitti;
 mod local_mapping;
 pub mod loop_closure;
 mod map;
+pub mod matches;
 pub mod ply;
 pub mod static_mask;
 #[cfg(test)]
@@ -133,6 +137,16 @@ pub enum SlamError {
     /// OpenCV failed.
     #[error("opencv: {0}")]
     OpenCv(#[from] opencv::Error),
+    /// A setting out of range.
+    #[error("{setting} = {value}: expected {expected}")]
+    Setting {
+        /// The setting, as the configuration names it.
+        setting: &'static str,
+        /// Its value.
+        value: String,
+        /// What it may be.
+        expected: &'static str,
+    },
     /// A shared type refused a value.
     #[error("{0}")]
     Core(#[from] uw_core::CoreError),

@@ -72,6 +72,9 @@ impl MonoTracker {
             let new_points =
                 self.triangulate(&last_pose, &last_features, &pose, features, &matches, None)?;
             let last_index = self.map.keyframes.len() - 1;
+            let last_stamp = self.map.keyframes[last_index].stamp;
+            let pairs: Vec<(usize, usize)> = new_points.iter().map(|&(i, j, _)| (i, j)).collect();
+            self.record_triangulated(last_stamp, &last_features, features, pairs);
             for (i, j, p) in new_points {
                 let index = self.add_point(
                     p,

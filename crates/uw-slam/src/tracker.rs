@@ -57,6 +57,7 @@ pub struct MonoTracker {
     pub(crate) config: SlamConfig,
     pub(crate) intrinsics: CameraIntrinsics,
     pub(crate) extractor: Extractor,
+    pub(crate) contrast: crate::contrast::Contrast,
     pub(crate) state: State,
     pub(crate) map: Map,
     /// The latest frame's pose.
@@ -92,6 +93,10 @@ pub struct MonoTracker {
     pub(crate) velocity_interval_s: Option<f64>,
     /// How far the monocular initialisation got.
     pub(crate) initialisation_attempts: InitialisationAttempts,
+    /// The latest frame's pose inliers `(map point, feature)` and the pairs it triangulated
+    /// (`matches.rs`).
+    pub(crate) last_inliers: Vec<(usize, usize)>,
+    pub(crate) last_triangulated: Vec<crate::matches::AcceptedMatch>,
 }
 
 impl MonoTracker {
@@ -104,6 +109,7 @@ impl MonoTracker {
         };
         Ok(Self {
             extractor: Extractor::new(config.features.clone())?,
+            contrast: crate::contrast::Contrast::new(&config.contrast)?,
             vocabulary,
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
@@ -117,6 +123,8 @@ impl MonoTracker {
             keyframe_chains: Vec::new(),
             velocity_interval_s: None,
             initialisation_attempts: InitialisationAttempts::default(),
+            last_inliers: Vec::new(),
+            last_triangulated: Vec::new(),
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -183,12 +191,12 @@ impl MonoTracker {
     }
 
     pub(crate) fn grey_and_mask(
-        &self,
+        &mut self,
         frame: &ImageFrame,
         detections: &[Detection],
     ) -> Result<(Mat, Mat), SlamError> {
         let (w, h) = (frame.width_px as i32, frame.height_px as i32);
-        let grey = crate::features::grey_image(frame)?;
+        let grey = self.contrast.apply(crate::features::grey_image(frame)?)?;
         let mut mask =
             Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(255.0))?;
         let image_area = f64::from(w) * f64::from(h);
@@ -315,6 +323,8 @@ impl MonoTracker {
         }
         self.last_stamp = Some(frame.stamp);
         self.frame_index += 1;
+        self.last_inliers.clear();
+        self.last_triangulated.clear();
         let result = match self.state {
             State::Initializing { .. } => {
                 self.step_initialising(&features, &links, frame.stamp, detections)
@@ -512,6 +522,7 @@ impl MonoTracker {
             (pose * self.camera_from_map.inverse(), interval_s)
         };
         self.remember_tracks(&inliers);
+        self.last_inliers.clone_from(&inliers);
         self.camera_from_map = pose;
         self.state = State::Tracking;
         self.observe(&inliers, features, detections);

@@ -14,6 +14,7 @@ mod augment;
 mod detect;
 mod localize;
 mod mapping;
+mod matching;
 mod mission;
 mod plan;
 mod report;

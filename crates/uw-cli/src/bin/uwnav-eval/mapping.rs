@@ -41,6 +41,7 @@ fn plain_args() -> SlamArgs {
         preset: PresetArg::Calm,
         duration: 60.0,
         no_gating: false,
+        clahe: false,
         no_gravity: false,
         limit: None,
     }
@@ -91,15 +92,71 @@ fn rows_of(label: &str, run: &Value) -> Vec<Vec<String>> {
         .collect()
 }
 
+/// Table 4b's columns.
+pub const MATCHING_HEADER: [&str; 12] = [
+    "data",
+    "gating",
+    "CLAHE",
+    "frames tracked",
+    "APE [cm]",
+    "to map per frame",
+    "to map confirmed",
+    "to map recall",
+    "to frame per keyframe",
+    "to frame confirmed",
+    "to frame recall",
+    "on bio objects",
+];
+
+fn on_off(value: &Value) -> String {
+    if value.as_bool() == Some(true) {
+        "on"
+    } else {
+        "off"
+    }
+    .into()
+}
+
+fn matching_row(label: &str, run: &Value) -> Vec<String> {
+    let m = &run["matching_accuracy"];
+    let per = |v: &Value| v.as_f64().map_or("-".into(), |v| format!("{v:.0}"));
+    let (map, frame) = (&m["frame_to_map"], &m["frame_to_frame"]);
+    let on_bio = map["on_bio"].as_u64().unwrap_or(0) + frame["on_bio"].as_u64().unwrap_or(0);
+    vec![
+        label.to_string(),
+        on_off(&run["semantic_gating"]),
+        on_off(&run["clahe"]),
+        format!("{}/{}", run["tracked_frames"], run["frames"]),
+        cm(&run["ape_rmse_m"]),
+        per(&map["accepted_per_frame"]),
+        share(&map["confirmed_share"]),
+        share(&map["recall"]),
+        per(&frame["accepted_per_frame"]),
+        share(&frame["confirmed_share"]),
+        share(&frame["recall"]),
+        on_bio.to_string(),
+    ]
+}
+
+/// Tables 4 and 4b: their data line, rows and runs.
+pub struct MappingTables {
+    pub data: String,
+    pub mapping_rows: Vec<Vec<String>>,
+    pub matching_rows: Vec<Vec<String>>,
+    /// Every run (Table 4's results).
+    pub json: Value,
+    /// Each simulated run's matching figures (Table 4b's results).
+    pub matching_json: Value,
+}
+
 /// Runs uw-slam on KITTI 07 (when the shared datasets are there) and on the calm and current
-/// presets; returns the data line, the rows and the runs' JSON.
-pub fn evaluate_runs(
-    seed: u64,
-    duration_s: f64,
-    out: &Path,
-) -> Result<(String, Vec<Vec<String>>, Value)> {
-    let mut rows = Vec::new();
+/// presets with its defaults (Table 4), then the simulated ones again with semantic gating
+/// off, CLAHE on, and both (Table 4b: matching accuracy).
+pub fn evaluate_runs(seed: u64, duration_s: f64, out: &Path) -> Result<MappingTables> {
+    let mut mapping_rows = Vec::new();
+    let mut matching_rows = Vec::new();
     let mut runs = Vec::new();
+    let mut matching = Vec::new();
     let mut data = Vec::new();
     if let Some(kitti) =
         uw_core::data::shared_dataset("kitti_odometry_07").map_err(anyhow::Error::msg)?
@@ -113,26 +170,53 @@ pub fn evaluate_runs(
             },
             &run_out,
         )?;
-        rows.extend(rows_of("KITTI 07", &r.json));
+        mapping_rows.extend(rows_of("KITTI 07", &r.json));
         data.push(r.data);
         runs.push(json!({ "label": "KITTI 07", "run": r.json }));
     }
     for (preset, name) in [(PresetArg::Calm, "calm"), (PresetArg::Current, "current")] {
-        let run_out = out.join(name);
-        std::fs::create_dir_all(&run_out)?;
-        let r = evaluate(
-            &SlamArgs {
-                sim: Some(seed),
-                preset,
-                duration: duration_s,
-                ..plain_args()
-            },
-            &run_out,
-        )?;
         let label = format!("sim {name}, seed {seed}");
-        rows.extend(rows_of(&label, &r.json));
-        data.push(r.data);
-        runs.push(json!({ "label": label, "run": r.json }));
+        for (no_gating, clahe) in [(false, false), (true, false), (false, true), (true, true)] {
+            let arm = match (no_gating, clahe) {
+                (false, false) => String::new(),
+                _ => format!(
+                    "{}{}",
+                    if no_gating { "-no-gating" } else { "" },
+                    if clahe { "-clahe" } else { "" }
+                ),
+            };
+            let run_out = out.join(format!("{name}{arm}"));
+            std::fs::create_dir_all(&run_out)?;
+            let r = evaluate(
+                &SlamArgs {
+                    sim: Some(seed),
+                    preset,
+                    duration: duration_s,
+                    no_gating,
+                    clahe,
+                    ..plain_args()
+                },
+                &run_out,
+            )?;
+            if arm.is_empty() {
+                mapping_rows.extend(rows_of(&label, &r.json));
+                data.push(r.data);
+            }
+            matching_rows.push(matching_row(&label, &r.json));
+            matching.push(json!({
+                "label": format!("{label}{arm}"),
+                "semantic_gating": !no_gating,
+                "clahe": clahe,
+                "matching_accuracy": r.json["matching_accuracy"],
+            }));
+            runs.push(json!({ "label": format!("{label}{arm}"), "run": r.json }));
+        }
     }
-    Ok((data.join("; "), rows, json!({ "runs": runs })))
+    Ok(MappingTables {
+        data: data.join("; "),
+        mapping_rows,
+        matching_rows,
+        json: json!({ "runs": runs }),
+        matching_json: json!({ "runs": matching }),
+    })
 }

@@ -439,7 +439,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
     };
     let mapping_out = out.join("mapping");
     std::fs::create_dir_all(&mapping_out)?;
-    let (mapping_data, mapping_rows, mapping_json) =
+    let mapping =
         crate::mapping::evaluate_runs(o.seed, if o.quick { 30.0 } else { 60.0 }, &mapping_out)?;
     let detect_out = out.join("detect");
     std::fs::create_dir_all(&detect_out)?;
@@ -496,7 +496,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         traj_reference_section(root, out)?,
         Section {
             title: "Table 4: mapping (uw-slam alone), the map against the true surfaces".into(),
-            data: mapping_data,
+            data: mapping.data.clone(),
             settings: "monocular uw-slam with its defaults (simulator: true boxes gate features); \
                        APE translation after Sim(3) alignment of the frame trajectory; the final \
                        map put in the world by the keyframe trajectory's Sim(3) alignment, each \
@@ -506,8 +506,28 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
                        has no surface truth; run folders in mapping/"
                 .into(),
             header: crate::mapping::HEADER.to_vec(),
-            rows: mapping_rows,
-            json: mapping_json,
+            rows: mapping.mapping_rows,
+            json: mapping.json,
+        },
+        Section {
+            title: "Table 4b: feature matching (uw-slam alone), each accepted match against the truth".into(),
+            data: mapping.data,
+            settings: "the simulated runs of Table 4 again with semantic gating off (features on \
+                       bio boxes too), CLAHE before extraction, and both; a match is confirmed \
+                       when the true depth of its reference feature and the true poses put it \
+                       within 2 px of the matched feature, unhidden (a match on a moving fish \
+                       fails by construction); to map = a tracked frame's pose inliers (reference: \
+                       the point's observation in its reference keyframe), per tracked frame; \
+                       to frame = the pairs a keyframe or the initialisation triangulated, per \
+                       such frame; recall = confirmed / available, available = local-map points \
+                       (to map) or reference-keyframe features, mapped ones included (to frame), \
+                       that the truth puts within 2 px of one of the frame's features; on bio = \
+                       accepted matches whose feature lies on a plant or fish; run folders in \
+                       mapping/"
+                .into(),
+            header: crate::mapping::MATCHING_HEADER.to_vec(),
+            rows: mapping.matching_rows,
+            json: mapping.matching_json,
         },
         Section {
             title: "Table 2: localisation, SLAM alone against fusion".into(),

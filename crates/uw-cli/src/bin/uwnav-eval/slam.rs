@@ -15,10 +15,13 @@ use uw_core::nalgebra::UnitQuaternion;
 use uw_core::{
     Detection, ImageFrame, ImuGravity, StampedMapPose, StampedPose, Tracker, TrackingState,
 };
+use uw_sim::RenderedFrame;
 use uw_slam::kitti::KittiSequence;
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::plot::{self, Series};
 use uw_traj::{Alignment, EvalConfig, Trajectory};
+
+use crate::matching::MatchingAccuracy;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct SlamArgs {
@@ -60,6 +63,9 @@ pub struct SlamArgs {
     /// Keep features on moving objects too (the comparison for semantic gating).
     #[arg(long)]
     pub no_gating: bool,
+    /// CLAHE on the grey image before extraction (`uw_slam::contrast`).
+    #[arg(long)]
+    pub clahe: bool,
     /// Do not give the tracker gravity from the accelerometer (simulated, or EuRoC's `imu0`;
     /// the comparison for the level-seabed choice at a monocular initialisation).
     #[arg(long)]
@@ -69,8 +75,10 @@ pub struct SlamArgs {
     pub limit: Option<usize>,
 }
 
-/// Frame `i` of a sequence with the detections that gate its features.
-type FrameSource = Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>)>>;
+/// Frame `i` of a sequence with the detections that gate its features and, simulated, the
+/// rendering that knows each pixel's true depth.
+type FrameSource =
+    Box<dyn Fn(usize) -> Result<(ImageFrame, Vec<Detection>, Option<RenderedFrame>)>>;
 /// The right image of frame `i` (simulated stereo).
 type RightSource = Box<dyn Fn(usize) -> Result<ImageFrame>>;
 
@@ -102,6 +110,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     };
     if args.no_gating {
         config.dynamic_classes.clear();
+    }
+    if args.clahe {
+        config.contrast.clahe = true;
     }
     config.loop_closure.enabled = !args.no_loop_closure;
     config.loop_closure.vocabulary.clone_from(&args.vocabulary);
@@ -174,7 +185,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 );
                 let count = camera.frames.len();
                 (
-                    Box::new(move |i| Ok((camera.frame(i)?, Vec::new()))),
+                    Box::new(move |i| Ok((camera.frame(i)?, Vec::new(), None))),
                     count,
                     reference,
                     intrinsics,
@@ -205,7 +216,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     eprintln!("note: {data}");
                 }
                 (
-                    Box::new(move |i| Ok((seq.frame(i)?, Vec::new()))),
+                    Box::new(move |i| Ok((seq.frame(i)?, Vec::new(), None))),
                     n,
                     reference,
                     intrinsics,
@@ -258,7 +269,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                     Box::new(move |i| {
                         let r = sim.render(i)?;
                         let detections = sim.truth_boxes(&r);
-                        Ok((r.image, detections))
+                        Ok((r.image.clone(), detections, Some(r)))
                     }),
                     count,
                     reference,
@@ -270,6 +281,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         };
     let n = args.limit.unwrap_or(usize::MAX).min(count);
     let mut tracker = MonoTracker::new(intrinsics, config)?;
+    let mut matching = truth.as_deref().map(MatchingAccuracy::new);
     let mut estimate = Trajectory::default();
     let (mut tracked, mut lost, mut initialising, mut posed_late) =
         (0usize, 0usize, 0usize, 0usize);
@@ -283,7 +295,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let mut stamps = Vec::with_capacity(n);
     for i in 0..n {
         bar.inc(1);
-        let (frame, detections) = frames(i)?;
+        let (frame, detections, rendered) = frames(i)?;
         let started = Instant::now();
         if let (Some(right), Some(baseline), 0) = (&right, args.stereo, i) {
             if !tracker.initialise_stereo(&frame, &right(i)?, baseline, &detections)? {
@@ -306,6 +318,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         }
         let result = tracker.track(&frame, &detections)?;
         tracking_s += started.elapsed().as_secs_f64();
+        if let (Some(matching), Some(rendered)) = (&mut matching, &rendered) {
+            matching.observe(&tracker, &result, rendered);
+        }
         stamps.push(frame.stamp);
         states.push(match result.state {
             TrackingState::Ok => "ok",
@@ -438,6 +453,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "gravity_hint": gravity.is_some(),
         "keyframe_ape_rmse_m": keyframe_report.ape.rmse,
         "mapping_accuracy": mapping_accuracy,
+        "matching_accuracy": matching.as_ref().map(MatchingAccuracy::json),
+        "clahe": args.clahe,
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
         "stereo_baseline_m": args.stereo,
