@@ -35,13 +35,23 @@ fn soak_streams_a_row_per_interval_and_summarises_them() -> TestResult {
         serde_json::from_str(&std::fs::read_to_string(out.join("soak.json"))?)?;
     let frames = summary["frames"].as_u64().ok_or("frames")?;
     // Every full interval was streamed, numbered from 1, and the summary holds the same rows
-    // (plus a partial last one, if any).
+    // (plus a partial last one, if any), each with the stages' figures that only the finished
+    // mission's frame records give.
     assert_eq!(streamed.len() as u64, frames / per_row, "{streamed:?}");
     for (k, row) in streamed.iter().enumerate() {
         assert_eq!(row["minute"].as_u64(), Some(k as u64 + 1));
         assert_eq!(row["frames"].as_u64(), Some(per_row));
         assert!(row["frame_ms_p50"].as_f64().is_some_and(|ms| ms > 0.0));
-        assert_eq!(&summary["minutes"][k], row);
+        let summarised = &summary["minutes"][k];
+        for (key, value) in row.as_object().ok_or("a row is an object")? {
+            assert_eq!(&summarised[key], value, "{key} of minute {}", k + 1);
+        }
+        for stage in ["track_ms_p99", "map_ms_p99", "plan_ms_p99", "track_ms_max"] {
+            assert!(
+                summarised[stage].as_f64().is_some_and(|ms| ms >= 0.0),
+                "{stage}"
+            );
+        }
     }
     let refused = Command::new(env!("CARGO_BIN_EXE_uwnav-eval"))
         .args(["soak", "--duration", "3", "--row-s", "0", "--out"])

@@ -100,11 +100,12 @@ mod tests {
 
     #[test]
     fn clahe_spreads_a_low_contrast_image_and_off_leaves_it_alone() -> TestResult {
-        // A faint gradient: grey levels 100 to 131 across the image.
+        // A faint texture, grey levels 120 to 128 (turbid water): CLAHE stretches each tile's
+        // few levels up to its clip limit.
         let mut image = Mat::new_rows_cols_with_default(64, 128, core::CV_8UC1, Scalar::all(0.0))?;
         for row in 0..64 {
             for col in 0..128 {
-                *image.at_2d_mut::<u8>(row, col)? = 100 + (col / 4) as u8;
+                *image.at_2d_mut::<u8>(row, col)? = 120 + ((row * 7 + col * 13) % 9) as u8;
             }
         }
         let before = spread(&image)?;

@@ -136,3 +136,56 @@ impl MonoTracker {
             }));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Isometry3, Vector3};
+
+    use crate::test_scene::{Scene, TestResult, add_keyframe, stamp, tracker};
+    use crate::tracker::State;
+
+    fn near(a: (f32, f32), b: (f32, f32)) -> bool {
+        (a.0 - b.0).hypot(a.1 - b.1) < 1e-3
+    }
+
+    #[test]
+    fn a_tracked_frames_matches_name_the_pixels_of_the_same_scene_points() -> TestResult {
+        let scene = Scene::new(300, 11);
+        let mut t = tracker(false)?;
+        add_keyframe(&mut t, &scene, &mut Vec::new(), Isometry3::identity(), 0.0)?;
+        t.state = State::Tracking;
+        let truth = Isometry3::new(
+            Vector3::new(0.04, 0.01, -0.08),
+            Vector3::new(0.0, 0.01, 0.0),
+        );
+        let (features, seen) = scene.seen_from(&truth);
+        let (in_keyframe, seen_there) = scene.seen_from(&Isometry3::identity());
+        t.step_tracking(&features, &[], &[], stamp(0.1)?, Some(0.1), &[])?;
+        // What `step` does after each frame.
+        t.previous_features = features.clone();
+        let matches = t.last_matches();
+        assert_eq!(matches.features, features.points);
+        assert!(
+            matches.to_map.len() > 250,
+            "{} matches",
+            matches.to_map.len()
+        );
+        for m in &matches.to_map {
+            // The scene point at the match's pixel now is the one at its reference pixel.
+            let k = features
+                .points
+                .iter()
+                .position(|&p| near(p, m.pixel))
+                .ok_or("no feature")?;
+            let there = seen_there
+                .iter()
+                .position(|&i| i == seen[k])
+                .ok_or("unseen before")?;
+            assert_eq!(m.reference.stamp, stamp(0.0)?);
+            assert!(near(m.reference.pixel, in_keyframe.points[there]), "{m:?}");
+        }
+        // Every point of the map was seen within the local window: all are there.
+        assert_eq!(t.local_map_observations().len(), t.map.points.len());
+        Ok(())
+    }
+}
