@@ -25,7 +25,7 @@
 //!   relocalisation.
 //! - `local_mapping`: keyframes, new points, local bundle adjustment.
 //! - [`loop_closure`]: loop detection, verification and correction (Sim(3) pose graph).
-//! - [`matches`]: the latest frame's accepted matches as pixels, for scoring against a truth.
+//! - [`matches`](mod@matches): the latest frame's accepted matches as pixels, for scoring against a truth.
 //! - `map`: points, keyframes, triangulation; `convert`: nalgebra to OpenCV and back.
 //! - [`config`]: the tracker settings, [`SlamConfig`].
 //! - [`contrast`]: optional CLAHE before extraction.
