@@ -165,7 +165,8 @@ impl MatchingAccuracy {
         }
     }
 
-    /// References of `observations` that the truth puts near one of this frame's features.
+    /// How many of `points` (true world points) the truth puts within [`CONFIRM_PX`] of one of
+    /// this frame's features, unhidden.
     fn available(
         &self,
         truth: &RenderedFrame,
