@@ -141,6 +141,8 @@ fn matching_row(label: &str, run: &Value) -> Vec<String> {
 /// Tables 4 and 4b: their data line, rows and runs.
 pub struct MappingTables {
     pub data: String,
+    /// The simulated runs' data only (Table 4b has no KITTI row: no depth truth).
+    pub matching_data: String,
     pub mapping_rows: Vec<Vec<String>>,
     pub matching_rows: Vec<Vec<String>>,
     /// Every run (Table 4's results).
@@ -158,6 +160,7 @@ pub fn evaluate_runs(seed: u64, duration_s: f64, out: &Path) -> Result<MappingTa
     let mut runs = Vec::new();
     let mut matching = Vec::new();
     let mut data = Vec::new();
+    let mut matching_data = Vec::new();
     if let Some(kitti) =
         uw_core::data::shared_dataset("kitti_odometry_07").map_err(anyhow::Error::msg)?
     {
@@ -200,6 +203,7 @@ pub fn evaluate_runs(seed: u64, duration_s: f64, out: &Path) -> Result<MappingTa
             )?;
             if arm.is_empty() {
                 mapping_rows.extend(rows_of(&label, &r.json));
+                matching_data.push(r.data.clone());
                 data.push(r.data);
             }
             matching_rows.push(matching_row(&label, &r.json));
@@ -214,6 +218,7 @@ pub fn evaluate_runs(seed: u64, duration_s: f64, out: &Path) -> Result<MappingTa
     }
     Ok(MappingTables {
         data: data.join("; "),
+        matching_data: matching_data.join("; "),
         mapping_rows,
         matching_rows,
         json: json!({ "runs": runs }),

@@ -496,7 +496,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         traj_reference_section(root, out)?,
         Section {
             title: "Table 4: mapping (uw-slam alone), the map against the true surfaces".into(),
-            data: mapping.data.clone(),
+            data: mapping.data,
             settings: "monocular uw-slam with its defaults (simulator: true boxes gate features); \
                        APE translation after Sim(3) alignment of the frame trajectory; the final \
                        map put in the world by the keyframe trajectory's Sim(3) alignment, each \
@@ -511,7 +511,7 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
         },
         Section {
             title: "Table 4b: feature matching (uw-slam alone), each accepted match against the truth".into(),
-            data: mapping.data,
+            data: mapping.matching_data,
             settings: "the simulated runs of Table 4 again with semantic gating off (features on \
                        bio boxes too), CLAHE before extraction, and both; a match is confirmed \
                        when the true depth of its reference feature and the true poses put it \
