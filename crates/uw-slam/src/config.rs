@@ -47,6 +47,11 @@ pub struct SlamConfig {
     /// 2.8 cm to 10.5 / 5.9 / 4.1 cm (seeds 1-3); slimming the retired keyframes, which moves
     /// nothing, already takes most of their memory.
     pub cull_keyframes: bool,
+    /// Cull the keyframes that revisit a place an older keyframe already views from about the
+    /// same pose, with the points only they hold, as they leave the bundle-adjustment window
+    /// (`revisits.rs`): a long mission's map is then bounded by the area it covers, not by
+    /// its duration. A first pass over new ground culls nothing.
+    pub bounded_map: bool,
     /// Older keyframes observing the window's points that join the bundle adjustment, fixed
     /// (the nearest ones first).
     pub ba_fixed_neighbours: usize,
@@ -93,6 +98,7 @@ impl Default for SlamConfig {
             local_map_frames: 15,
             ba_window: 8,
             cull_keyframes: false,
+            bounded_map: true,
             ba_fixed_neighbours: 4,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,

@@ -24,6 +24,8 @@
 //! - `tracking`: a frame posed against the local map (motion model, guided search, PnP), and
 //!   relocalisation.
 //! - `local_mapping`: keyframes, new points, local bundle adjustment.
+//! - `revisits`: a map bounded by the places seen (keyframes revisiting a covered place are
+//!   culled with the points only they hold).
 //! - [`loop_closure`]: loop detection, verification and correction (Sim(3) pose graph).
 //! - [`matches`](mod@matches): the latest frame's accepted matches as pixels, for scoring against a truth.
 //! - `map`: points, keyframes, triangulation; `convert`: nalgebra to OpenCV and back.
@@ -57,6 +59,7 @@ pub mod loop_closure;
 mod map;
 pub mod matches;
 pub mod ply;
+mod revisits;
 pub mod static_mask;
 #[cfg(test)]
 mod test_scene;

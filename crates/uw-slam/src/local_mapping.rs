@@ -102,7 +102,8 @@ impl MonoTracker {
     }
 
     /// What happens to the keyframe that has just left the bundle-adjustment window: it is
-    /// culled if redundant ([`Self::is_redundant`]), else slimmed to the features that hold a
+    /// culled if redundant ([`Self::is_redundant`]) or a revisit of a covered place
+    /// (`revisits.rs`), with the points only it holds, else slimmed to the features that hold a
     /// map point. Past the window nothing reads a keyframe's other features (bundle adjustment
     /// reads an older keyframe's observations, loop verification its points' descriptors), so
     /// slimming moves no result; it takes a keyframe from about 80 to about 20 KiB. A culled
@@ -121,10 +122,13 @@ impl MonoTracker {
         if self.map.keyframes[k].culled {
             return;
         }
-        let cull = self.config.cull_keyframes
-            && k > 0
+        let cull = k > 0
             && !self.loop_edges.iter().any(|e| e.i == k || e.j == k)
-            && self.is_redundant(k);
+            && ((self.config.cull_keyframes && self.is_redundant(k))
+                || (self.config.bounded_map && self.revisits_covered_place(k)));
+        if cull {
+            self.remove_points_held_only_by(k);
+        }
         let kf = &mut self.map.keyframes[k];
         if cull {
             kf.culled = true;

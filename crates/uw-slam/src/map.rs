@@ -31,7 +31,8 @@ pub(crate) struct MapPoint {
     pub(crate) priority: f32,
     /// The keyframe it was triangulated from: a loop correction moves it with that keyframe.
     pub(crate) reference_keyframe: usize,
-    /// False once fused into an older point by a loop closure.
+    /// False once fused into an older point by a loop closure, or removed with the culled
+    /// keyframe that alone held it (its slot is then reused: `Map::free_slots`).
     pub(crate) alive: bool,
 }
 
@@ -54,6 +55,9 @@ pub(crate) struct Keyframe {
 pub(crate) struct Map {
     pub(crate) points: Vec<MapPoint>,
     pub(crate) keyframes: Vec<Keyframe>,
+    /// Slots of removed points that no keyframe refers to any more (`revisits.rs`), reused by
+    /// new points.
+    pub(crate) free_slots: Vec<usize>,
 }
 
 impl Map {
@@ -135,8 +139,16 @@ impl MonoTracker {
             point.class_votes[c] += 1;
             point.priority = d.cleaning_priority;
         }
-        self.map.points.push(point);
-        self.map.points.len() - 1
+        match self.map.free_slots.pop() {
+            Some(slot) => {
+                self.map.points[slot] = point;
+                slot
+            }
+            None => {
+                self.map.points.push(point);
+                self.map.points.len() - 1
+            }
+        }
     }
 
     /// Triangulates matches `(i in a, j in b)` between two posed views; returns those passing

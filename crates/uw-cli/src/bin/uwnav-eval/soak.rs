@@ -33,6 +33,9 @@ pub struct SoakArgs {
     row_s: f64,
     #[arg(long, default_value = "target/eval/soak")]
     out: PathBuf,
+    /// A pipeline configuration (`uwnav config --print-default`) instead of the defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 /// The resident set of this process, MiB (Linux's `/proc/self/status`; `None` elsewhere).
@@ -92,7 +95,10 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     sim_config.duration_s = args.duration;
     let camera_hz = sim_config.camera_rate_hz;
     let sim = Arc::new(uw_sim::Simulation::new(sim_config)?);
-    let mut config = PipelineConfig::default();
+    let mut config = match &args.config {
+        Some(path) => PipelineConfig::load(path)?,
+        None => PipelineConfig::default(),
+    };
     // Every frame waits for its boxes: the frame time then includes detection.
     config.run.lockstep_detection = true;
     if !(args.row_s.is_finite() && args.row_s > 0.0) {

@@ -1,0 +1,187 @@
+//! A map bounded by the places seen, not by the time spent (long missions): a keyframe that
+//! leaves the bundle-adjustment window where an older keyframe already views the same place
+//! from about the same pose is culled, and the points that only it holds are removed and their
+//! slots reused. A survey that flies its lanes again, or a vehicle that holds station, then
+//! stops growing the map once the area is covered; a first pass over new ground (every KITTI
+//! frame, a short mission) culls nothing.
+//!
+//! "The same pose" is judged against the keyframe's own scene depth, so the test does not
+//! depend on the map's scale: camera centres within [`REVISIT_DEPTH_FRACTION`] of the median
+//! depth of its points, and optical axes within [`REVISIT_AXIS_DEG`]. Only keyframes older
+//! than the culling neighbourhood count, so a keyframe is never culled for its own pass.
+
+use std::collections::HashSet;
+
+use nalgebra::{Point3, Vector3};
+
+use crate::map::Keyframe;
+use crate::tracker::MonoTracker;
+
+/// Camera centres closer than this fraction of the keyframe's median point depth are the
+/// same place (0.25 m at a 2.5 m altitude).
+const REVISIT_DEPTH_FRACTION: f64 = 0.1;
+/// Optical axes within this angle view the same way, degrees.
+const REVISIT_AXIS_DEG: f64 = 15.0;
+/// Keyframes this recent are the keyframe's own pass, not a revisit.
+const REVISIT_MIN_AGE_KEYFRAMES: usize = 16;
+
+/// A keyframe's camera centre and optical axis in the map frame.
+fn centre_and_axis(kf: &Keyframe) -> (Point3<f64>, Vector3<f64>) {
+    let map_from_camera = kf.camera_from_map.inverse();
+    (
+        Point3::from(map_from_camera.translation.vector),
+        map_from_camera.rotation * Vector3::z(),
+    )
+}
+
+impl MonoTracker {
+    /// Whether keyframe `k` views a place that a live keyframe at least
+    /// [`REVISIT_MIN_AGE_KEYFRAMES`] older already views from about the same pose.
+    pub(crate) fn revisits_covered_place(&self, k: usize) -> bool {
+        let kf = &self.map.keyframes[k];
+        let mut depths: Vec<f64> = kf
+            .point_of
+            .iter()
+            .flatten()
+            .filter(|&&p| self.map.points[p].alive)
+            .map(|&p| (kf.camera_from_map * self.map.points[p].position).z)
+            .filter(|z| z.is_finite() && *z > 0.0)
+            .collect();
+        if depths.is_empty() {
+            return false;
+        }
+        let middle = depths.len() / 2;
+        let median_depth = *depths.select_nth_unstable_by(middle, f64::total_cmp).1;
+        let radius = REVISIT_DEPTH_FRACTION * median_depth;
+        let min_cos = REVISIT_AXIS_DEG.to_radians().cos();
+        let (centre, axis) = centre_and_axis(kf);
+        self.map.keyframes[..k.saturating_sub(REVISIT_MIN_AGE_KEYFRAMES)]
+            .iter()
+            .filter(|old| !old.culled)
+            .any(|old| {
+                let (old_centre, old_axis) = centre_and_axis(old);
+                (old_centre - centre).norm() < radius && old_axis.dot(&axis) > min_cos
+            })
+    }
+
+    /// Removes the points that keyframe `k` (about to be culled) holds and no other live
+    /// keyframe does; their slots are reused by later points. Returns how many were removed.
+    pub(crate) fn remove_points_held_only_by(&mut self, k: usize) -> usize {
+        let mut only_here: HashSet<usize> = self.map.keyframes[k]
+            .point_of
+            .iter()
+            .flatten()
+            .copied()
+            .filter(|&p| self.map.points[p].alive)
+            .collect();
+        for (j, kf) in self.map.keyframes.iter().enumerate() {
+            if j == k || kf.culled || only_here.is_empty() {
+                continue;
+            }
+            for p in kf.point_of.iter().flatten() {
+                only_here.remove(p);
+            }
+        }
+        for &p in &only_here {
+            let point = &mut self.map.points[p];
+            point.alive = false;
+            point.class_votes = Vec::new();
+            self.map.free_slots.push(p);
+        }
+        only_here.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use crate::test_scene::{Scene, TestResult, add_keyframe, camera_at, tracker};
+
+    /// Keyframes along a line and back again over the same poses: the second pass revisits.
+    #[test]
+    fn a_second_pass_over_the_same_poses_is_culled_and_its_points_freed() -> TestResult {
+        let mut t = tracker(false)?;
+        let window = t.config.ba_window;
+        let steps = super::REVISIT_MIN_AGE_KEYFRAMES + window;
+        let mut first_pass_points = 0;
+        for k in 0..2 * steps {
+            // Each keyframe sees points of its own (a fresh scene), the second pass at the
+            // first pass's positions.
+            let x = 0.05 * (k % steps) as f64;
+            let scene = Scene::new(60, 100 + k as u64);
+            let mut index = Vec::new();
+            add_keyframe(
+                &mut t,
+                &scene,
+                &mut index,
+                camera_at(Vector3::new(x, 0.0, 0.0)),
+                k as f64,
+            )?;
+            t.retire_keyframe_leaving_window();
+            if k + 1 == steps {
+                first_pass_points = t.map.alive_points();
+            }
+        }
+        let culled: Vec<bool> = t.map.keyframes.iter().map(|k| k.culled).collect();
+        let retired = 2 * steps - window;
+        assert!(
+            culled[..steps].iter().all(|c| !c),
+            "the first pass is new ground"
+        );
+        assert!(
+            culled[steps..retired].iter().all(|c| *c),
+            "every retired keyframe of the second pass: {culled:?}"
+        );
+        assert!(
+            culled[retired..].iter().all(|c| !c),
+            "the window is never culled"
+        );
+        // The culled keyframes' points (seen by no one else) are gone: the map holds the
+        // first pass and the window.
+        let window_points: usize = t.map.keyframes[retired..]
+            .iter()
+            .map(|k| k.point_of.len())
+            .sum();
+        assert_eq!(t.map.alive_points(), first_pass_points + window_points);
+        let slots = t.map.points.len();
+        let scene = Scene::new(1, 999);
+        t.add_point(scene.points[0], scene.descriptors[0], (10.0, 10.0), &[], 0);
+        assert_eq!(t.map.points.len(), slots, "a freed slot is reused");
+        Ok(())
+    }
+
+    #[test]
+    fn a_keyframe_seeing_another_way_or_elsewhere_is_new_ground() -> TestResult {
+        let mut t = tracker(false)?;
+        let scene = Scene::new(60, 7);
+        let mut index = Vec::new();
+        add_keyframe(&mut t, &scene, &mut index, camera_at(Vector3::zeros()), 0.0)?;
+        for k in 1..=super::REVISIT_MIN_AGE_KEYFRAMES {
+            let mut index = Vec::new();
+            let far = camera_at(Vector3::new(10.0 * k as f64, 0.0, 0.0));
+            add_keyframe(
+                &mut t,
+                &Scene::new(60, 10 + k as u64),
+                &mut index,
+                far,
+                k as f64,
+            )?;
+        }
+        let last = super::REVISIT_MIN_AGE_KEYFRAMES + 1;
+        // The same centre as keyframe 0, turned 30 degrees about the vertical.
+        let turned = nalgebra::Isometry3::rotation(Vector3::y() * 30f64.to_radians());
+        add_keyframe(&mut t, &scene, &mut index, turned, last as f64)?;
+        assert!(!t.revisits_covered_place(last));
+        let mut index = Vec::new();
+        add_keyframe(
+            &mut t,
+            &scene,
+            &mut index,
+            camera_at(Vector3::zeros()),
+            99.0,
+        )?;
+        assert!(t.revisits_covered_place(last + 1));
+        Ok(())
+    }
+}
