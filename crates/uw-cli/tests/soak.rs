@@ -52,6 +52,13 @@ fn soak_streams_a_row_per_interval_and_summarises_them() -> TestResult {
                 "{stage}"
             );
         }
+        assert!(
+            summarised["frames_tracked"]
+                .as_u64()
+                .is_some_and(|n| n <= per_row),
+            "frames_tracked of minute {}",
+            k + 1
+        );
     }
     let refused = Command::new(env!("CARGO_BIN_EXE_uwnav-eval"))
         .args(["soak", "--duration", "3", "--row-s", "0", "--out"])

@@ -76,6 +76,12 @@ pub struct SlamConfig {
     /// tracks every frame at 0.259 m against the descriptor path's 0.232 m
     /// (`docs/results.md`).
     pub optical_flow: bool,
+    /// With `optical_flow` off, flow is switched on for the rest of the sequence once this
+    /// many initialisation attempts had enough descriptor matches and parallax but no motion
+    /// that explains them clearly: the matches are mostly wrong, as on repetitive texture (a
+    /// tiled pool floor, sand ripples). 0 never switches. KITTI 07 and the simulated
+    /// missions initialise before any such attempt (`docs/results.md`).
+    pub flow_fallback_attempts: usize,
     /// Burned-in overlays (a date stamp) found from the images and kept free of features.
     pub static_mask: crate::static_mask::StaticMaskConfig,
 }
@@ -106,6 +112,7 @@ impl Default for SlamConfig {
             stereo_row_px: 1.5,
             stereo_min_depth_m: 0.3,
             optical_flow: false,
+            flow_fallback_attempts: 3,
             static_mask: crate::static_mask::StaticMaskConfig::default(),
         }
     }

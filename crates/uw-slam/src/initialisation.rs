@@ -51,6 +51,10 @@ pub struct InitialisationAttempts {
     pub most_parallax_px: f64,
     /// Over attempts with enough parallax; 0 when no geometry was clear.
     pub most_points: usize,
+    /// Descriptor-matched attempts with enough matches and parallax that no motion explained
+    /// (no model, or too few points): the matches are mostly wrong (the optical-flow fallback
+    /// counts them).
+    pub incoherent: usize,
 }
 
 impl InitialisationAttempts {
@@ -69,6 +73,22 @@ impl InitialisationAttempts {
     }
 }
 
+/// How an initialisation attempt ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AttemptEnd {
+    /// The frame became the reference (the first, or the tracker is not initialising).
+    NewReference,
+    TooFewMatches,
+    WaitingForParallax,
+    /// Enough matches and parallax, but no motion explains them (no candidate model).
+    NoClearGeometry,
+    /// Two motions explain the matches about equally (a plane's two solutions).
+    Ambiguous,
+    /// The chosen motion triangulates too few points.
+    TooFewPoints,
+    Initialised,
+}
+
 /// The first view of a monocular initialisation.
 #[derive(Debug, Clone)]
 pub(crate) struct InitReference {
@@ -79,6 +99,18 @@ pub(crate) struct InitReference {
     /// Where each of its features is in the latest frame, followed by optical flow (`None`
     /// once lost).
     pub(crate) tracked: Vec<Option<(f32, f32)>>,
+}
+
+impl InitReference {
+    /// A frame's features as the reference, each followed from where it is.
+    fn at(features: &Features, stamp: Timestamp, down_in_camera: Option<UnitVector3<f64>>) -> Self {
+        Self {
+            features: features.clone(),
+            stamp,
+            down_in_camera,
+            tracked: features.points.iter().copied().map(Some).collect(),
+        }
+    }
 }
 
 /// Two unit-baseline motions that agree (rotation within 1 degree, direction within 5).
@@ -147,6 +179,13 @@ impl MonoTracker {
         Ok(())
     }
 
+    /// One initialisation attempt against the reference (the first call makes this frame
+    /// the reference); true once the map exists. Descriptor matches that no motion explains
+    /// (enough of them, with parallax, but no model, or too few points triangulated by the
+    /// chosen one, in [`crate::SlamConfig::flow_fallback_attempts`] attempts) are mostly
+    /// wrong, as on repetitive texture: optical flow is switched on from this frame, the new
+    /// reference. Too few matches (turbid water, a bare view), too little parallax and a
+    /// plane's two equal solutions (which more parallax or gravity resolves) do not count.
     pub(crate) fn try_initialise(
         &mut self,
         features: &Features,
@@ -154,24 +193,42 @@ impl MonoTracker {
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<bool, SlamError> {
+        let end = self.attempt_initialisation(features, followed, stamp, detections)?;
+        let attempts = &mut self.initialisation_attempts;
+        if matches!(end, AttemptEnd::NoClearGeometry | AttemptEnd::TooFewPoints) && !self.flow_on {
+            attempts.incoherent += 1;
+        }
+        let fallback = self.config.flow_fallback_attempts;
+        if !self.flow_on && fallback > 0 && attempts.incoherent >= fallback {
+            self.flow_on = true;
+            self.flow_since_frame = Some(self.frame_index.saturating_sub(1));
+            self.state = State::Initializing {
+                reference: Some(InitReference::at(features, stamp, self.down_in_camera)),
+            };
+        }
+        Ok(end == AttemptEnd::Initialised)
+    }
+
+    fn attempt_initialisation(
+        &mut self,
+        features: &Features,
+        followed: &[(usize, usize)],
+        stamp: Timestamp,
+        detections: &[Detection],
+    ) -> Result<AttemptEnd, SlamError> {
         let down_in_camera = self.down_in_camera;
-        let here = || InitReference {
-            features: features.clone(),
-            stamp,
-            down_in_camera,
-            tracked: features.points.iter().copied().map(Some).collect(),
-        };
+        let here = || InitReference::at(features, stamp, down_in_camera);
         let reference = match &mut self.state {
             State::Initializing { reference: Some(r) } => r.clone(),
             State::Initializing { reference } => {
                 *reference = Some(here());
-                return Ok(false);
+                return Ok(AttemptEnd::NewReference);
             }
-            _ => return Ok(false),
+            _ => return Ok(AttemptEnd::NewReference),
         };
         let (reference_features, reference_stamp) = (&reference.features, reference.stamp);
         // Followed by optical flow, each reference feature is its own current feature.
-        let matches = if self.config.optical_flow {
+        let matches = if self.flow_on {
             followed.to_vec()
         } else {
             match_mutual(
@@ -191,7 +248,7 @@ impl MonoTracker {
                     reference: Some(here()),
                 };
             }
-            return Ok(false);
+            return Ok(AttemptEnd::TooFewMatches);
         }
         let mut shifts: Vec<f64> = matches
             .iter()
@@ -205,7 +262,7 @@ impl MonoTracker {
         let attempts = &mut self.initialisation_attempts;
         attempts.most_parallax_px = attempts.most_parallax_px.max(parallax_px);
         if parallax_px < self.config.init_min_parallax_px {
-            return Ok(false);
+            return Ok(AttemptEnd::WaitingForParallax);
         }
         let p1: Vector<Point2f> = matches
             .iter()
@@ -316,7 +373,7 @@ impl MonoTracker {
         }
         scored.sort_by_key(|s| std::cmp::Reverse(s.support.len()));
         let Some(best) = scored.first() else {
-            return Ok(false);
+            return Ok(AttemptEnd::NoClearGeometry);
         };
         let runner_up = scored.get(1).map_or(0, |s| s.support.len());
         let chosen = if best.support.len() as f64 >= CLEAR_WIN_RATIO * runner_up as f64 {
@@ -339,12 +396,12 @@ impl MonoTracker {
             ..
         }) = chosen.cloned()
         else {
-            return Ok(false);
+            return Ok(AttemptEnd::Ambiguous);
         };
         let attempts = &mut self.initialisation_attempts;
         attempts.most_points = attempts.most_points.max(kept.len());
         if kept.len() < self.config.init_min_points {
-            return Ok(false);
+            return Ok(AttemptEnd::TooFewPoints);
         }
         // Scale: median depth 1 in the first camera, as ORB-SLAM does.
         let mut depths: Vec<f64> = kept.iter().map(|(_, _, p)| p.z).collect();
@@ -390,7 +447,7 @@ impl MonoTracker {
         self.velocity = Isometry3::identity();
         self.frames_since_keyframe = 0;
         self.state = State::Tracking;
-        Ok(true)
+        Ok(AttemptEnd::Initialised)
     }
 
     /// Metric initialisation from a rectified stereo pair (the right camera `baseline_m` along

@@ -97,6 +97,11 @@ pub struct MonoTracker {
     /// (`matches.rs`).
     pub(crate) last_inliers: Vec<(usize, usize)>,
     pub(crate) last_triangulated: Vec<crate::matches::AcceptedMatch>,
+    /// Whether features are followed by optical flow (`flow.rs`): as configured, or since
+    /// the descriptor matches fell short ([`SlamConfig::flow_fallback_attempts`]).
+    pub(crate) flow_on: bool,
+    /// The frame (index from 0) from which flow has been on.
+    pub(crate) flow_since_frame: Option<usize>,
 }
 
 impl MonoTracker {
@@ -125,6 +130,8 @@ impl MonoTracker {
             initialisation_attempts: InitialisationAttempts::default(),
             last_inliers: Vec::new(),
             last_triangulated: Vec::new(),
+            flow_on: config.optical_flow,
+            flow_since_frame: config.optical_flow.then_some(0),
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -140,6 +147,13 @@ impl MonoTracker {
     /// Keyframes in the map.
     pub fn keyframe_count(&self) -> usize {
         self.map.keyframes.len()
+    }
+
+    /// The frame (index from 0) from which features have been followed by optical flow:
+    /// 0 when configured, later when descriptor matching could not initialise
+    /// ([`SlamConfig::flow_fallback_attempts`]); `None` while flow is off.
+    pub fn optical_flow_since(&self) -> Option<usize> {
+        self.flow_since_frame
     }
 
     /// Points in the map.
@@ -353,7 +367,7 @@ impl MonoTracker {
         grey: &Mat,
         interval_s: Option<f64>,
     ) -> Result<(Vec<Followed>, Vec<Source>), SlamError> {
-        let (true, Some(previous)) = (self.config.optical_flow, &self.previous_grey) else {
+        let (true, Some(previous)) = (self.flow_on, &self.previous_grey) else {
             return Ok((Vec::new(), Vec::new()));
         };
         let (mut followed, mut sources) = (Vec::new(), Vec::new());
@@ -535,7 +549,7 @@ impl MonoTracker {
         let is_keyframe = self.frames_since_keyframe >= self.config.keyframe_interval
             || (inliers.len() as f64) < self.config.keyframe_tracked_ratio * reference as f64;
         if is_keyframe {
-            let chains = self.config.optical_flow.then_some(chains);
+            let chains = self.flow_on.then_some(chains);
             self.make_keyframe(stamp, features, pose, &inliers, chains, detections)?;
             // Flow follows the points this keyframe has just triangulated too, not only those
             // it tracked: else the next frame finds the new points only by descriptor, which

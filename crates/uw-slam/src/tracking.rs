@@ -52,6 +52,17 @@ pub(crate) const UNKNOWN_COVARIANCE: f64 = 1e6;
 /// A solved pose and its inlier `(map point, feature)` pairs.
 pub(crate) type PoseFix = (Isometry3<f64>, Vec<(usize, usize)>);
 
+/// OpenCV's PnP asserts on degenerate input (coincident points, a homography of zero norm
+/// in its planar branch: `fabs(sc) > DBL_EPSILON`), which a long mission met once in 12,769
+/// frames: such a frame is not posed, and the mission goes on. Other OpenCV errors stay errors.
+fn degenerate_as_none<T>(result: opencv::Result<T>) -> Result<Option<T>, SlamError> {
+    match result {
+        Ok(value) => Ok(Some(value)),
+        Err(e) if e.code == core::StsAssert => Ok(None),
+        Err(e) => Err(e.into()),
+    }
+}
+
 impl MonoTracker {
     /// Map points seen recently and their projections under `pose`, matched to features within
     /// `radius`; one feature per point and point per feature (the closest descriptor wins).
@@ -162,7 +173,7 @@ impl MonoTracker {
             None => (Mat::default(), Mat::default()),
         };
         let mut inliers = Mat::default();
-        let found = calib3d::solve_pnp_ransac(
+        let found = degenerate_as_none(calib3d::solve_pnp_ransac(
             &object,
             &image,
             &k,
@@ -175,8 +186,8 @@ impl MonoTracker {
             PNP_CONFIDENCE,
             &mut inliers,
             calib3d::SOLVEPNP_ITERATIVE,
-        )?;
-        if !found || inliers.rows() < MIN_PNP_PAIRS as i32 {
+        ))?;
+        if found != Some(true) || inliers.rows() < MIN_PNP_PAIRS as i32 {
             return Ok(None);
         }
         let inlier_pairs: Vec<(usize, usize)> = (0..inliers.rows())
@@ -193,7 +204,7 @@ impl MonoTracker {
             PNP_REFINE_ITERATIONS,
             PNP_REFINE_EPS,
         )?;
-        calib3d::solve_pnp_refine_lm(
+        let refined = degenerate_as_none(calib3d::solve_pnp_refine_lm(
             &object_in,
             &image_in,
             &k,
@@ -201,7 +212,10 @@ impl MonoTracker {
             &mut rvec,
             &mut tvec,
             criteria,
-        )?;
+        ))?;
+        if refined.is_none() {
+            return Ok(None);
+        }
         Ok(Some((isometry_from_cv(&rvec, &tvec)?, inlier_pairs)))
     }
 
@@ -508,5 +522,17 @@ mod tests {
         assert!(inliers.len() >= n - n.div_ceil(3));
         assert_eq!(t.inliers_of(&features, &pose, &pairs).len(), inliers.len());
         Ok(())
+    }
+
+    #[test]
+    fn an_opencv_assertion_in_pnp_is_no_pose_and_other_errors_stay_errors() {
+        let assertion = opencv::Error::new(core::StsAssert, "fabs(sc) > DBL_EPSILON");
+        assert!(matches!(
+            degenerate_as_none::<bool>(Err(assertion)),
+            Ok(None)
+        ));
+        let bad_argument = opencv::Error::new(core::StsBadArg, "a wrong matrix type");
+        assert!(degenerate_as_none::<bool>(Err(bad_argument)).is_err());
+        assert!(matches!(degenerate_as_none(Ok(true)), Ok(Some(true))));
     }
 }

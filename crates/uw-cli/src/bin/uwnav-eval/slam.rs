@@ -365,6 +365,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             "initialising_frames": initialising,
             "lost_frames": lost,
             "states": states,
+            "optical_flow_from_frame": tracker.optical_flow_since(),
             "failure": reason,
         });
         crate::report::write_json(&out.join("slam.json"), &json)?;
@@ -455,6 +456,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "mapping_accuracy": mapping_accuracy,
         "matching_accuracy": matching.as_ref().map(MatchingAccuracy::json),
         "clahe": args.clahe,
+        "optical_flow_from_frame": tracker.optical_flow_since(),
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
         "stereo_baseline_m": args.stereo,

@@ -82,6 +82,11 @@ fn minute_row(
         "frame_ms_max": ms.last().copied().unwrap_or(f64::NAN),
     });
     if !frames.is_empty() {
+        let tracked = frames
+            .iter()
+            .filter(|f| f.state == uw_core::TrackingState::Ok)
+            .count();
+        row["frames_tracked"] = json!(tracked);
         row["track_ms_p99"] = json!(stage_quantile(frames, |f| f.track_ms, 0.99));
         row["map_ms_p99"] = json!(stage_quantile(frames, |f| f.map_ms, 0.99));
         row["plan_ms_p99"] = json!(stage_quantile(frames, |f| f.plan_ms, 0.99));
@@ -174,16 +179,17 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
         .with_context(|| path.display().to_string())?;
     println!(
-        "| minute | frames | resident max [MiB] | frame p50 [ms] | p99 [ms] | max [ms] | \
+        "| minute | frames | tracked | resident max [MiB] | frame p50 [ms] | p99 [ms] | max [ms] | \
          p99 track / map / plan [ms] |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     for r in summary["minutes"].as_array().into_iter().flatten() {
         let figure = |key: &str| r[key].as_f64().unwrap_or(f64::NAN);
         println!(
-            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} / {:.1} / {:.1} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} / {:.1} / {:.1} |",
             r["minute"],
             r["frames"],
+            r["frames_tracked"],
             figure("resident_max_mib"),
             figure("frame_ms_p50"),
             figure("frame_ms_p99"),
