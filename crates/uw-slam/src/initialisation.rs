@@ -631,4 +631,34 @@ mod tests {
         );
         Ok(())
     }
+
+    #[test]
+    fn descriptor_matches_that_no_motion_explains_switch_optical_flow_on() -> TestResult {
+        use rand::SeedableRng;
+        use rand::seq::SliceRandom;
+        let scene = Scene::new(300, 21);
+        let fallback = tracker(false)?.config.flow_fallback_attempts;
+        // Repetitive texture: every corner's descriptor is also another corner's, so mutual
+        // matches pair the wrong corners (shuffled descriptors); the views move enough for
+        // parallax.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let view = |k: usize| scene.seen_from(&camera_at(Vector3::new(0.1 * k as f64, 0.0, 0.0)));
+        let mut t = tracker(false)?;
+        for k in 0..=fallback {
+            let (mut features, _) = view(k);
+            features.descriptors.shuffle(&mut rng);
+            t.frame_index += 1;
+            assert!(!t.try_initialise(&features, &[], stamp(k as f64)?, &[])?);
+            assert_eq!(t.flow_on, k == fallback, "frame {k}");
+        }
+        assert_eq!(t.optical_flow_since(), Some(fallback));
+        assert_eq!(t.initialisation_attempts().incoherent, fallback);
+        assert!(t.is_initialisation_reference(stamp(fallback as f64)?));
+        // The same views with their own descriptors initialise, and flow stays off.
+        let mut t = tracker(false)?;
+        assert!(!t.try_initialise(&view(0).0, &[], stamp(0.0)?, &[])?);
+        assert!(t.try_initialise(&view(1).0, &[], stamp(1.0)?, &[])?);
+        assert_eq!(t.optical_flow_since(), None);
+        Ok(())
+    }
 }
