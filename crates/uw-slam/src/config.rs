@@ -71,10 +71,9 @@ pub struct SlamConfig {
     /// Follow features from frame to frame by optical flow (`flow.rs`): the initialisation's
     /// matches, the first correspondences of tracking and the pairs a new keyframe
     /// triangulates, instead of descriptor matching alone (which repetitive texture defeats).
-    /// Off by default until it serves every sequence: on the SUBVO pool it takes tracking from
-    /// 0 to 77 of 110 frames (0.07 m APE on those), lost in the first turn; on KITTI 07 it
-    /// tracks every frame at 0.259 m against the descriptor path's 0.232 m
-    /// (`docs/results.md`).
+    /// Off by default (on KITTI 07 it tracks every frame at 0.259 m against the descriptor
+    /// path's 0.2275 m); `flow_fallback_attempts` switches it on where descriptors fail, as
+    /// on the SUBVO pool (`docs/results.md`). True forces it from the first frame.
     pub optical_flow: bool,
     /// With `optical_flow` off, flow is switched on for the rest of the sequence once this
     /// many initialisation attempts had enough descriptor matches and parallax but no motion

@@ -10,7 +10,7 @@
 //! depth of its points, and optical axes within [`REVISIT_AXIS_DEG`]. Only keyframes older
 //! than the culling neighbourhood count, so a keyframe is never culled for its own pass.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 use nalgebra::{Point3, Vector3};
 
@@ -65,7 +65,10 @@ impl MonoTracker {
     }
 
     /// Removes the points that keyframe `k` (about to be culled) holds and no other live
-    /// keyframe does; their slots are reused by later points. Returns how many were removed.
+    /// keyframe does; their slots are reused by later points. The points it shares that had it
+    /// as their reference keyframe take the newest live keyframe holding them instead (a loop
+    /// correction moves a point with its reference keyframe, and a culled one only follows
+    /// the live keyframe before it). Returns how many were removed.
     pub(crate) fn remove_points_held_only_by(&mut self, k: usize) -> usize {
         let mut only_here: HashSet<usize> = self.map.keyframes[k]
             .point_of
@@ -74,12 +77,21 @@ impl MonoTracker {
             .copied()
             .filter(|&p| self.map.points[p].alive)
             .collect();
+        let mut newest_holder: HashMap<usize, usize> = HashMap::new();
         for (j, kf) in self.map.keyframes.iter().enumerate() {
-            if j == k || kf.culled || only_here.is_empty() {
+            if j == k || kf.culled {
                 continue;
             }
-            for p in kf.point_of.iter().flatten() {
-                only_here.remove(p);
+            for &p in kf.point_of.iter().flatten() {
+                if only_here.remove(&p) || newest_holder.contains_key(&p) {
+                    newest_holder.insert(p, j);
+                }
+            }
+        }
+        for (&p, &j) in &newest_holder {
+            let point = &mut self.map.points[p];
+            if point.reference_keyframe == k {
+                point.reference_keyframe = j;
             }
         }
         for &p in &only_here {
@@ -94,6 +106,8 @@ impl MonoTracker {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::HashSet;
+
     use nalgebra::Vector3;
 
     use crate::test_scene::{Scene, TestResult, add_keyframe, camera_at, tracker};
@@ -148,6 +162,53 @@ mod tests {
         let scene = Scene::new(1, 999);
         t.add_point(scene.points[0], scene.descriptors[0], (10.0, 10.0), &[], 0);
         assert_eq!(t.map.points.len(), slots, "a freed slot is reused");
+        Ok(())
+    }
+
+    #[test]
+    fn points_shared_with_live_keyframes_stay_and_move_to_a_live_reference() -> TestResult {
+        let mut t = tracker(false)?;
+        let window = t.config.ba_window;
+        let steps = super::REVISIT_MIN_AGE_KEYFRAMES + window;
+        // The second pass sees one scene throughout: its points are made by its first
+        // keyframe (their reference), which is culled, and held by every later one.
+        let shared = Scene::new(60, 7);
+        let mut shared_index = Vec::new();
+        for k in 0..2 * steps {
+            let x = 0.05 * (k % steps) as f64;
+            let pose = camera_at(Vector3::new(x, 0.0, 0.0));
+            if k < steps {
+                add_keyframe(
+                    &mut t,
+                    &Scene::new(60, 100 + k as u64),
+                    &mut Vec::new(),
+                    pose,
+                    k as f64,
+                )?;
+            } else {
+                add_keyframe(&mut t, &shared, &mut shared_index, pose, k as f64)?;
+            }
+            t.retire_keyframe_leaving_window();
+        }
+        assert!(t.map.keyframes[steps].culled);
+        let held: HashSet<usize> = t
+            .map
+            .keyframes
+            .iter()
+            .filter(|k| !k.culled)
+            .flat_map(|k| k.point_of.iter().flatten().copied())
+            .collect();
+        let mut kept = 0;
+        for &p in shared_index.iter().flatten() {
+            let point = &t.map.points[p];
+            // A point only the culled keyframes saw (at the edge of their view) is gone.
+            assert_eq!(point.alive, held.contains(&p), "point {p}");
+            if point.alive {
+                kept += 1;
+                assert!(!t.map.keyframes[point.reference_keyframe].culled);
+            }
+        }
+        assert!(kept > 0);
         Ok(())
     }
 
