@@ -128,15 +128,14 @@ impl MonoTracker {
                 || (self.config.bounded_map && self.revisits_covered_place(k)));
         if cull {
             self.remove_points_held_only_by(k);
-        }
-        let kf = &mut self.map.keyframes[k];
-        if cull {
+            let kf = &mut self.map.keyframes[k];
             kf.culled = true;
             kf.features = Features::default();
             kf.point_of = Vec::new();
             kf.bow = Vec::new();
             return;
         }
+        let kf = &mut self.map.keyframes[k];
         let observed: Vec<usize> = (0..kf.point_of.len())
             .filter(|&f| kf.point_of[f].is_some())
             .collect();

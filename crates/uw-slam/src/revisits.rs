@@ -68,8 +68,8 @@ impl MonoTracker {
     /// keyframe does; their slots are reused by later points. The points it shares that had it
     /// as their reference keyframe take the newest live keyframe holding them instead (a loop
     /// correction moves a point with its reference keyframe, and a culled one only follows
-    /// the live keyframe before it). Returns how many were removed.
-    pub(crate) fn remove_points_held_only_by(&mut self, k: usize) -> usize {
+    /// the live keyframe before it).
+    pub(crate) fn remove_points_held_only_by(&mut self, k: usize) {
         let mut only_here: HashSet<usize> = self.map.keyframes[k]
             .point_of
             .iter()
@@ -100,7 +100,6 @@ impl MonoTracker {
             point.class_votes = Vec::new();
             self.map.free_slots.push(p);
         }
-        only_here.len()
     }
 }
 

@@ -98,7 +98,7 @@ pub struct MonoTracker {
     pub(crate) last_inliers: Vec<(usize, usize)>,
     pub(crate) last_triangulated: Vec<crate::matches::AcceptedMatch>,
     /// Whether features are followed by optical flow (`flow.rs`): as configured, or since
-    /// the descriptor matches fell short ([`SlamConfig::flow_fallback_attempts`]).
+    /// descriptor matches that no motion explains ([`SlamConfig::flow_fallback_attempts`]).
     pub(crate) flow_on: bool,
     /// The frame (index from 0) from which flow has been on.
     pub(crate) flow_since_frame: Option<usize>,
