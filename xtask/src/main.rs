@@ -65,6 +65,15 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// INT8 static quantisation of a detector (`training/quantize.py` in the training
+    /// environment): `--model <onnx> --data <root> [--split seq-train] [--count 300]
+    /// [--keep-float head|decode|activations|none] [--calibration percentile|minmax|entropy]
+    /// --out <onnx>`.
+    #[command(disable_help_flag = true)]
+    Quantize {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Run the `uwnav` binary after provisioning: `cargo xtask uwnav run --sim 1`,
     /// `... detect <image|dir> --model <onnx>`, `... plan --grid <json> --from x,y --to x,y`.
     #[command(disable_help_flag = true)]
@@ -101,6 +110,10 @@ fn main() -> Result<()> {
         Task::Train { args } => {
             let tools = provision::all(&root)?;
             training::train(&root, &args, &tools.env())
+        }
+        Task::Quantize { args } => {
+            let tools = provision::all(&root)?;
+            training::quantize(&root, &args, &tools.env())
         }
         Task::Uwnav { args } => {
             let tools = provision::all(&root)?;

@@ -156,32 +156,8 @@ pub fn pytest(root: &Path, venv: Venv, tests: &str, env: &[(String, String)]) ->
 pub fn train(root: &Path, args: &[String], env: &[(String, String)]) -> Result<()> {
     let python = ensure_venv(root, TRAINING)?;
     let mut args = args.to_vec();
-    let split = match args.iter().position(|a| a == "--split") {
-        Some(i) => {
-            let split = args.get(i + 1).cloned().context("--split needs a value")?;
-            args.drain(i..i + 2);
-            split
-        }
-        None => "train".to_string(),
-    };
-    let data = args
-        .iter()
-        .position(|a| a == "--data")
-        .and_then(|j| args.get(j + 1))
-        .cloned()
-        .context("cargo xtask train needs --data <Trash-ICRA19 root>")?;
-    let target = root.join("target");
-    let list = target.join(format!("train-list-{split}.txt"));
-    let boxes = target.join(format!("train-boxes-{split}.json"));
-    let (list, boxes) = (list.display().to_string(), boxes.display().to_string());
-    crate::uwnav_eval(
-        root,
-        env,
-        &[
-            "list", "--data", &data, "--split", &split, "--out", &list, "--boxes", &boxes,
-        ]
-        .map(String::from),
-    )?;
+    let split = take_split(&mut args, "train")?;
+    let (list, boxes) = list_split(root, env, &args, &split, "train", true)?;
     args.extend([
         "--train-list".to_string(),
         list,
@@ -190,15 +166,96 @@ pub fn train(root: &Path, args: &[String], env: &[(String, String)]) -> Result<(
         "--split-name".into(),
         split,
     ]);
-    let status = Command::new(&python)
-        .arg(root.join("training/train.py"))
-        .args(&args)
+    run_script(root, &python, "training/train.py", &args, env, "training")
+}
+
+/// `cargo xtask quantize ARGS`: `training/quantize.py ARGS` in the environment, calibrated on
+/// the images of `--split` (default `seq-train`, never an evaluation split) of `--data`.
+pub fn quantize(root: &Path, args: &[String], env: &[(String, String)]) -> Result<()> {
+    let python = ensure_venv(root, TRAINING)?;
+    let command_line = format!("cargo xtask quantize {}", args.join(" "));
+    let mut args = args.to_vec();
+    let split = take_split(&mut args, "seq-train")?;
+    let (list, _) = list_split(root, env, &args, &split, "quantize", false)?;
+    // --data was for the listing; quantize.py reads the list.
+    if let Some(i) = args.iter().position(|a| a == "--data") {
+        args.drain(i..(i + 2).min(args.len()));
+    }
+    args.extend([
+        "--images".to_string(),
+        list,
+        "--command".into(),
+        command_line,
+    ]);
+    run_script(
+        root,
+        &python,
+        "training/quantize.py",
+        &args,
+        env,
+        "quantisation",
+    )
+}
+
+/// Removes `--split <name>` from `args`, returning the name (`default` without one).
+fn take_split(args: &mut Vec<String>, default: &str) -> Result<String> {
+    match args.iter().position(|a| a == "--split") {
+        Some(i) => {
+            let split = args.get(i + 1).cloned().context("--split needs a value")?;
+            args.drain(i..i + 2);
+            Ok(split)
+        }
+        None => Ok(default.to_string()),
+    }
+}
+
+/// `uwnav-eval list` of `split` of the `--data` in `args`: the image list under target/ (and,
+/// with `boxes`, the boxes file beside it), as paths for the script's arguments.
+fn list_split(
+    root: &Path,
+    env: &[(String, String)],
+    args: &[String],
+    split: &str,
+    purpose: &str,
+    boxes: bool,
+) -> Result<(String, String)> {
+    let data = args
+        .iter()
+        .position(|a| a == "--data")
+        .and_then(|j| args.get(j + 1))
+        .cloned()
+        .with_context(|| format!("cargo xtask {purpose} needs --data <Trash-ICRA19 root>"))?;
+    let target = root.join("target");
+    let list = target.join(format!("{purpose}-list-{split}.txt"));
+    let boxes_file = target.join(format!("{purpose}-boxes-{split}.json"));
+    let (list, boxes_file) = (list.display().to_string(), boxes_file.display().to_string());
+    let mut command = vec!["list", "--data", &data, "--split", split, "--out", &list];
+    if boxes {
+        command.extend(["--boxes", &boxes_file]);
+    }
+    let command: Vec<String> = command.into_iter().map(String::from).collect();
+    crate::uwnav_eval(root, env, &command)?;
+    Ok((list, boxes_file))
+}
+
+/// `python script args` from the repository root; `what` names it in the failure.
+fn run_script(
+    root: &Path,
+    python: &Path,
+    script: &str,
+    args: &[String],
+    env: &[(String, String)],
+    what: &str,
+) -> Result<()> {
+    let status = Command::new(python)
+        .arg(root.join(script))
+        .args(args)
         .current_dir(root)
         .envs(env.iter().cloned())
         .status()
         .with_context(|| format!("could not start {}", python.display()))?;
     if !status.success() {
-        bail!("training failed ({status})");
+        bail!("{what} failed ({status})");
     }
     Ok(())
 }

@@ -276,3 +276,56 @@ fn test_time_passes_find_objects_where_the_plain_pass_does() -> TestResult {
     }
     Ok(())
 }
+
+/// The committed INT8 model (`cargo xtask quantize`, QDQ) loads as any export does and finds
+/// what its float source finds on the sample images: every confident float detection has an
+/// INT8 one of the same class on the same object with a close score. Quantising every node
+/// (the output's pixel and score channels on one INT8 scale) finds nothing and fails this.
+#[test]
+fn the_int8_model_finds_what_its_float_source_finds() -> TestResult {
+    const CONFIDENT: f32 = 0.5;
+    const SAME_OBJECT_IOU: f32 = 0.7;
+    const SCORE_TOLERANCE: f32 = 0.1;
+    if !runtime_available() {
+        return Ok(());
+    }
+    let models = fixtures().join("../models");
+    let load = |name: &str| YoloDetector::load(&models.join(name), DetectorConfig::default());
+    let mut float = load("yolov8n-trash-320-seq-mix-e60.onnx")?;
+    let mut int8 = load("yolov8n-trash-320-seq-mix-e60-int8.onnx")?;
+    assert_eq!(
+        uw_core::Detector::class_names(&int8),
+        uw_core::Detector::class_names(&float)
+    );
+    assert_eq!(int8.input_size(), float.input_size());
+    assert_eq!(int8.parameter_count(), float.parameter_count());
+    let mut compared = 0;
+    for entry in std::fs::read_dir(sample(""))? {
+        let path = entry?.path();
+        if path.extension().is_none_or(|e| e != "jpg") {
+            continue;
+        }
+        let image = yolo::read_bgr(&path)?;
+        let quantised = int8.detect_bgr(&image)?;
+        for d in float
+            .detect_bgr(&image)?
+            .iter()
+            .filter(|d| d.score > CONFIDENT)
+        {
+            assert!(
+                quantised.iter().any(|q| q.class_id == d.class_id
+                    && q.bbox.iou(&d.bbox) > SAME_OBJECT_IOU
+                    && (q.score - d.score).abs() < SCORE_TOLERANCE),
+                "{}: INT8 misses {d:?}; it found {:?}",
+                path.display(),
+                &quantised[..quantised.len().min(3)]
+            );
+            compared += 1;
+        }
+    }
+    assert!(
+        compared >= 10,
+        "only {compared} confident detections to compare"
+    );
+    Ok(())
+}

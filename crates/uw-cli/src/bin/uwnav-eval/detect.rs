@@ -78,6 +78,14 @@ pub enum BackendArg {
 /// The better of the committed trained models (see `models/README.md` and `docs/results.md`).
 pub const DEFAULT_MODEL: &str = "models/yolov8n-trash-320.onnx";
 
+/// The INT8 model of Table 1 (`cargo xtask quantize`, issue #27) and the float model it was
+/// quantised from; `models/README.md` says why that one.
+pub const INT8_MODEL: &str = "models/yolov8n-trash-320-seq-mix-e60-int8.onnx";
+pub const INT8_SOURCE: &str = "models/yolov8n-trash-320-seq-mix-e60.onnx";
+
+/// The inference threads of Table 1's INT8 rows: a small vehicle computer's two cores, and one.
+pub const INT8_THREADS: [usize; 2] = [2, 1];
+
 /// The committed trained model when it is there, else the plumbing fixture.
 pub fn default_model(root: &Path) -> PathBuf {
     let trained = root.join(DEFAULT_MODEL);

@@ -417,6 +417,37 @@ struct Section {
     json: Value,
 }
 
+/// Table 1's INT8 rows: the quantised model and its float source on `args`' images, at each of
+/// [`crate::detect::INT8_THREADS`], the float one first (issue #27). Each run's files go to
+/// `<out>/int8/<model>-<threads>t/`.
+fn int8_rows(
+    root: &Path,
+    args: &crate::detect::DetectArgs,
+    out: &Path,
+) -> Result<(Vec<Vec<String>>, Value)> {
+    let mut rows = Vec::new();
+    let mut results = Vec::new();
+    for threads in crate::detect::INT8_THREADS {
+        for model in [crate::detect::INT8_SOURCE, crate::detect::INT8_MODEL] {
+            let model = root.join(model);
+            let stem = model.file_stem().map(|s| s.to_string_lossy().into_owned());
+            let run_out = out
+                .join("int8")
+                .join(format!("{}-{threads}t", stem.unwrap_or_default()));
+            std::fs::create_dir_all(&run_out)?;
+            let run = crate::detect::DetectArgs {
+                model: Some(model),
+                threads,
+                ..args.clone()
+            };
+            let r = crate::detect::evaluate(root, &run, &run_out)?;
+            rows.push(crate::detect::row(&r.json));
+            results.push(r.json);
+        }
+    }
+    Ok((rows, Value::Array(results)))
+}
+
 /// The embedded default: every evaluation that exists, on the default data.
 fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
     let plan_out = out.join("plan");
@@ -464,6 +495,10 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
     );
     let summary_rows = vec![crate::detect::summary_row(&detect.json)];
     let summary_json = detect.json["coco_summary"].clone();
+    let (int8_rows, int8_json) = int8_rows(root, &detect_args, &detect_out)?;
+    detect_rows.extend(int8_rows);
+    let mut detect_json = detect.json;
+    detect_json["int8"] = int8_json;
     let sections = vec![
         Section {
             title: "Table 1: detection".into(),
@@ -472,12 +507,16 @@ fn default_report(root: &Path, out: &Path, o: &DefaultOptions) -> Result<()> {
                 "model {}; conf 0.001, NMS IoU 0.7, max 300 per image; COCO-style = pycocotools' \
                  101-point AP (the exported detect/*.coco.json re-score identically); ultralytics-style \
                  = 101-point interp + trapezoid; FPS = 1000 / median per-image latency (letterbox, \
-                 inference, NMS) after 3 warm-up runs, decode excluded; PR curves in detect/pr_curve.png",
-                detect.json["model"].as_str().unwrap_or("?")
+                 inference, NMS) after 3 warm-up runs, decode excluded; PR curves in detect/pr_curve.png; \
+                 then the INT8 rows: {} (`cargo xtask quantize`, QDQ) beside its float source, at \
+                 {:?} threads, on the same images",
+                detect_json["model"].as_str().unwrap_or("?"),
+                crate::detect::INT8_MODEL,
+                crate::detect::INT8_THREADS,
             ),
             header: crate::detect::HEADER.to_vec(),
             rows: detect_rows,
-            json: detect.json,
+            json: detect_json,
         },
         Section {
             title: "Table 1b: the full COCO summary of Table 1's detections".into(),
