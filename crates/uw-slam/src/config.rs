@@ -72,8 +72,9 @@ pub struct SlamConfig {
     /// matches, the first correspondences of tracking and the pairs a new keyframe
     /// triangulates, instead of descriptor matching alone (which repetitive texture defeats).
     /// Off by default (on KITTI 07 it tracks every frame at 0.259 m against the descriptor
-    /// path's 0.2275 m); `flow_fallback_attempts` switches it on where descriptors fail, as
-    /// on the SUBVO pool (`docs/results.md`). True forces it from the first frame.
+    /// path's 0.2275 m); `flow_fallback_attempts` and `flow_fallback_on_loss` switch it on
+    /// where descriptors fail, as on the SUBVO pool (`docs/results.md`). True forces it from
+    /// the first frame.
     pub optical_flow: bool,
     /// With `optical_flow` off, flow is switched on for the rest of the sequence once this
     /// many initialisation attempts had enough descriptor matches and parallax but no motion
@@ -81,6 +82,18 @@ pub struct SlamConfig {
     /// tiled pool floor, sand ripples). 0 never switches. KITTI 07 and the simulated
     /// missions initialise before any such attempt (`docs/results.md`).
     pub flow_fallback_attempts: usize,
+    /// With `optical_flow` off, a frame that tracking loses (the descriptor search around the
+    /// motion model's prediction and the relocalisation both fail) switches flow on and is
+    /// tracked again, followed by flow from the frame before; flow then stays on. Repetitive
+    /// texture can let descriptors initialise and then lose every tile a few frames later
+    /// (the pool with a focal length 20 % off). KITTI 07 never loses a frame, so never
+    /// switches (`docs/results.md`).
+    pub flow_fallback_on_loss: bool,
+    /// A frame lost after an interval unlike the motion model's own is tracked again with
+    /// the model's motion over its own interval (one step), then with no motion: a low-rate
+    /// camera's long gap need not be motion (the vehicle slowed or stopped), and the stretched
+    /// prediction can lead the search past the right match.
+    pub retry_motion_hypotheses: bool,
     /// Burned-in overlays (a date stamp) found from the images and kept free of features.
     pub static_mask: crate::static_mask::StaticMaskConfig,
 }
@@ -112,6 +125,8 @@ impl Default for SlamConfig {
             stereo_min_depth_m: 0.3,
             optical_flow: false,
             flow_fallback_attempts: 3,
+            flow_fallback_on_loss: true,
+            retry_motion_hypotheses: true,
             static_mask: crate::static_mask::StaticMaskConfig::default(),
         }
     }

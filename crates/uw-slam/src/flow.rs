@@ -13,7 +13,7 @@
 
 use opencv::core::{self, Mat, Point2f, Size, TermCriteria, Vector};
 use opencv::prelude::*;
-use opencv::video;
+use opencv::{imgproc, video};
 
 /// Side of the window each point is tracked with, pixels.
 const WINDOW_PX: i32 = 21;
@@ -58,6 +58,48 @@ pub(crate) fn track(
             (ok && ok_back && inside && round_trip <= MAX_ROUND_TRIP_PX).then_some((to.x, to.y))
         })
         .collect())
+}
+
+/// Images are shrunk by this factor before phase correlation: the whole-image shift needs
+/// coarse structure only, and tile-sized texture then blurs away.
+const SHIFT_SCALE: f64 = 0.25;
+/// A phase-correlation peak below this response (of 1 for a pure shift) is no shift.
+const MIN_SHIFT_RESPONSE: f64 = 0.03;
+/// Frames whose shrunk grey levels vary less than this (standard deviation) have no
+/// structure to correlate: blank water, a covered lens.
+const MIN_SHIFT_CONTRAST: f64 = 2.0;
+
+/// How far the image as a whole moved from `previous` to `next`, pixels (phase correlation of
+/// the shrunk frames, Hann-windowed); `None` where no clear peak says so. A prior for flow
+/// where the motion model is lost: a turn or a jump across a gap moves the whole view.
+pub(crate) fn image_shift(previous: &Mat, next: &Mat) -> opencv::Result<Option<(f64, f64)>> {
+    let shrink = |image: &Mat| -> opencv::Result<Mat> {
+        let mut small = Mat::default();
+        imgproc::resize(
+            image,
+            &mut small,
+            Size::default(),
+            SHIFT_SCALE,
+            SHIFT_SCALE,
+            imgproc::INTER_AREA,
+        )?;
+        let mut float = Mat::default();
+        small.convert_to(&mut float, core::CV_64F, 1.0, 0.0)?;
+        Ok(float)
+    };
+    let (a, b) = (shrink(previous)?, shrink(next)?);
+    for image in [&a, &b] {
+        let (mut mean, mut deviation) = (Mat::default(), Mat::default());
+        core::mean_std_dev(image, &mut mean, &mut deviation, &core::no_array())?;
+        if *deviation.at::<f64>(0)? < MIN_SHIFT_CONTRAST {
+            return Ok(None);
+        }
+    }
+    let mut window = Mat::default();
+    imgproc::create_hanning_window(&mut window, a.size()?, core::CV_64F)?;
+    let mut response = 0.0;
+    let shift = imgproc::phase_correlate(&a, &b, &window, Some(&mut response))?;
+    Ok((response >= MIN_SHIFT_RESPONSE).then(|| (shift.x / SHIFT_SCALE, shift.y / SHIFT_SCALE)))
 }
 
 /// OpenCV's pyramidal Lucas-Kanade from `points` in `from` to `to`, starting at `guess` when
@@ -217,6 +259,20 @@ mod tests {
             unguided * 4 < corners.len(),
             "{unguided} followed without a prediction"
         );
+        Ok(())
+    }
+
+    #[test]
+    fn phase_correlation_finds_the_shift_of_the_whole_view() -> opencv::Result<()> {
+        // Two and a half tiles: the shrunk frames keep the mottling and lose the grout, so
+        // the peak is the true shift, not a tile period off; a flat frame has no clear peak.
+        let (dx, dy) = (30.0, -12.0);
+        let (before, after) = (tiles(16, 0.0, 0.0)?, tiles(16, dx, dy)?);
+        let found = image_shift(&before, &after)?;
+        let (x, y) = found.unwrap_or((f64::NAN, f64::NAN));
+        assert!((x - dx).hypot(y - dy) < 2.0, "shift ({x}, {y})");
+        let flat = Mat::new_rows_cols_with_default(240, 320, core::CV_8UC1, Scalar::all(90.0))?;
+        assert_eq!(image_shift(&flat, &flat)?, None);
         Ok(())
     }
 

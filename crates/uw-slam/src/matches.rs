@@ -160,7 +160,8 @@ mod tests {
         );
         let (features, seen) = scene.seen_from(&truth);
         let (in_keyframe, seen_there) = scene.seen_from(&Isometry3::identity());
-        t.step_tracking(&features, &[], &[], stamp(0.1)?, Some(0.1), &[])?;
+        let motion = t.predicted_motion(Some(0.1));
+        t.step_tracking(&features, &[], &[], stamp(0.1)?, (&motion, Some(0.1)), &[])?;
         // What `step` does after each frame.
         t.previous_features = features.clone();
         let matches = t.last_matches();

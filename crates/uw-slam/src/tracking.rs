@@ -242,9 +242,9 @@ impl MonoTracker {
         &mut self,
         features: &Features,
         followed: &[(usize, usize)],
-        interval_s: Option<f64>,
+        motion: &Isometry3<f64>,
     ) -> Result<Option<PoseFix>, SlamError> {
-        let predicted = self.predicted_motion(interval_s) * self.camera_from_map;
+        let predicted = motion * self.camera_from_map;
         // The points optical flow followed first: flow finds the right tile corner where a
         // window search around the prediction finds its neighbours too.
         let mut pairs = followed.to_vec();
@@ -283,19 +283,30 @@ impl MonoTracker {
     /// than the one it was measured over. Cameras that log at a low rate skip frames: a 2 s gap
     /// after 1 s steps is twice the motion.
     pub(crate) fn predicted_motion(&self, interval_s: Option<f64>) -> Isometry3<f64> {
-        let ratio = match (interval_s, self.velocity_interval_s) {
-            (Some(now), Some(then)) if then > 0.0 => now / then,
-            _ => return self.velocity,
-        };
-        // Jitter of a steady frame rate is not a change of motion.
-        if (ratio - 1.0).abs() <= RATE_JITTER {
+        let Some(ratio) = self.motion_ratio(interval_s) else {
             return self.velocity;
-        }
+        };
         let ratio = ratio.min(MAX_MOTION_EXTRAPOLATION);
         Isometry3::from_parts(
             Translation3::from(self.velocity.translation.vector * ratio),
             self.velocity.rotation.powf(ratio),
         )
+    }
+
+    /// How much longer or shorter `interval_s` is than the motion model's own interval, where
+    /// that is more than a steady frame rate's jitter; `None` where the model applies as it is.
+    fn motion_ratio(&self, interval_s: Option<f64>) -> Option<f64> {
+        let ratio = match (interval_s, self.velocity_interval_s) {
+            (Some(now), Some(then)) if then > 0.0 => now / then,
+            _ => return None,
+        };
+        ((ratio - 1.0).abs() > RATE_JITTER).then_some(ratio)
+    }
+
+    /// Whether the prediction over `interval_s` scales the motion model (a longer or shorter
+    /// interval than the one it was measured over).
+    pub(crate) fn motion_is_stretched(&self, interval_s: Option<f64>) -> bool {
+        self.motion_ratio(interval_s).is_some()
     }
 
     /// The live points a relocalisation matches: those of the [`RELOCALISATION_CANDIDATES`]
@@ -442,7 +453,9 @@ mod tests {
             Vector3::new(0.0, 0.01, 0.0),
         );
         let (features, _) = scene.seen_from(&truth);
-        let (pose, inliers) = t.track_frame(&features, &[], None)?.ok_or("not tracked")?;
+        let (pose, inliers) = t
+            .track_frame(&features, &[], &Isometry3::identity())?
+            .ok_or("not tracked")?;
         assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         assert!(pose.rotation.angle_to(&truth.rotation) < 1e-5);
         assert_eq!(inliers.len(), features.len());
@@ -464,7 +477,10 @@ mod tests {
         assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         let (elsewhere, _) = Scene::new(300, 7).seen_from(&truth);
         assert!(t.relocalise(&elsewhere)?.is_none());
-        assert!(t.track_frame(&elsewhere, &[], None)?.is_none());
+        assert!(
+            t.track_frame(&elsewhere, &[], &Isometry3::identity())?
+                .is_none()
+        );
         Ok(())
     }
 

@@ -1,0 +1,88 @@
+//! Monocular tracking on real pool footage (SUBVO, `../shared/datasets/subvo_pool_0_109`, 110
+//! frames at about 1 Hz over a tiled floor) with the default configuration: descriptor
+//! matching cannot hold the tiles, and optical flow is switched on where it fails, while
+//! initialising or, with a focal length 20 % off, when tracking first loses a frame, which is
+//! then tried again under other motion predictions.
+
+use uw_core::{Tracker, TrackingState};
+use uw_slam::kitti::KittiSequence;
+use uw_slam::{MonoTracker, SlamConfig};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Frames tracked, and the frame optical flow was switched on from.
+type Outcome = (usize, Option<usize>);
+
+/// Frames tracked and the frame flow was switched on from, with the focal length scaled.
+fn track(
+    focal_scale: f64,
+    config: SlamConfig,
+) -> Result<Option<Outcome>, Box<dyn std::error::Error>> {
+    let Some(dir) = uw_core::data::shared_dataset("subvo_pool_0_109")? else {
+        return Ok(None);
+    };
+    let sequence = KittiSequence::open(&dir)?;
+    let mut intrinsics = sequence.intrinsics;
+    intrinsics.fx *= focal_scale;
+    intrinsics.fy *= focal_scale;
+    let mut tracker = MonoTracker::new(intrinsics, config)?;
+    let mut tracked = 0;
+    for i in 0..sequence.images.len() {
+        if tracker.track(&sequence.frame(i)?, &[])?.state == TrackingState::Ok {
+            tracked += 1;
+        }
+    }
+    Ok(Some((tracked, tracker.optical_flow_since())))
+}
+
+#[test]
+fn a_focal_length_20_percent_off_either_way_is_tracked_through_losses() -> TestResult {
+    let Some((short, since)) = track(0.8, SlamConfig::default())? else {
+        return Ok(());
+    };
+    let Some((long, _)) = track(1.2, SlamConfig::default())? else {
+        return Ok(());
+    };
+    let without = SlamConfig {
+        flow_fallback_on_loss: false,
+        retry_motion_hypotheses: false,
+        ..SlamConfig::default()
+    };
+    let Some((descriptors_only, never)) = track(0.8, without)? else {
+        return Ok(());
+    };
+    eprintln!(
+        "SUBVO, focal x0.8: {short} tracked, flow from frame {since:?}; x1.2: {long}; \
+         x0.8 without the retries of a lost frame: {descriptors_only}"
+    );
+    // Measured: 78 (x0.8, flow from frame 25) and 76 (x1.2) tracked, 24 without the retries
+    // (docs/results.md).
+    assert_eq!(never, None);
+    assert!(
+        descriptors_only <= 30,
+        "{descriptors_only} tracked by descriptors alone"
+    );
+    assert!(
+        since.is_some_and(|f| f <= descriptors_only + 1),
+        "flow from {since:?}"
+    );
+    for (scale, tracked) in [(0.8, short), (1.2, long)] {
+        assert!(
+            tracked >= 2 * descriptors_only + 20,
+            "x{scale}: {tracked} tracked"
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn the_default_configuration_initialises_on_the_tiles() -> TestResult {
+    let Some((tracked, since)) = track(1.0, SlamConfig::default())? else {
+        return Ok(());
+    };
+    eprintln!("SUBVO: {tracked} tracked, flow from frame {since:?}");
+    // Measured: 76 of 110, flow from frame 5 (docs/results.md).
+    assert!(since.is_some_and(|f| f <= 10), "flow from {since:?}");
+    assert!(tracked >= 75, "{tracked} of 110 tracked");
+    Ok(())
+}
