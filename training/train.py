@@ -109,7 +109,7 @@ def model_config(arch: str) -> str:
 # Training settings this script passes itself; `--hyp` may not override them.
 OWN_SETTINGS = {
     "data", "imgsz", "epochs", "time", "close_mosaic", "batch", "seed", "deterministic", "device",
-    "workers", "pretrained", "plots", "val", "amp", "project", "name", "exist_ok", "trainer",
+    "workers", "cache", "pretrained", "plots", "val", "amp", "project", "name", "exist_ok", "trainer",
 }
 
 
@@ -156,6 +156,13 @@ def main() -> None:
         "than that keeps mosaic throughout)",
     )
     p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--workers", type=int, default=2, help="data-loader processes (2 for the 2-core machine)")
+    p.add_argument(
+        "--cache",
+        choices=["none", "ram", "disk"],
+        default="none",
+        help="ultralytics' image cache: `ram` where memory allows and the loader is the bottleneck (a GPU)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--name", default=None)
@@ -257,7 +264,8 @@ def main() -> None:
             seed=a.seed,
             deterministic=True,
             device=a.device,
-            workers=2,
+            workers=a.workers,
+            cache=False if a.cache == "none" else a.cache,
             pretrained=False,
             plots=False,
             val=False,
