@@ -102,6 +102,9 @@ pub struct MonoTracker {
     pub(crate) flow_on: bool,
     /// The frame (index from 0) from which flow has been on.
     pub(crate) flow_since_frame: Option<usize>,
+    /// The last frame tracked before the current loss, and the stamp of the latest tracked.
+    last_tracked: Option<LastTracked>,
+    last_tracked_stamp: Option<Timestamp>,
 }
 
 /// What optical flow followed into a frame's features ([`MonoTracker::features_of`]).
@@ -110,6 +113,15 @@ struct Links {
     points: Vec<(usize, usize)>,
     /// `(newest keyframe's feature, feature)`.
     chains: Vec<(usize, usize)>,
+}
+
+/// The last frame tracked before a loss, kept to follow later frames from by flow.
+#[derive(Debug)]
+struct LastTracked {
+    grey: Mat,
+    features: Features,
+    motion: MotionState,
+    stamp: Option<Timestamp>,
 }
 
 /// One more try at a frame tracking lost ([`MonoTracker::retries`]).
@@ -121,6 +133,7 @@ struct Retry {
 }
 
 /// The part of [`MonoTracker`] that a lost frame resets, kept to track the frame again.
+#[derive(Debug)]
 struct MotionState {
     velocity: Isometry3<f64>,
     velocity_interval_s: Option<f64>,
@@ -156,6 +169,8 @@ impl MonoTracker {
             last_triangulated: Vec::new(),
             flow_on: config.optical_flow,
             flow_since_frame: config.optical_flow.then_some(0),
+            last_tracked: None,
+            last_tracked_stamp: None,
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -362,7 +377,7 @@ impl MonoTracker {
             State::Tracking | State::Lost => {
                 let before_loss =
                     matches!(self.state, State::Tracking).then(|| self.motion_state());
-                let motion = self.predicted_motion(interval_s);
+                let was_lost = matches!(self.state, State::Lost);
                 let mut result = self.step_tracking(
                     &features,
                     &links.points,
@@ -399,6 +414,27 @@ impl MonoTracker {
                             break;
                         }
                     }
+                    if result.state == TrackingState::Lost
+                        && let Some(grey) = &self.previous_grey
+                    {
+                        self.last_tracked = Some(LastTracked {
+                            grey: grey.clone(),
+                            features: self.previous_features.clone(),
+                            motion: before,
+                            stamp: self.last_tracked_stamp,
+                        });
+                    }
+                }
+                if was_lost
+                    && result.state == TrackingState::Lost
+                    && let Some(relocalised) =
+                        self.relocalise_by_flow(&grey, &mask, frame.stamp, detections)?
+                {
+                    (features, result) = relocalised;
+                }
+                if result.state == TrackingState::Ok {
+                    self.last_tracked = None;
+                    self.last_tracked_stamp = Some(frame.stamp);
                 }
                 Ok(result)
             }
@@ -434,6 +470,43 @@ impl MonoTracker {
                 chains,
             },
         ))
+    }
+
+    /// A lost frame followed by flow from the last tracked one, from where the whole image's
+    /// shift puts its points: on repetitive texture, where relocalisation by descriptors finds
+    /// the wrong tiles. `None` (still lost, the last tracked frame kept) where it fails.
+    fn relocalise_by_flow(
+        &mut self,
+        grey: &Mat,
+        mask: &Mat,
+        stamp: Timestamp,
+        detections: &[Detection],
+    ) -> Result<Option<(Features, TrackedFrame)>, SlamError> {
+        let Some(last) = self.last_tracked.take().filter(|_| self.flow_on) else {
+            return Ok(None);
+        };
+        let motion = flow::image_shift(&last.grey, grey)?
+            .map_or_else(Isometry3::identity, |shift| {
+                rotation_for_shift(&self.intrinsics, shift)
+            });
+        self.restore_motion_state(&last.motion);
+        self.previous_grey = Some(last.grey.clone());
+        self.previous_features = last.features.clone();
+        let (features, links) = self.features_of(grey, mask, &motion)?;
+        let interval_s = last.stamp.map(|s| stamp - s);
+        let result = self.step_tracking(
+            &features,
+            &links.points,
+            &links.chains,
+            stamp,
+            (&motion, interval_s),
+            detections,
+        )?;
+        if result.state == TrackingState::Ok {
+            return Ok(Some((features, result)));
+        }
+        self.last_tracked = Some(last);
+        Ok(None)
     }
 
     /// How a frame that tracking has just lost is tried again, in order (with the motion

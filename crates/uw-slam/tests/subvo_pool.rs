@@ -55,8 +55,8 @@ fn a_focal_length_20_percent_off_either_way_is_tracked_through_losses() -> TestR
         "SUBVO, focal x0.8: {short} tracked, flow from frame {since:?}; x1.2: {long}; \
          x0.8 without the retries of a lost frame: {descriptors_only}"
     );
-    // Measured: 78 (x0.8, flow from frame 25) and 76 (x1.2) tracked, 24 without the retries
-    // (docs/results.md).
+    // Measured in docs/results.md (session 18): 24 tracked at x0.8 without the retries, 3 to 4
+    // times as many with them.
     assert_eq!(never, None);
     assert!(
         descriptors_only <= 30,
