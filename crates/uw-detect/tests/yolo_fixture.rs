@@ -48,6 +48,19 @@ fn sample(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// The sample's JPEG images, in name order.
+fn sample_images() -> std::io::Result<Vec<PathBuf>> {
+    let mut images = Vec::new();
+    for entry in std::fs::read_dir(sample(""))? {
+        let path = entry?.path();
+        if path.extension().is_some_and(|e| e == "jpg") {
+            images.push(path);
+        }
+    }
+    images.sort();
+    Ok(images)
+}
+
 #[test]
 fn metadata_shape_and_parameters() -> TestResult {
     if !runtime_available() {
@@ -229,11 +242,7 @@ fn test_time_passes_find_objects_where_the_plain_pass_does() -> TestResult {
     let model = fixtures().join("../models/yolov8n-trash-320.onnx");
     let mut detector = YoloDetector::load(&model, DetectorConfig::default())?;
     let mut checked = 0;
-    for entry in std::fs::read_dir(sample(""))? {
-        let path = entry?.path();
-        if path.extension().is_none_or(|e| e != "jpg") {
-            continue;
-        }
+    for path in sample_images()? {
         let image = yolo::read_bgr(&path)?;
         let w = image.cols() as f32;
         let plain = detector.detect_pass(&image, 1.0, false)?;
@@ -300,11 +309,7 @@ fn the_int8_model_finds_what_its_float_source_finds() -> TestResult {
     assert_eq!(int8.input_size(), float.input_size());
     assert_eq!(int8.parameter_count(), float.parameter_count());
     let mut compared = 0;
-    for entry in std::fs::read_dir(sample(""))? {
-        let path = entry?.path();
-        if path.extension().is_none_or(|e| e != "jpg") {
-            continue;
-        }
+    for path in sample_images()? {
         let image = yolo::read_bgr(&path)?;
         let quantised = int8.detect_bgr(&image)?;
         for d in float
