@@ -59,6 +59,7 @@ pub mod loop_closure;
 mod map;
 pub mod matches;
 pub mod ply;
+mod recovery;
 mod revisits;
 pub mod static_mask;
 #[cfg(test)]
