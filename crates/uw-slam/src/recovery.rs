@@ -123,7 +123,10 @@ impl MonoTracker {
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<Option<(Features, TrackedFrame)>, SlamError> {
-        let Some(last) = self.last_tracked.take().filter(|_| self.flow_on) else {
+        if !self.flow_on {
+            return Ok(None);
+        }
+        let Some(last) = self.last_tracked.take() else {
             return Ok(None);
         };
         let motion = flow::image_shift(&last.grey, grey)?
