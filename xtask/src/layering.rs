@@ -18,7 +18,7 @@ use serde_json::Value;
 
 /// Crates that must stay light.
 pub const GUARDED: &[&str] = &[
-    "uw-core", "uw-ekf", "uw-grid", "uw-plan", "uw-traj", "uw-ros",
+    "uw-core", "uw-ekf", "uw-grid", "uw-plan", "uw-traj", "uw-ros", "uw-zenoh",
 ];
 /// Packages they must not reach through normal dependencies.
 pub const FORBIDDEN: &[&str] = &["ort", "ort-sys", "opencv", "opencv-binding-generator"];

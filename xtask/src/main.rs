@@ -239,6 +239,10 @@ fn warn_if_disk_low(root: &std::path::Path) {
     }
 }
 
+/// The tests, clippy and the interop binaries cover the Zenoh stages too (off in a default
+/// build).
+const ZENOH_FEATURE: &str = "uw-cli/zenoh";
+
 fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     let tools = if no_provision {
         provision::Tools::existing(root)
@@ -270,6 +274,8 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
             "clippy",
             "--workspace",
             "--all-targets",
+            "--features",
+            ZENOH_FEATURE,
             "--",
             "-D",
             "warnings",
@@ -278,10 +284,26 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
     if provision::has_nextest() {
         run(
             "tests",
-            &["nextest", "run", "--workspace", "--no-fail-fast"],
+            &[
+                "nextest",
+                "run",
+                "--workspace",
+                "--features",
+                ZENOH_FEATURE,
+                "--no-fail-fast",
+            ],
         )?;
     } else {
-        run("tests", &["test", "--workspace", "--no-fail-fast"])?;
+        run(
+            "tests",
+            &[
+                "test",
+                "--workspace",
+                "--features",
+                ZENOH_FEATURE,
+                "--no-fail-fast",
+            ],
+        )?;
     }
     run("doc tests", &["test", "--workspace", "--doc"])?;
     eprintln!("\n==> docs: RUSTDOCFLAGS=\"-D warnings\" cargo doc --workspace --no-deps");
@@ -308,6 +330,8 @@ fn test(root: &std::path::Path, no_provision: bool) -> Result<()> {
             "uwnav",
             "--bin",
             "uwnav-eval",
+            "--features",
+            ZENOH_FEATURE,
         ],
     )?;
     let mut env = tools.env();

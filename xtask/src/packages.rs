@@ -24,6 +24,7 @@ const PUBLISHED: &[&str] = &[
     "uw-plan",
     "uw-sim",
     "uw-ros",
+    "uw-zenoh",
     "uw-detect",
     "uw-slam",
     "uw-pipeline",

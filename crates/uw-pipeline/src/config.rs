@@ -29,6 +29,77 @@ pub enum DetectorChoice {
         /// The detector's settings.
         config: DetectorConfig,
     },
+    /// A detector service on another machine, over Zenoh (`uwnav serve detector`; the session
+    /// is `[zenoh]`'s). Needs a uwnav built with the `zenoh` feature.
+    Remote(RemoteDetectorConfig),
+}
+
+/// How frames travel to a remote detector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameCodec {
+    /// Lossless: the service's boxes equal a local detector's.
+    Png,
+    /// Lossy and about 10x smaller, for a thin tether (`jpeg_quality`).
+    Jpeg,
+}
+
+/// A remote detector (`[detector] kind = "remote"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RemoteDetectorConfig {
+    /// The service's key prefix (its `--key`).
+    pub key: String,
+    /// A frame not answered within this is a frame without boxes, milliseconds.
+    pub timeout_ms: u64,
+    /// How frames are compressed on the wire.
+    pub codec: FrameCodec,
+    /// JPEG quality when `codec = "jpeg"`, 1-100.
+    pub jpeg_quality: u8,
+    /// Class names until the service says otherwise (it is asked at start).
+    pub class_names: Vec<String>,
+}
+
+impl Default for RemoteDetectorConfig {
+    fn default() -> Self {
+        Self {
+            key: "uwnav/detector".into(),
+            // A CPU detector answers in 20-100 ms; a tether adds its round trip.
+            timeout_ms: 2000,
+            codec: FrameCodec::Png,
+            jpeg_quality: 90,
+            class_names: ["plastic", "bio", "rov"].map(String::from).into(),
+        }
+    }
+}
+
+/// The Zenoh session of a run (`[zenoh]`): the remote detector's and the live publisher's.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohConfig {
+    /// A Zenoh configuration file (JSON5, as Zenoh documents it: mode, endpoints, TLS,
+    /// user/password); none: a loopback-only peer connecting to tcp/127.0.0.1:7447.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub config: Option<PathBuf>,
+    /// Publish the run's topics (those of `run.mcap`) live, as rmw_zenoh lays out ROS 2
+    /// topics.
+    pub publish: bool,
+    /// The ROS domain id of the published key expressions.
+    pub domain_id: u32,
+    /// The last level of the key expressions: `"rihs01"`, the type's hash, for ROS 2 Jazzy
+    /// and later; `"humble"` for Humble's rmw_zenoh (`TypeHashNotSupported`).
+    pub type_hash: TypeHashStyle,
+}
+
+/// How published key expressions end (`[zenoh] type_hash`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TypeHashStyle {
+    /// The REP-2011 hash of the type (Jazzy and later).
+    #[default]
+    Rihs01,
+    /// `TypeHashNotSupported` (Humble).
+    Humble,
 }
 
 /// Which estimator fuses the sensors.
@@ -54,6 +125,10 @@ pub struct RunConfig {
     pub lockstep_detection: bool,
     /// Oldest detections used for a frame when not in lockstep, seconds.
     pub max_detection_age_s: f64,
+    /// Feed frames no faster than their stamps, so that a simulated or recorded run goes at
+    /// the pace of a live one (for live subscribers, remote stages, fault drills). Off: as
+    /// fast as the stages go.
+    pub realtime: bool,
     /// Distance the vehicle travels (by the fused estimate) after SLAM initialises before the
     /// map scale is fitted and SLAM poses are fused.
     pub scale_warmup_m: f64,
@@ -99,6 +174,7 @@ impl Default for RunConfig {
             detection_queue: 1,
             lockstep_detection: false,
             max_detection_age_s: 0.3,
+            realtime: false,
             scale_warmup_m: 2.0,
             max_scale_residual: 0.05,
             scale_prior_sigma: 0.05,
@@ -143,6 +219,8 @@ pub struct PipelineConfig {
     pub mcap: crate::mcap_out::McapConfig,
     /// Where `uwnav run --mcap` finds each sensor in a bag (`[mcap_input]`).
     pub mcap_input: crate::mcap_in::BagInputConfig,
+    /// The Zenoh session, for a remote detector and live topics (`[zenoh]`).
+    pub zenoh: ZenohConfig,
 }
 
 impl Default for PipelineConfig {
@@ -168,6 +246,7 @@ impl Default for PipelineConfig {
             planner: PlannerConfig::default(),
             mcap: crate::mcap_out::McapConfig::default(),
             mcap_input: crate::mcap_in::BagInputConfig::default(),
+            zenoh: ZenohConfig::default(),
         }
     }
 }
@@ -257,6 +336,17 @@ mod tests {
             ..config
         };
         assert_eq!(PipelineConfig::from_toml(&yolo.to_toml()?)?, yolo);
+        let remote = PipelineConfig {
+            detector: DetectorChoice::Remote(RemoteDetectorConfig::default()),
+            zenoh: ZenohConfig {
+                config: Some("zenoh.json5".into()),
+                publish: true,
+                domain_id: 3,
+                type_hash: TypeHashStyle::Humble,
+            },
+            ..yolo
+        };
+        assert_eq!(PipelineConfig::from_toml(&remote.to_toml()?)?, remote);
         Ok(())
     }
 

@@ -4,13 +4,14 @@ use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use uw_core::{Detection, Detector, ImageFrame, Timestamp};
+use uw_core::{Detection, Detector, ImageFrame, StageErrorKind, Timestamp};
 
 /// What the worker sends back for one frame.
 pub struct DetectionResult {
     pub frame_index: usize,
     pub stamp: Timestamp,
-    pub detections: Result<Vec<Detection>, String>,
+    /// The boxes, or what the detector said with the kind of its error.
+    pub detections: Result<Vec<Detection>, (StageErrorKind, String)>,
     pub seconds: f64,
 }
 
@@ -30,7 +31,7 @@ impl DetectionWorker {
             .spawn(move || {
                 for (frame_index, frame) in job_rx {
                     let started = Instant::now();
-                    let detections = detector.detect(&frame).map_err(|e| e.to_string());
+                    let detections = detector.detect(&frame).map_err(|e| (e.kind, e.to_string()));
                     let result = DetectionResult {
                         frame_index,
                         stamp: frame.stamp,

@@ -37,10 +37,14 @@ pub mod output;
 mod pipeline;
 mod record;
 pub mod recorded;
+pub mod remote;
 pub mod sim;
 
 pub use anchor::{MapAnchor, ScaleFit};
-pub use config::{DetectorChoice, EstimatorChoice, PipelineConfig, RunConfig};
+pub use config::{
+    DetectorChoice, EstimatorChoice, FrameCodec, PipelineConfig, RemoteDetectorConfig, RunConfig,
+    ZenohConfig,
+};
 pub use pipeline::{MapperObject, Pipeline, Stages};
 pub use record::{Counts, DetectionLine, FrameRecord, MAX_NOTES, PlanRecord, RunRecord};
 

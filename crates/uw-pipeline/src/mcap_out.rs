@@ -1,5 +1,6 @@
-//! `run.mcap`: the run as a ROS 2 bag (MCAP, `ros2msg` schemas, CDR), for Foxglove, `ros2 bag`
-//! and any MCAP reader. Frames and conventions: [`uw_ros::convert`].
+//! The run's ROS 2 topics: `run.mcap`, the run as a ROS 2 bag (MCAP, `ros2msg` schemas, CDR),
+//! for Foxglove, `ros2 bag` and any MCAP reader; and, with `[zenoh] publish`, the same messages
+//! live over Zenoh ([`crate::remote`]). Frames and conventions: [`uw_ros::convert`].
 //!
 //! | topic | type | when |
 //! |---|---|---|
@@ -14,7 +15,7 @@
 //! | `/uwnav/route` | `nav_msgs/Path` | every (re)plan |
 //!
 //! Messages are logged at their data's stamp. The recorder ends a chunk at least once a second
-//! ([`McapRecorder::record`]), so a run killed part way leaves a bag that the standard readers
+//! ([`TopicRecorder::record`]), so a run killed part way leaves a bag that the standard readers
 //! read up to its last second; the final map, grid and route and the summary (the index that
 //! lets a reader seek) are what such a bag lacks.
 
@@ -24,8 +25,9 @@ use std::time::{Duration, Instant};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use uw_core::{ImageFrame, SemanticWorldPoint, Timestamp};
-use uw_ros::{BagWriter, RosError, convert, msg};
+use uw_ros::{BagWriter, RosError, RosMessage, TopicSink, convert, msg};
 
+use crate::remote::LiveSink;
 use crate::{Pipeline, PipelineError, RunRecord, Stages};
 
 /// What `run.mcap` holds (`[mcap]`).
@@ -79,10 +81,11 @@ fn log_time(stamp: Timestamp) -> u64 {
     convert::nanos_from_stamp(stamp).max(0) as u64
 }
 
-/// Writes `run.mcap` as the run goes (see the module docs).
-pub struct McapRecorder {
-    path: PathBuf,
-    bag: BagWriter,
+/// Sends the run's topics as the run goes (see the module docs) to `run.mcap`, to a live
+/// sink (uw-zenoh's publisher), or to both: each message is encoded once.
+pub struct TopicRecorder {
+    bag: Option<(PathBuf, BagWriter)>,
+    live: Option<LiveSink>,
     config: McapConfig,
     body_from_camera: Isometry3<f64>,
     /// Fused poses, SLAM poses, detections, plans and map snapshots already logged.
@@ -92,6 +95,11 @@ pub struct McapRecorder {
     last_flush: Instant,
     /// Time spent converting, encoding and writing.
     busy: Duration,
+    /// Messages per topic.
+    messages: std::collections::BTreeMap<String, u32>,
+    /// Why the bag, or the live sink, stopped (the other goes on).
+    bag_failed: Option<String>,
+    live_failed: Option<String>,
 }
 
 /// What a completed `run.mcap` holds, for `run.json`.
@@ -106,23 +114,22 @@ pub struct McapSummary {
     pub writer_s: f64,
 }
 
-impl std::fmt::Debug for McapRecorder {
+impl std::fmt::Debug for TopicRecorder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("McapRecorder")
-            .field("path", &self.path)
-            .field("topics", &self.bag.topics())
+        f.debug_struct("TopicRecorder")
+            .field("bag", &self.bag.as_ref().map(|(path, _)| path))
+            .field("live", &self.live.is_some())
+            .field("messages", &self.messages)
             .finish_non_exhaustive()
     }
 }
 
-impl McapRecorder {
-    /// Creates `dir/run.mcap`.
-    pub fn create(dir: &Path, config: &McapConfig) -> Result<Self, PipelineError> {
-        let path = dir.join("run.mcap");
-        let bag = BagWriter::create(&path).map_err(|e| bag_error(&path, e))?;
-        Ok(Self {
-            path,
-            bag,
+impl TopicRecorder {
+    /// A recorder with no sink yet: add [`Self::with_bag`] or [`Self::with_live`].
+    pub fn new(config: &McapConfig) -> Self {
+        Self {
+            bag: None,
+            live: None,
             config: config.clone(),
             body_from_camera: Isometry3::identity(),
             written: [0; 4],
@@ -130,20 +137,85 @@ impl McapRecorder {
             frames: 0,
             last_flush: Instant::now(),
             busy: Duration::ZERO,
-        })
+            messages: std::collections::BTreeMap::new(),
+            bag_failed: None,
+            live_failed: None,
+        }
     }
 
-    /// The bag's path.
-    pub fn path(&self) -> &Path {
-        &self.path
+    /// Also writes `dir/run.mcap` (created now).
+    pub fn with_bag(mut self, dir: &Path) -> Result<Self, PipelineError> {
+        let path = dir.join("run.mcap");
+        let bag = BagWriter::create(&path).map_err(|e| bag_error(&path, e))?;
+        self.bag = Some((path, bag));
+        Ok(self)
     }
 
-    /// Logs what `pipeline` gained with `frame` (the frame it just processed).
-    pub fn record(&mut self, pipeline: &Pipeline, frame: &ImageFrame) -> Result<(), RosError> {
+    /// Also sends every message to `sink` (the live topics).
+    pub fn with_live(mut self, sink: LiveSink) -> Self {
+        self.live = Some(sink);
+        self
+    }
+
+    /// Whether it has a sink left.
+    pub fn is_active(&self) -> bool {
+        self.bag.is_some() || self.live.is_some()
+    }
+
+    /// Why `run.mcap` stopped growing, and why the live topics stopped, if they did.
+    pub fn failures(&self) -> (Option<&str>, Option<&str>) {
+        (self.bag_failed.as_deref(), self.live_failed.as_deref())
+    }
+
+    /// Logs what `pipeline` gained with `frame` (the frame it just processed). A sink that
+    /// fails is dropped and says why in [`Self::failures`]; the other goes on.
+    pub fn record(&mut self, pipeline: &Pipeline, frame: &ImageFrame) {
         let started = Instant::now();
-        let result = self.record_frame(pipeline, frame);
+        if let Err(e) = self.record_frame(pipeline, frame) {
+            // Only conversions fail here (the sinks' own errors are taken in `write`).
+            self.bag_failed.get_or_insert_with(|| e.to_string());
+            self.bag = None;
+        }
         self.busy += started.elapsed();
-        result
+    }
+
+    /// Encodes `message` once and sends it to each sink.
+    fn write<M: RosMessage>(
+        &mut self,
+        topic: &str,
+        log_time_ns: u64,
+        message: &M,
+    ) -> Result<(), RosError> {
+        let payload = uw_ros::cdr::encode(message)?;
+        *self.messages.entry(topic.to_string()).or_insert(0) += 1;
+        if let Some((path, bag)) = &mut self.bag
+            && let Err(e) = bag.send(topic, M::NAME, log_time_ns, &payload)
+        {
+            self.bag_failed = Some(format!("{}: {e}", path.display()));
+            self.bag = None;
+        }
+        if let Some(live) = &mut self.live
+            && let Err(e) = live.send(topic, M::NAME, log_time_ns, &payload)
+        {
+            self.live_failed = Some(e.to_string());
+            self.live = None;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) {
+        if let Some((path, bag)) = &mut self.bag
+            && let Err(e) = TopicSink::flush(bag)
+        {
+            self.bag_failed = Some(format!("{}: {e}", path.display()));
+            self.bag = None;
+        }
+        if let Some(live) = &mut self.live
+            && let Err(e) = live.flush()
+        {
+            self.live_failed = Some(e.to_string());
+            self.live = None;
+        }
     }
 
     fn record_frame(&mut self, pipeline: &Pipeline, frame: &ImageFrame) -> Result<(), RosError> {
@@ -160,9 +232,9 @@ impl McapRecorder {
         {
             let stamp = log_time(frame.stamp);
             let image = convert::compressed_image(frame, self.config.jpeg_quality)?;
-            self.bag.write(topics::IMAGE, stamp, &image)?;
+            self.write(topics::IMAGE, stamp, &image)?;
             let info = convert::camera_info(frame.stamp, pipeline.intrinsics());
-            self.bag.write(topics::CAMERA_INFO, stamp, &info)?;
+            self.write(topics::CAMERA_INFO, stamp, &info)?;
         }
         self.frames += 1;
         if record.counts.map_snapshots > self.snapshots
@@ -175,15 +247,34 @@ impl McapRecorder {
         self.common(record)?;
         if self.last_flush.elapsed() >= FLUSH_EVERY {
             self.last_flush = Instant::now();
-            self.bag.flush()?;
+            self.flush();
         }
         Ok(())
     }
 
     /// Logs what the end of the run added (the last detections, the final map and plan) and
-    /// completes the bag.
-    pub fn finish(mut self, record: &RunRecord, stages: &Stages) -> Result<McapSummary, RosError> {
+    /// completes the bag; the bag's summary, `None` without one (or when it failed: see
+    /// [`Self::failures`]).
+    pub fn finish(&mut self, record: &RunRecord, stages: &Stages) -> Option<McapSummary> {
         let started = Instant::now();
+        if let Err(e) = self.finish_topics(record, stages) {
+            self.bag_failed.get_or_insert_with(|| e.to_string());
+            self.bag = None;
+        }
+        self.flush();
+        let (path, bag) = self.bag.take()?;
+        if let Err(e) = bag.finish() {
+            self.bag_failed = Some(format!("{}: {e}", path.display()));
+            return None;
+        }
+        Some(McapSummary {
+            path,
+            messages: self.messages.clone(),
+            writer_s: (self.busy + started.elapsed()).as_secs_f64(),
+        })
+    }
+
+    fn finish_topics(&mut self, record: &RunRecord, stages: &Stages) -> Result<(), RosError> {
         self.common(record)?;
         if let (Some(anchor), Some(last)) = (record.anchor, record.fused.poses.last()) {
             let points: Vec<SemanticWorldPoint> = stages
@@ -196,18 +287,7 @@ impl McapRecorder {
                 .collect();
             self.map(last.stamp, &points, &stages.mapper.cost_map())?;
         }
-        let messages = self
-            .bag
-            .topics()
-            .into_iter()
-            .map(|(topic, _, count)| (topic, count))
-            .collect();
-        self.bag.finish()?;
-        Ok(McapSummary {
-            path: self.path,
-            messages,
-            writer_s: (self.busy + started.elapsed()).as_secs_f64(),
-        })
+        Ok(())
     }
 
     fn pose(&mut self, estimate: &uw_core::PoseWithCovariance) -> Result<(), RosError> {
@@ -234,8 +314,8 @@ impl McapRecorder {
                 ),
             ],
         };
-        self.bag.write(topics::TF, log_time(stamp), &tf)?;
-        self.bag.write(
+        self.write(topics::TF, log_time(stamp), &tf)?;
+        self.write(
             topics::ODOMETRY,
             log_time(stamp),
             &convert::odometry(estimate),
@@ -249,9 +329,8 @@ impl McapRecorder {
         cost_map: &uw_core::CostMap,
     ) -> Result<(), RosError> {
         let t = log_time(stamp);
-        self.bag
-            .write(topics::MAP_POINTS, t, &convert::map_points(stamp, points))?;
-        self.bag.write(
+        self.write(topics::MAP_POINTS, t, &convert::map_points(stamp, points))?;
+        self.write(
             topics::GRID,
             t,
             &convert::occupancy_grid(stamp, cost_map, 0.0),
@@ -262,8 +341,7 @@ impl McapRecorder {
     fn common(&mut self, record: &RunRecord) -> Result<(), RosError> {
         for p in record.slam_map.iter().skip(self.written[1]) {
             let pose = convert::slam_pose(p.stamp, &p.map_from_camera);
-            self.bag
-                .write(topics::SLAM_POSE, log_time(p.stamp), &pose)?;
+            self.write(topics::SLAM_POSE, log_time(p.stamp), &pose)?;
         }
         self.written[1] = record.slam_map.len();
         for line in record.detections.iter().skip(self.written[2]) {
@@ -272,8 +350,7 @@ impl McapRecorder {
                 reason: e.to_string(),
             })?;
             let message = convert::detections(stamp, &line.detections, &record.class_names);
-            self.bag
-                .write(topics::DETECTIONS, log_time(stamp), &message)?;
+            self.write(topics::DETECTIONS, log_time(stamp), &message)?;
         }
         self.written[2] = record.detections.len();
         for plan in record.plans.iter().skip(self.written[3]) {
@@ -282,7 +359,7 @@ impl McapRecorder {
                 reason: e.to_string(),
             })?;
             let route = convert::path(stamp, &plan.waypoints, 0.0);
-            self.bag.write(topics::ROUTE, log_time(stamp), &route)?;
+            self.write(topics::ROUTE, log_time(stamp), &route)?;
         }
         self.written[3] = record.plans.len();
         Ok(())

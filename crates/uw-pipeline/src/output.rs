@@ -33,7 +33,7 @@ use uw_core::{ImageFrame, SemanticWorldPoint};
 use uw_grid::{Overlay, SemanticGrid};
 use uw_traj::Trajectory;
 
-use crate::mcap_out::{McapRecorder, McapSummary};
+use crate::mcap_out::{McapSummary, TopicRecorder};
 use crate::{Pipeline, PipelineError, RunRecord, Stages};
 
 fn out_err(path: &Path, reason: impl ToString) -> PipelineError {
@@ -137,9 +137,11 @@ pub struct RunStream {
     last_flush: Instant,
     /// Why streaming stopped, if it did (the record still holds everything).
     pub failed: Option<String>,
-    mcap: Option<McapRecorder>,
+    mcap: Option<TopicRecorder>,
     /// Why `run.mcap` stopped growing, if it did (the other files go on).
     pub mcap_failed: Option<String>,
+    /// Why the live topics stopped, if they did.
+    pub live_failed: Option<String>,
 }
 
 impl RunStream {
@@ -170,39 +172,41 @@ impl RunStream {
             failed: None,
             mcap: None,
             mcap_failed: None,
+            live_failed: None,
         })
     }
 
-    /// Also writes `run.mcap` as the run goes.
-    pub fn with_mcap(mut self, recorder: McapRecorder) -> Self {
-        self.mcap = Some(recorder);
+    /// Also sends the run's topics as the run goes: `run.mcap`, live, or both.
+    pub fn with_topics(mut self, recorder: TopicRecorder) -> Self {
+        self.mcap = recorder.is_active().then_some(recorder);
         self
     }
 
     /// Takes what the pipeline gained with `frame`, the frame it just processed: the
-    /// streamed files and, when there is one, the bag.
+    /// streamed files and, when there are any, the topics.
     pub fn after_frame(&mut self, pipeline: &Pipeline, frame: &ImageFrame) {
         self.append(&pipeline.record);
-        if let Some(recorder) = &mut self.mcap
-            && let Err(e) = recorder.record(pipeline, frame)
-        {
-            self.mcap_failed = Some(format!("{}: {e}", recorder.path().display()));
-            self.mcap = None;
+        if let Some(recorder) = &mut self.mcap {
+            recorder.record(pipeline, frame);
+            self.take_failures();
         }
     }
 
-    /// Completes `run.mcap` with what the end of the run added; `None` when there is no bag
-    /// (not asked for, or it failed: see [`RunStream::mcap_failed`]).
-    pub fn finish_mcap(&mut self, record: &RunRecord, stages: &Stages) -> Option<McapSummary> {
-        let recorder = self.mcap.take()?;
-        let path = recorder.path().to_path_buf();
-        match recorder.finish(record, stages) {
-            Ok(summary) => Some(summary),
-            Err(e) => {
-                self.mcap_failed = Some(format!("{}: {e}", path.display()));
-                None
-            }
+    fn take_failures(&mut self) {
+        if let Some(recorder) = &self.mcap {
+            let (bag, live) = recorder.failures();
+            self.mcap_failed = self.mcap_failed.take().or(bag.map(String::from));
+            self.live_failed = self.live_failed.take().or(live.map(String::from));
         }
+    }
+
+    /// Completes the topics with what the end of the run added; `run.mcap`'s summary, `None`
+    /// when there is no bag (not asked for, or it failed: see [`RunStream::mcap_failed`]).
+    pub fn finish_mcap(&mut self, record: &RunRecord, stages: &Stages) -> Option<McapSummary> {
+        let summary = self.mcap.as_mut()?.finish(record, stages);
+        self.take_failures();
+        self.mcap = None;
+        summary
     }
 
     /// Takes what `record` gained since the last call; writes it when a second has passed.

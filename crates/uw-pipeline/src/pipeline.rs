@@ -122,6 +122,8 @@ pub struct Pipeline {
     /// Last stamp of each sensor stream (see `WATCHED_SENSORS`).
     sensor_last_s: [Option<f64>; 4],
     latest_detections: Option<(Timestamp, Vec<Detection>)>,
+    /// Since when the detector has been unreachable, and for how many frames.
+    detector_outage: Option<(Timestamp, u64)>,
     /// Detector results waiting for a fused pose at their stamp.
     to_place: Vec<DetectionResult>,
     last_frame_stamp: Option<Timestamp>,
@@ -175,6 +177,7 @@ impl Pipeline {
             estimator_holds_map: false,
             sensor_last_s: [None; 4],
             latest_detections: None,
+            detector_outage: None,
             to_place: Vec::new(),
             last_frame_stamp: None,
             last_plan_stamp: None,
@@ -377,6 +380,16 @@ impl Pipeline {
                 self.take_detections(r);
             }
         }
+        if let Some((since, frames)) = self.detector_outage.take() {
+            self.record.note(
+                "detector unreachable at the end",
+                format!(
+                    "detector still unreachable at the end: {frames} frames without boxes since \
+                     t={:.2} s",
+                    since.as_secs()
+                ),
+            );
+        }
         self.place_detections();
         self.send_map();
         if let Some(stamp) = self.last_frame_stamp {
@@ -392,6 +405,11 @@ impl Pipeline {
         (self.record, stages)
     }
 
+    /// Whether frames are to be fed at the pace of their stamps ([`RunConfig::realtime`]).
+    pub fn realtime(&self) -> bool {
+        self.run.realtime
+    }
+
     /// The camera model frames are tracked with.
     pub fn intrinsics(&self) -> &CameraIntrinsics {
         &self.intrinsics
@@ -401,6 +419,17 @@ impl Pipeline {
         self.record.counts.detection_results += 1;
         match &r.detections {
             Ok(d) => {
+                if let Some((since, frames)) = self.detector_outage.take() {
+                    self.record.note(
+                        "detector back",
+                        format!(
+                            "detector back at t={:.2} s after {frames} frames without boxes \
+                             (unreachable since t={:.2} s)",
+                            r.stamp.as_secs(),
+                            since.as_secs()
+                        ),
+                    );
+                }
                 self.record.detections.push(DetectionLine {
                     frame_index: r.frame_index,
                     stamp_s: r.stamp.as_secs(),
@@ -416,7 +445,26 @@ impl Pipeline {
                 }
                 self.to_place.push(r);
             }
-            Err(e) => {
+            Err((StageErrorKind::Unavailable, e)) => {
+                self.record.counts.detection_errors += 1;
+                self.record.counts.detection_unreachable += 1;
+                match &mut self.detector_outage {
+                    Some((_, frames)) => *frames += 1,
+                    None => {
+                        self.detector_outage = Some((r.stamp, 1));
+                        self.record.note(
+                            "detector unreachable",
+                            format!(
+                                "detector unreachable since t={:.2} s (frame {}): {e}; going on \
+                                 without boxes",
+                                r.stamp.as_secs(),
+                                r.frame_index
+                            ),
+                        );
+                    }
+                }
+            }
+            Err((_, e)) => {
                 self.record.counts.detection_errors += 1;
                 self.record.note(
                     "detector failed",

@@ -92,8 +92,11 @@ pub struct Counts {
     pub detection_skipped: u64,
     /// Detector results received.
     pub detection_results: u64,
-    /// Frames the detector failed on.
+    /// Frames the detector failed on (those it could not be reached for included).
     pub detection_errors: u64,
+    /// Frames left without boxes because the detector was unreachable (a remote service
+    /// down, a dropped link, a reply later than its timeout).
+    pub detection_unreachable: u64,
     /// Detections that arrived before there was a fused pose to place them with.
     pub detections_unplaced: u64,
     /// Sensor measurements fed to the estimator.

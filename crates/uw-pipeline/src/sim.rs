@@ -109,6 +109,9 @@ pub fn build_stages(
             uw_detect::YoloDetector::load(model, config.clone())
                 .map_err(|e| stage("detect", e.to_string()))?,
         )),
+        (DetectorChoice::Remote(remote), _) => {
+            Some(crate::remote::remote_detector(remote, &config.zenoh)?)
+        }
     };
     Ok(Stages {
         detector,
@@ -141,11 +144,21 @@ pub fn drive(
     progress: &mut dyn FnMut(usize),
 ) -> Option<String> {
     let mut measurements = measurements.iter().peekable();
+    let mut clock: Option<(f64, std::time::Instant)> = None;
     for msg in frames {
         let (i, frame) = match msg {
             Ok(f) => f,
             Err(e) => return Some(e),
         };
+        if pipeline.realtime() {
+            let (first_s, started) =
+                *clock.get_or_insert((frame.stamp.as_secs(), std::time::Instant::now()));
+            let due =
+                std::time::Duration::from_secs_f64((frame.stamp.as_secs() - first_s).max(0.0));
+            if let Some(wait) = due.checked_sub(started.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
         while let Some(m) = measurements.next_if(|m| m.stamp().as_secs() <= frame.stamp.as_secs()) {
             pipeline.process_measurement(m);
         }

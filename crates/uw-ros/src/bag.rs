@@ -12,7 +12,7 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
-use crate::{RosError, RosMessage, cdr, schema};
+use crate::{RosError, RosMessage, TopicSink, cdr, schema};
 
 /// Chunks are ended at this size (before compression) or at each [`BagWriter::flush`].
 const CHUNK_BYTES: u64 = 1 << 20;
@@ -65,34 +65,44 @@ impl<W: Write + Seek> BagWriter<W> {
         log_time_ns: u64,
         message: &M,
     ) -> Result<(), RosError> {
-        let payload = cdr::encode(message)?;
+        self.write_cdr(topic, M::NAME, log_time_ns, &cdr::encode(message)?)
+    }
+
+    /// Writes an encoded `payload` of `type_name` (one of [`schema`]'s types) on `topic`.
+    pub fn write_cdr(
+        &mut self,
+        topic: &str,
+        type_name: &'static str,
+        log_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), RosError> {
         let (channel_id, sequence) = match self.channels.get_mut(topic) {
-            Some((id, type_name, count)) => {
-                if *type_name != M::NAME {
+            Some((id, known, count)) => {
+                if *known != type_name {
                     return Err(RosError::Content {
                         topic: topic.into(),
-                        reason: format!("carries {type_name}, not {}", M::NAME),
+                        reason: format!("carries {known}, not {type_name}"),
                     });
                 }
                 *count += 1;
                 (*id, *count)
             }
             None => {
-                let schema_id = match self.schemas.get(M::NAME) {
+                let schema_id = match self.schemas.get(type_name) {
                     Some(id) => *id,
                     None => {
-                        let text = schema::schema_of::<M>()?;
+                        let text = schema::schema_text(type_name)?;
                         let id = self
                             .writer
-                            .add_schema(M::NAME, "ros2msg", text.as_bytes())?;
-                        self.schemas.insert(M::NAME, id);
+                            .add_schema(type_name, "ros2msg", text.as_bytes())?;
+                        self.schemas.insert(type_name, id);
                         id
                     }
                 };
                 let id = self
                     .writer
                     .add_channel(schema_id, topic, "cdr", &BTreeMap::new())?;
-                self.channels.insert(topic.into(), (id, M::NAME, 1));
+                self.channels.insert(topic.into(), (id, type_name, 1));
                 (id, 1)
             }
         };
@@ -103,7 +113,7 @@ impl<W: Write + Seek> BagWriter<W> {
                 log_time: log_time_ns,
                 publish_time: log_time_ns,
             },
-            &payload,
+            payload,
         )?;
         Ok(())
     }
@@ -125,6 +135,22 @@ impl<W: Write + Seek> BagWriter<W> {
     pub fn finish(mut self) -> Result<(), RosError> {
         self.writer.finish()?;
         Ok(())
+    }
+}
+
+impl<W: Write + Seek> TopicSink for BagWriter<W> {
+    fn send(
+        &mut self,
+        topic: &str,
+        type_name: &'static str,
+        log_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), RosError> {
+        self.write_cdr(topic, type_name, log_time_ns, payload)
+    }
+
+    fn flush(&mut self) -> Result<(), RosError> {
+        BagWriter::flush(self)
     }
 }
 

@@ -214,19 +214,70 @@ pub fn detections(
                     bbox: BoundingBox2D {
                         center: Pose2D {
                             position: Point2D {
-                                x: 0.5 * f64::from(b.x_min + b.x_max),
-                                y: 0.5 * f64::from(b.y_min + b.y_max),
+                                // In f64: the corners come back exactly from centre and
+                                // size (f32 sums would round).
+                                x: 0.5 * (f64::from(b.x_min) + f64::from(b.x_max)),
+                                y: 0.5 * (f64::from(b.y_min) + f64::from(b.y_max)),
                             },
                             theta: 0.0,
                         },
-                        size_x: f64::from(b.x_max - b.x_min),
-                        size_y: f64::from(b.y_max - b.y_min),
+                        size_x: f64::from(b.x_max) - f64::from(b.x_min),
+                        size_y: f64::from(b.y_max) - f64::from(b.y_min),
                     },
                     id: format!("priority={}", d.cleaning_priority),
                 }
             })
             .collect(),
     }
+}
+
+/// The boxes of a [`detections`] message back as uwnav's: a hypothesis's `class_id` is looked
+/// up in `class_names` (or read as a number), its cleaning priority read from the `id` (0 when
+/// absent). A box that is not finite and ordered, or an unknown class, is an error naming it.
+pub fn boxes_from_detections(
+    message: &Detection2DArray,
+    class_names: &[String],
+) -> Result<Vec<Detection>, RosError> {
+    let fail = |i: usize, reason: String| {
+        content(Detection2DArray::NAME, format!("detection {i}: {reason}"))
+    };
+    message
+        .detections
+        .iter()
+        .enumerate()
+        .map(|(i, d)| {
+            let best = d
+                .results
+                .first()
+                .ok_or_else(|| fail(i, "no class hypothesis".into()))?;
+            let name = &best.hypothesis.class_id;
+            let class = class_names
+                .iter()
+                .position(|n| n == name)
+                .map(|p| u16::try_from(p).unwrap_or(u16::MAX))
+                .or_else(|| name.parse::<u16>().ok())
+                .ok_or_else(|| fail(i, format!("unknown class {name:?}")))?;
+            let b = &d.bbox;
+            let (half_x, half_y) = (0.5 * b.size_x, 0.5 * b.size_y);
+            let bbox = uw_core::BoundingBox::new(
+                (b.center.position.x - half_x) as f32,
+                (b.center.position.y - half_y) as f32,
+                (b.center.position.x + half_x) as f32,
+                (b.center.position.y + half_y) as f32,
+            )
+            .map_err(|e| fail(i, e.to_string()))?;
+            let score = best.hypothesis.score as f32;
+            if !(0.0..=1.0).contains(&score) {
+                return Err(fail(i, format!("score {score} outside [0, 1]")));
+            }
+            Ok(Detection {
+                bbox,
+                class_id: uw_core::ClassId(class),
+                score,
+                cleaning_priority: priority_of(d).unwrap_or(0.0),
+            })
+        })
+        .collect()
 }
 
 /// Bytes of one point of [`map_points`]: x, y, z, class, 3 pad bytes, priority.
@@ -506,6 +557,53 @@ pub fn compressed_image(frame: &ImageFrame, quality: u8) -> Result<CompressedIma
     })
 }
 
+/// A frame as a PNG in [`CAMERA`]: lossless, so a detector on the far side sees the very
+/// pixels (fast compression: a camera stream, not an archive).
+pub fn compressed_image_png(frame: &ImageFrame) -> Result<CompressedImage, RosError> {
+    use image::ImageEncoder as _;
+    let color = match frame.format {
+        PixelFormat::Gray8 => image::ExtendedColorType::L8,
+        PixelFormat::Rgb8 => image::ExtendedColorType::Rgb8,
+    };
+    let mut data = Vec::new();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut data,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Sub,
+    )
+    .write_image(&frame.data, frame.width_px, frame.height_px, color)
+    .map_err(|e| content(CompressedImage::NAME, e.to_string()))?;
+    Ok(CompressedImage {
+        header: header(frame.stamp, CAMERA),
+        format: "png".into(),
+        data,
+    })
+}
+
+fn compressed_reader(
+    image: &CompressedImage,
+) -> Result<image::ImageReader<std::io::Cursor<&Vec<u8>>>, RosError> {
+    image::ImageReader::new(std::io::Cursor::new(&image.data))
+        .with_guessed_format()
+        .map_err(|e| {
+            content(
+                CompressedImage::NAME,
+                format!("format {:?}: {e}", image.format),
+            )
+        })
+}
+
+/// Width and height of a JPEG or PNG image, from its header alone (nothing is decoded), so a
+/// receiver can refuse an image too large for it before decoding it.
+pub fn compressed_image_size(image: &CompressedImage) -> Result<(u32, u32), RosError> {
+    compressed_reader(image)?.into_dimensions().map_err(|e| {
+        content(
+            CompressedImage::NAME,
+            format!("format {:?}: {e}", image.format),
+        )
+    })
+}
+
 /// A JPEG or PNG image as a frame (grey stays grey, colour becomes RGB). Its size must be
 /// `width_px` x `height_px` (the camera's): the header is read first, so an image claiming
 /// another size is refused before anything is allocated for it.
@@ -520,12 +618,8 @@ pub fn image_frame_from_compressed(
             format!("format {:?}: {e}", image.format),
         )
     };
-    let reader = || {
-        image::ImageReader::new(std::io::Cursor::new(&image.data))
-            .with_guessed_format()
-            .map_err(|e| fail(&e))
-    };
-    let (w, h) = reader()?.into_dimensions().map_err(|e| fail(&e))?;
+    let reader = || compressed_reader(image);
+    let (w, h) = compressed_image_size(image)?;
     if (w, h) != (width_px, height_px) {
         return Err(fail(&format!(
             "{w}x{h} px, but the camera is {width_px}x{height_px}"
@@ -620,6 +714,77 @@ mod tests {
                 .map_err(|e| TestCaseError::fail(e.to_string()))?;
             prop_assert!((back.to_homogeneous() - x.to_homogeneous()).abs().max() < 1e-12);
         }
+        #[test]
+        fn boxes_survive_the_detection_message(
+            corners in proptest::collection::vec(proptest::array::uniform4(0.0f32..2000.0), 0..8),
+            classes in proptest::collection::vec(0u16..4, 8),
+            scores in proptest::collection::vec(0.0f32..=1.0, 8),
+        ) {
+            let names: Vec<String> = ["plastic", "bio", "rov"].map(String::from).into();
+            let boxes: Vec<Detection> = corners
+                .iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    let bbox = uw_core::BoundingBox::new(
+                        c[0].min(c[2]), c[1].min(c[3]), c[0].max(c[2]), c[1].max(c[3]),
+                    )
+                    .map_err(|e| TestCaseError::fail(e.to_string()))?;
+                    Ok(Detection {
+                        bbox,
+                        class_id: uw_core::ClassId(classes[i]),
+                        score: scores[i],
+                        cleaning_priority: f32::from(classes[i]) / 4.0,
+                    })
+                })
+                .collect::<Result<_, TestCaseError>>()?;
+            let message = detections(Timestamp::from_nanos(5), &boxes, &names);
+            let back = boxes_from_detections(&message, &names)
+                .map_err(|e| TestCaseError::fail(e.to_string()))?;
+            prop_assert_eq!(back.len(), boxes.len());
+            for (b, d) in back.iter().zip(&boxes) {
+                prop_assert_eq!(b.class_id, d.class_id);
+                prop_assert_eq!(b.score, d.score);
+                prop_assert_eq!(b.cleaning_priority, d.cleaning_priority);
+                for (x, y) in [(b.bbox.x_min, d.bbox.x_min), (b.bbox.y_min, d.bbox.y_min),
+                               (b.bbox.x_max, d.bbox.x_max), (b.bbox.y_max, d.bbox.y_max)] {
+                    prop_assert_eq!(x, y);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn png_frames_come_back_pixel_for_pixel() -> Result<(), RosError> {
+        let (w, h) = (37, 11);
+        for (format, channels) in [(PixelFormat::Gray8, 1), (PixelFormat::Rgb8, 3)] {
+            let data: Vec<u8> = (0..w * h * channels).map(|i| (i * 7 % 251) as u8).collect();
+            let frame = ImageFrame::new(Timestamp::from_nanos(42), "cam0", w, h, format, data)
+                .map_err(|e| content("test", e.to_string()))?;
+            let png = compressed_image_png(&frame)?;
+            assert_eq!(png.format, "png");
+            let back = image_frame_from_compressed(&png, "cam0", (w, h))?;
+            assert_eq!(back, frame);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn detections_from_another_model_are_refused_by_name() {
+        let message = Detection2DArray {
+            detections: vec![Detection2D {
+                results: vec![ObjectHypothesisWithPose {
+                    hypothesis: ObjectHypothesis {
+                        class_id: "whale".into(),
+                        score: 0.5,
+                    },
+                    ..Default::default()
+                }],
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let e = boxes_from_detections(&message, &["plastic".into()]).err();
+        assert!(e.is_some_and(|e| e.to_string().contains("unknown class \"whale\"")));
     }
 
     #[test]

@@ -9,12 +9,15 @@
 //!   through a bag in file order and stops with a typed error at a truncated record, after
 //!   [`bag_check`] has refused any length field that reaches past its record.
 //! - [`convert`]: uwnav's types to and from the messages, with the frame conventions.
+//! - [`type_hash`]: REP-2011 type hashes (`RIHS01_...`), as Jazzy's discovery and rmw_zenoh's
+//!   key expressions carry them.
 //!
 //! Dependencies: `mcap` (Foxglove's MCAP library; zstd chunks only, no lz4, to keep one
 //! native compressor), `cdr-encoding` (RustDDS's serde CDR) with `byteorder` for its byte
 //! order parameter, `serde_bytes` (byte arrays as one block, not element by element),
 //! `serde-big-array` (the 36-element covariance arrays), `image` (JPEG and PNG for
-//! `CompressedImage`), `zstd` (the bounds check decompresses chunks, streaming), `nalgebra`,
+//! `CompressedImage`), `sha2` (the type hashes), `serde_json` (the type description they hash, string quoting),
+//! `zstd` (the bounds check decompresses chunks, streaming), `nalgebra`,
 //! `thiserror`.
 
 pub mod bag;
@@ -23,9 +26,26 @@ pub mod cdr;
 pub mod convert;
 pub mod msg;
 pub mod schema;
+pub mod type_hash;
 
 pub use bag::{BagMessage, BagReader, BagWriter};
 pub use msg::RosMessage;
+
+/// Where encoded messages go, topic by topic: a bag ([`BagWriter`]), a live transport
+/// (uw-zenoh's publisher), or several. Object-safe, so one recorder feeds any mix; the payload
+/// is CDR as [`cdr::encode`] writes it, `type_name` one of [`schema`]'s types.
+pub trait TopicSink {
+    /// Sends `payload` of `type_name` on `topic`, stamped `log_time_ns`.
+    fn send(
+        &mut self,
+        topic: &str,
+        type_name: &'static str,
+        log_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), RosError>;
+    /// Hands what is buffered on (a bag ends its chunk); called about once a second.
+    fn flush(&mut self) -> Result<(), RosError>;
+}
 
 /// Errors of this crate, each naming the message type, topic or file concerned.
 #[derive(Debug, thiserror::Error)]

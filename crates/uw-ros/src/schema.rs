@@ -53,7 +53,7 @@ const SEPARATOR: &str =
     "================================================================================";
 
 /// `pkg/Type` as a field names it, to `pkg/msg/Type` as schemas are named.
-fn full_name(field_type: &str) -> String {
+pub(crate) fn full_name(field_type: &str) -> String {
     match field_type.split_once('/') {
         Some((package, name)) if !name.contains('/') => format!("{package}/msg/{name}"),
         _ => field_type.to_string(),

@@ -17,6 +17,8 @@ mod mapping;
 mod matching;
 mod mission;
 mod plan;
+#[cfg(feature = "zenoh")]
+mod remote;
 mod report;
 mod slam;
 mod soak;
@@ -59,6 +61,9 @@ enum Command {
     },
     /// One long simulated mission with memory and frame time sampled (run it optimised).
     Soak(soak::SoakArgs),
+    /// The remote detector over Zenoh on loopback against the local one (run it optimised).
+    #[cfg(feature = "zenoh")]
+    RemoteBench(remote::RemoteBenchArgs),
     /// Simulate a mission and write it in the EuRoC-like layout (see the uw-sim docs).
     Sim {
         #[arg(long, default_value_t = 1)]
@@ -94,6 +99,8 @@ fn run() -> Result<()> {
         Command::Eval(args) => report::run(&root, args),
         Command::Augment(args) => augment::run(&args),
         Command::Soak(args) => soak::run(&args),
+        #[cfg(feature = "zenoh")]
+        Command::RemoteBench(args) => remote::run(&args),
         Command::List {
             data,
             split,

@@ -24,7 +24,7 @@ use uw_cli::PresetArg;
 use uw_core::Planner;
 use uw_detect::{DetectorConfig, YoloDetector};
 use uw_grid::{Overlay, SemanticGrid};
-use uw_pipeline::mcap_out::McapRecorder;
+use uw_pipeline::mcap_out::TopicRecorder;
 use uw_pipeline::output::{RunStream, prepare_folder, write_atomically, write_run};
 use uw_pipeline::sim::{Faults, run_mission};
 use uw_pipeline::{DetectorChoice, PipelineConfig};
@@ -68,6 +68,8 @@ enum DetectorArg {
     Sim,
     /// The YOLO model given with --model (or in the config).
     Yolo,
+    /// A detector service over Zenoh (`uwnav serve detector`; a build with `--features zenoh`).
+    Remote,
     None,
 }
 
@@ -109,6 +111,9 @@ enum Command {
         /// Wait for each frame's detections (reproducible; live runs never wait).
         #[arg(long)]
         lockstep: bool,
+        /// Feed frames at the pace of their stamps, as a live run would get them.
+        #[arg(long)]
+        realtime: bool,
         /// Override the configured estimator.
         #[arg(long, value_enum)]
         estimator: Option<EstimatorArg>,
@@ -119,6 +124,19 @@ enum Command {
         /// Replace an earlier run's files in --out (other files there stay).
         #[arg(long)]
         force: bool,
+        /// A Zenoh configuration file (JSON5, as Zenoh documents it) for `--detector remote`
+        /// and `--publish`; without one, a loopback peer connecting to tcp/127.0.0.1:7447.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+        /// Publish the run's topics live over Zenoh, laid out as rmw_zenoh lays out ROS 2
+        /// topics.
+        #[arg(long)]
+        publish: bool,
+    },
+    /// Serve a stage to other machines over Zenoh (a build with `--features zenoh`).
+    Serve {
+        #[command(subcommand)]
+        stage: ServeStage,
     },
     /// Detect objects in an image or every image of a folder; boxes drawn to PNG.
     Detect {
@@ -155,6 +173,22 @@ enum Command {
         /// Print every parameter with its default, as TOML.
         #[arg(long)]
         print_default: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum ServeStage {
+    /// Answer detection queries with a YOLO model until killed.
+    Detector {
+        #[arg(long)]
+        model: PathBuf,
+        /// Key prefix the service answers on.
+        #[arg(long, default_value = "uwnav/detector")]
+        key: String,
+        /// A Zenoh configuration file (JSON5); without one, a peer listening on
+        /// tcp/127.0.0.1:7447 only.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
     },
 }
 
@@ -196,11 +230,18 @@ fn run_command(command: Command) -> Result<()> {
             detector,
             model,
             lockstep,
+            realtime,
             estimator,
             out,
             force,
+            zenoh_config,
+            publish,
         } => {
             let mut config = load_config(config.as_deref())?;
+            if zenoh_config.is_some() {
+                config.zenoh.config = zenoh_config;
+            }
+            config.zenoh.publish |= publish;
             match (detector, model) {
                 (Some(DetectorArg::Yolo), None)
                     if !matches!(config.detector, DetectorChoice::Yolo { .. }) =>
@@ -215,11 +256,18 @@ fn run_command(command: Command) -> Result<()> {
                         config: DetectorConfig::default(),
                     }
                 }
+                (Some(DetectorArg::Remote), _)
+                    if !matches!(config.detector, DetectorChoice::Remote(_)) =>
+                {
+                    config.detector =
+                        DetectorChoice::Remote(uw_pipeline::RemoteDetectorConfig::default());
+                }
                 (Some(DetectorArg::Sim), _) => config.detector = DetectorChoice::Sim,
                 (Some(DetectorArg::None), _) => config.detector = DetectorChoice::None,
                 _ => {}
             }
             config.run.lockstep_detection |= lockstep;
+            config.run.realtime |= realtime;
             match estimator {
                 Some(EstimatorArg::Uw) => config.estimator = uw_pipeline::EstimatorChoice::Uw,
                 Some(EstimatorArg::Paper) => config.estimator = uw_pipeline::EstimatorChoice::Paper,
@@ -261,6 +309,14 @@ fn run_command(command: Command) -> Result<()> {
             config,
             out,
         } => plan(&grid, from, to, config.as_deref(), &out),
+        Command::Serve {
+            stage:
+                ServeStage::Detector {
+                    model,
+                    key,
+                    zenoh_config,
+                },
+        } => serve_detector(&model, &key, zenoh_config.as_deref()),
         Command::Config { print_default } => {
             if !print_default {
                 bail!("nothing to do: try `uwnav config --print-default`");
@@ -277,11 +333,14 @@ fn run_command(command: Command) -> Result<()> {
 fn open_run_folder(out: &Path, replace: bool, config: &PipelineConfig) -> Result<RunStream> {
     prepare_folder(out, replace)?;
     let stream = RunStream::create(out)?;
-    Ok(if config.mcap.enabled {
-        stream.with_mcap(McapRecorder::create(out, &config.mcap)?)
-    } else {
-        stream
-    })
+    let mut topics = TopicRecorder::new(&config.mcap);
+    if config.mcap.enabled {
+        topics = topics.with_bag(out)?;
+    }
+    if let Some(live) = uw_pipeline::remote::live_publisher(&config.zenoh)? {
+        topics = topics.with_live(live);
+    }
+    Ok(stream.with_topics(topics))
 }
 
 /// A recorded sequence (EuRoC folder, ROS 2 bag) through the pipeline.
@@ -353,6 +412,11 @@ fn finish_run(
         outcome
             .record
             .note("run.mcap stopped", format!("run.mcap stopped: {why}"));
+    }
+    if let Some(why) = &stream.live_failed {
+        outcome
+            .record
+            .note("live topics stopped", format!("live topics stopped: {why}"));
     }
     let mut written = write_run(
         out,
@@ -636,4 +700,36 @@ fn plan(
         path.display()
     );
     Ok(())
+}
+
+/// `uwnav serve detector`: the YOLO model behind a Zenoh queryable, until the process is killed.
+#[cfg(feature = "zenoh")]
+fn serve_detector(model: &Path, key: &str, zenoh_config: Option<&Path>) -> Result<()> {
+    let mut detector = YoloDetector::load(model, DetectorConfig::default())
+        .with_context(|| format!("loading {}", model.display()))?;
+    let session = uw_zenoh::session::open(zenoh_config, uw_zenoh::Role::Service)?;
+    eprintln!(
+        "serving {} on {key}/detect ({}); Ctrl-C stops",
+        model.display(),
+        zenoh_config.map_or_else(
+            || format!("listening on {} only", uw_zenoh::session::DEFAULT_ENDPOINT),
+            |p| format!("Zenoh configuration {}", p.display())
+        )
+    );
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let name = model.file_name().map_or_else(
+        || model.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    uw_zenoh::serve_detector(&session, key, &mut detector, &name, &stop)?;
+    Ok(())
+}
+
+/// `uwnav serve detector` in a build without Zenoh: refused with the command that builds it.
+#[cfg(not(feature = "zenoh"))]
+fn serve_detector(_model: &Path, _key: &str, _zenoh_config: Option<&Path>) -> Result<()> {
+    bail!(
+        "this uwnav was built without Zenoh: build it with \
+         `cargo build --release -p uw-cli --features zenoh`"
+    )
 }
