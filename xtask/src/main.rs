@@ -170,8 +170,21 @@ fn run_bin(
     args: &[String],
 ) -> Result<()> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    // The Zenoh stages are off in a default build: a command that uses them gets them.
+    let zenoh = args
+        .first()
+        .is_some_and(|a| a == "serve" || a == "remote-bench")
+        || args
+            .iter()
+            .any(|a| a == "remote" || a == "--publish" || a.starts_with("--zenoh-config"));
     let status = Command::new(cargo)
-        .args(["run", "--quiet", "-p", "uw-cli", "--bin", bin, "--"])
+        .args(["run", "--quiet", "-p", "uw-cli", "--bin", bin])
+        .args(if zenoh {
+            &["--features", "zenoh"][..]
+        } else {
+            &[]
+        })
+        .arg("--")
         .args(args)
         .current_dir(root)
         .envs(env.iter().cloned())

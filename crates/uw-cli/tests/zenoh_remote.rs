@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use uw_zenoh::{Role, session};
+
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 const MODEL: &str = "models/yolov8n-trash-320-seq-mix-e60.onnx";
@@ -33,24 +35,9 @@ fn free_port() -> std::io::Result<u16> {
 
 /// Zenoh configuration files for the service (listening) and the run (connecting).
 fn configs(dir: &Path, port: u16) -> std::io::Result<(PathBuf, PathBuf)> {
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let service = dir.join("service.json5");
-    std::fs::write(
-        &service,
-        format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [\"{endpoint}\"] }}, \
-             scouting: {{ multicast: {{ enabled: false }} }} }}"
-        ),
-    )?;
-    let client = dir.join("client.json5");
-    std::fs::write(
-        &client,
-        format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [] }}, \
-             connect: {{ endpoints: [\"{endpoint}\"], timeout_ms: 0, exit_on_failure: false }}, \
-             scouting: {{ multicast: {{ enabled: false }} }} }}"
-        ),
-    )?;
+    let (service, client) = (dir.join("service.json5"), dir.join("client.json5"));
+    std::fs::write(&service, session::loopback_json5(Role::Service, port))?;
+    std::fs::write(&client, session::loopback_json5(Role::Client, port))?;
     Ok((service, client))
 }
 
@@ -77,8 +64,9 @@ fn serve(config: &Path) -> std::io::Result<Service> {
 }
 
 /// `uwnav run --sim 1 --duration 20 --lockstep --out <out>` with `extra` arguments.
-fn run(out: &Path, extra: &[&std::ffi::OsStr]) -> Result<std::process::Output, std::io::Error> {
-    uwnav()
+fn run(out: &Path, extra: &[&std::ffi::OsStr]) -> Command {
+    let mut command = uwnav();
+    command
         .args([
             "run",
             "--sim",
@@ -90,8 +78,8 @@ fn run(out: &Path, extra: &[&std::ffi::OsStr]) -> Result<std::process::Output, s
             "--out",
         ])
         .arg(out)
-        .args(extra)
-        .output()
+        .args(extra);
+    command
 }
 
 #[derive(Debug, serde::Deserialize)]
@@ -115,7 +103,7 @@ fn run_json(dir: &Path) -> Result<serde_json::Value, Box<dyn std::error::Error>>
 
 /// Waits until the service answers its info query, through a short remote run's first frames.
 fn wait_for_service(client: &Path) -> Result<(), Box<dyn std::error::Error>> {
-    let session = uw_zenoh::session::open(Some(client), uw_zenoh::Role::Client)?;
+    let session = session::open(Some(client), Role::Client)?;
     let started = Instant::now();
     while started.elapsed() < Duration::from_secs(60) {
         if uw_zenoh::detector_info(&session, "uwnav/detector", Duration::from_millis(500)).is_ok() {
@@ -137,7 +125,7 @@ fn a_remote_detector_gives_the_local_detections_and_trajectory() -> TestResult {
     let service = serve(&service_config)?;
     let (local, remote) = (dir.join("local"), dir.join("remote"));
     let model = root().join(MODEL);
-    let out = run(&local, &["--model".as_ref(), model.as_os_str()])?;
+    let out = run(&local, &["--model".as_ref(), model.as_os_str()]).output()?;
     assert!(
         out.status.success(),
         "{}",
@@ -152,7 +140,8 @@ fn a_remote_detector_gives_the_local_detections_and_trajectory() -> TestResult {
             "--zenoh-config".as_ref(),
             client_config.as_os_str(),
         ],
-    )?;
+    )
+    .output()?;
     assert!(
         out.status.success(),
         "{}",
@@ -202,20 +191,14 @@ fn a_remote_detector_gives_the_local_detections_and_trajectory() -> TestResult {
 
     // The same run at the pace of its stamps, the service killed at 5 s and back at 10 s.
     let outage = dir.join("outage");
-    let running = uwnav()
-        .args([
-            "run",
-            "--sim",
-            "1",
-            "--duration",
-            "20",
-            "--lockstep",
-            "--realtime",
-        ])
-        .args(["--detector", "remote", "--force", "--out"])
-        .arg(&outage)
-        .arg("--zenoh-config")
-        .arg(&client_config)
+    let remote_args = [
+        "--detector".as_ref(),
+        "remote".as_ref(),
+        "--zenoh-config".as_ref(),
+        client_config.as_os_str(),
+        "--realtime".as_ref(),
+    ];
+    let running = run(&outage, &remote_args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()?;

@@ -26,39 +26,40 @@ pub enum Role {
     Client,
 }
 
+/// The port of [`DEFAULT_ENDPOINT`].
+pub const DEFAULT_PORT: u16 = 7447;
+
+/// The loopback configuration of `role` on `port`, as a Zenoh configuration file would hold
+/// it (JSON5): peer mode, multicast scouting off; a service listens on `tcp/127.0.0.1:<port>`,
+/// a client listens nowhere, connects there, starts even when the service is not up yet and
+/// keeps retrying.
+pub fn loopback_json5(role: Role, port: u16) -> String {
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let links = match role {
+        Role::Service => format!("listen: {{ endpoints: [\"{endpoint}\"] }}"),
+        Role::Client => format!(
+            "listen: {{ endpoints: [] }}, connect: {{ endpoints: [\"{endpoint}\"], \
+             timeout_ms: 0, exit_on_failure: false }}"
+        ),
+    };
+    format!("{{ mode: \"peer\", {links}, scouting: {{ multicast: {{ enabled: false }} }} }}")
+}
+
 /// The configuration a session opens with: `file` when given, else the loopback default of
 /// `role` (see the module docs).
 pub fn config_for(file: Option<&Path>, role: Role) -> Result<Config, ZenohError> {
-    if let Some(path) = file {
-        return Config::from_file(path).map_err(|e| ZenohError::Config {
-            path: path.into(),
-            reason: e.to_string(),
-        });
-    }
-    let mut config = Config::default();
-    let endpoint = format!("[\"{DEFAULT_ENDPOINT}\"]");
-    let (listen, connect) = match role {
-        Role::Service => (endpoint.as_str(), "[]"),
-        Role::Client => ("[]", endpoint.as_str()),
-    };
-    let settings = [
-        ("mode", "\"peer\""),
-        ("listen/endpoints", listen),
-        ("connect/endpoints", connect),
-        ("scouting/multicast/enabled", "false"),
-        // A client starts even when the service is not up yet, and reconnects when it returns.
-        ("connect/exit_on_failure", "false"),
-        ("connect/timeout_ms", "0"),
-    ];
-    for (key, value) in settings {
-        config
-            .insert_json5(key, value)
-            .map_err(|e| ZenohError::Config {
-                path: format!("<default {role:?} configuration: {key}>").into(),
+    let Some(path) = file else {
+        return Config::from_json5(&loopback_json5(role, DEFAULT_PORT)).map_err(|e| {
+            ZenohError::Config {
+                path: format!("<default {role:?} configuration>").into(),
                 reason: e.to_string(),
-            })?;
-    }
-    Ok(config)
+            }
+        });
+    };
+    Config::from_file(path).map_err(|e| ZenohError::Config {
+        path: path.into(),
+        reason: e.to_string(),
+    })
 }
 
 /// Opens a session with [`config_for`]'s configuration.

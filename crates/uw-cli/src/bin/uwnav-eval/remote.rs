@@ -99,24 +99,13 @@ pub fn run(args: &RemoteBenchArgs) -> Result<()> {
         .port();
     let dir = std::env::temp_dir().join(format!("uwnav-remote-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let service_config = dir.join("service.json5");
     std::fs::write(
         &service_config,
-        format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [\"{endpoint}\"] }}, \
-             scouting: {{ multicast: {{ enabled: false }} }} }}"
-        ),
+        session::loopback_json5(Role::Service, port),
     )?;
     let client_config = dir.join("client.json5");
-    std::fs::write(
-        &client_config,
-        format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [] }}, \
-             connect: {{ endpoints: [\"{endpoint}\"] }}, \
-             scouting: {{ multicast: {{ enabled: false }} }} }}"
-        ),
-    )?;
+    std::fs::write(&client_config, session::loopback_json5(Role::Client, port))?;
     let load = || {
         YoloDetector::load(&args.model, DetectorConfig::default())
             .with_context(|| format!("loading {}", args.model.display()))
@@ -134,6 +123,14 @@ pub fn run(args: &RemoteBenchArgs) -> Result<()> {
         spawn("bench/nothing", Box::new(Nothing(names.clone()))),
     ];
     let client = session::open(Some(&client_config), Role::Client)?;
+    // The link comes up in the background.
+    let waited = Instant::now();
+    while uw_zenoh::detector_info(&client, "bench/yolo", Duration::from_millis(500)).is_err() {
+        if waited.elapsed() > Duration::from_secs(20) {
+            anyhow::bail!("the benchmark's own service did not answer within 20 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let connect = |key: &str, codec: PixelCodec| {
         RemoteDetector::connect(
             client.clone(),
