@@ -20,6 +20,11 @@ docs/results.md "INT8"):
   in float: slower, each convolution then dequantises its output.
 - `none`: everything quantised (mAP 0, for the record).
 
+Weights (`--weight-bits`): 7 by default (ONNX Runtime's `reduce_range`). On an x86 CPU without
+VNNI (AVX2 only, as on the AMD EPYC machines here), ONNX Runtime's u8 x s8 kernels add pairs of
+products in 16 bits, which 8-bit weights overflow: the 8-bit model found no object at all on
+such a machine while it ran correctly on one with AVX-512 VNNI. 7-bit weights cannot overflow.
+
 Calibration (`--calibration`): `percentile` (default; the 99.999th percentile of each
 activation's magnitudes sets its range, so a few outliers do not coarsen the rest) scored
 0.5-0.6 points of `seq-holdout` mAP@0.5 above `minmax` at the same speed.
@@ -129,6 +134,10 @@ def main() -> None:
     p.add_argument("--count", type=int, default=300, help="calibration images (default 300)")
     p.add_argument("--keep-float", choices=["head", "decode", "activations", "none"], default="head")
     p.add_argument("--calibration", choices=["percentile", "minmax", "entropy"], default="percentile")
+    p.add_argument(
+        "--weight-bits", type=int, choices=[7, 8], default=7,
+        help="7 (default): weights in [-64, 63], which every x86 CPU runs exactly; 8: the full "
+        "range, which CPUs without VNNI (AVX2 only) saturate")
     p.add_argument("--out", type=Path, required=True, help="INT8 ONNX to write")
     p.add_argument("--command", help="the command to record (cargo xtask quantize passes its own)")
     a = p.parse_args()
@@ -159,6 +168,7 @@ def main() -> None:
         weight_type=QuantType.QInt8,
         per_channel=True,
         nodes_to_exclude=excluded,
+        reduce_range=a.weight_bits == 7,
         calibrate_method={
             "minmax": CalibrationMethod.MinMax,
             "entropy": CalibrationMethod.Entropy,
@@ -172,12 +182,12 @@ def main() -> None:
     quantized = onnx.load(str(a.out))
     del quantized.metadata_props[:]
     quantized.metadata_props.extend(model.metadata_props)
-    quantized.metadata_props.add(key="quantization", value=f"int8 qdq, float: {a.keep_float}")
+    quantized.metadata_props.add(key="quantization", value=f"int8 qdq, {a.weight_bits}-bit weights, float: {a.keep_float}")
     onnx.save(quantized, str(a.out))
 
     record = {
         "source": str(a.model),
-        "format": "QDQ, weights int8 per channel, activations uint8 per tensor",
+        "format": f"QDQ, weights int8 per channel ({a.weight_bits} bits used), activations uint8 per tensor",
         "keep_float": a.keep_float,
         "float_nodes": len(excluded),
         "calibration": a.calibration,

@@ -68,7 +68,7 @@ enum Task {
     /// INT8 static quantisation of a detector (`training/quantize.py` in the training
     /// environment): `--model <onnx> --data <root> [--split seq-train] [--count 300]
     /// [--keep-float head|decode|activations|none] [--calibration percentile|minmax|entropy]
-    /// --out <onnx>`.
+    /// [--weight-bits 7|8] --out <onnx>`.
     #[command(disable_help_flag = true)]
     Quantize {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]

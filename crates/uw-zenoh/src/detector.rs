@@ -86,24 +86,36 @@ impl RemoteDetector {
             .timeout(self.timeout)
             .wait()
             .map_err(|e| unavailable(e.to_string()))?;
-        let reply = replies.recv().map_err(|_| {
-            unavailable(if asked.elapsed() < self.timeout {
-                "no service answers on it (none reachable)".into()
-            } else {
+        // Past the timeout, silence is the service's; before it, nothing could be asked.
+        let silence = |before_timeout: String| {
+            if asked.elapsed() >= self.timeout {
                 format!("no reply within {} ms", self.timeout.as_millis())
-            })
+            } else {
+                before_timeout
+            }
+        };
+        let reply = replies.recv().map_err(|_| {
+            unavailable(silence("no service answers on it (none reachable)".into()))
         })?;
         match reply.into_result() {
             Ok(sample) => wire::decode_boxes(&sample.payload().to_bytes(), &self.class_names)
                 .map_err(|e| StageError::new("detect", StageErrorKind::Unavailable, e)),
-            Err(refusal) => Err(StageError::new(
-                "detect",
-                StageErrorKind::InvalidInput,
-                ZenohError::Refused {
-                    key: self.detect_key.clone(),
-                    reason: String::from_utf8_lossy(&refusal.payload().to_bytes()).into_owned(),
-                },
-            )),
+            // Only the service's own refusals carry its prefix; Zenoh's error replies (a
+            // timeout, a router that lost the route) mean no answer.
+            Err(refusal) => {
+                let text = String::from_utf8_lossy(&refusal.payload().to_bytes()).into_owned();
+                match text.strip_prefix(wire::REFUSAL_PREFIX) {
+                    Some(reason) => Err(StageError::new(
+                        "detect",
+                        StageErrorKind::InvalidInput,
+                        ZenohError::Refused {
+                            key: self.detect_key.clone(),
+                            reason: reason.to_string(),
+                        },
+                    )),
+                    None => Err(unavailable(silence(text))),
+                }
+            }
         }
     }
 }
@@ -213,7 +225,9 @@ pub fn serve_detector(
             }
             Err(reason) => {
                 counts.refused += 1;
-                query.reply_err(reason.into_bytes()).wait()
+                query
+                    .reply_err(format!("{}{reason}", wire::REFUSAL_PREFIX))
+                    .wait()
             }
         };
         // As above: the asker may have timed out and left.

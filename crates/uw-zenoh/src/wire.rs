@@ -6,7 +6,8 @@
 //! | `<prefix>/detect` | `sensor_msgs/CompressedImage` (PNG, or JPEG when asked) | `vision_msgs/Detection2DArray` (uw-ros' `convert::detections` layout) |
 //! | `<prefix>/info` | none | JSON [`DetectorInfo`] |
 //!
-//! A frame the service cannot use gets an error reply whose payload is the reason as UTF-8.
+//! A frame the service cannot use gets an error reply whose payload is [`REFUSAL_PREFIX`] and
+//! the reason, UTF-8 (Zenoh's own error replies, a timeout among them, have no such prefix).
 
 use serde::{Deserialize, Serialize};
 use uw_core::{Detection, ImageFrame};
@@ -14,6 +15,9 @@ use uw_ros::convert;
 use uw_ros::msg::{CompressedImage, Detection2DArray};
 
 use crate::ZenohError;
+
+/// How the service's refusals begin.
+pub const REFUSAL_PREFIX: &str = "refused: ";
 
 /// The default key prefix of the detector service.
 pub const DEFAULT_DETECTOR_KEY: &str = "uwnav/detector";
