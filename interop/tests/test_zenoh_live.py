@@ -68,8 +68,16 @@ def test_a_zenoh_subscriber_receives_and_decodes_the_odometry(uwnav, tmp_path):
         with lock:
             received.append((str(sample.key_expr), sample.payload.to_bytes(), attachment))
 
+    tokens = set()
+
+    def announced(sample):
+        if sample.kind == zenoh.SampleKind.PUT:
+            with lock:
+                tokens.add(str(sample.key_expr))
+
     out = tmp_path / "run"
     with zenoh.open(listen) as session:
+        graph = session.liveliness().declare_subscriber("@ros2_lv/**", announced)
         subscriber = session.declare_subscriber("0/**", keep)
         subprocess.run(
             [uwnav, "run", "--sim", "1", "--duration", "20", "--lockstep", "--publish",
@@ -77,6 +85,7 @@ def test_a_zenoh_subscriber_receives_and_decodes_the_odometry(uwnav, tmp_path):
             check=True, cwd=ROOT, stdout=subprocess.DEVNULL, timeout=600,
         )
         subscriber.undeclare()
+        graph.undeclare()
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     # rosbags' store has no vision_msgs: those come from the bag's own schema text (so for
@@ -115,3 +124,14 @@ def test_a_zenoh_subscriber_receives_and_decodes_the_odometry(uwnav, tmp_path):
         assert len(gid) == 16 and source_ns > 0
         sequence_numbers.append(seq)
     assert sequence_numbers == list(range(1, len(odometry) + 1))
+
+    # ROS 2's graph, as rmw_zenoh announces it: the node, and one publisher token per topic
+    # whose type and hash are those of the topic's key expression.
+    assert any(t.endswith("/NN/%/%/uwnav") for t in tokens), sorted(tokens)
+    publishers = {t for t in tokens if "/MP/%/%/uwnav/" in t}
+    assert len(publishers) == len(TOPICS), sorted(publishers)
+    for key in keys:
+        _, topic_and_type = key.split("/", 1)
+        *topic, dds_type, type_hash = topic_and_type.split("/")
+        mangled = "%" + "%".join(topic)
+        assert any(f"/uwnav/{mangled}/{dds_type}/{type_hash}/::,10:,:,:,," in t for t in publishers), key

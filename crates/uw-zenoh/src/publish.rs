@@ -5,7 +5,10 @@
 //! `0/uwnav/odometry/nav_msgs::msg::dds_::Odometry_/<type hash>` with the CDR payload a ROS 2
 //! publisher sends (the same bytes as the topic's messages in `run.mcap`) and rmw_zenoh's
 //! attachment (sequence number, source time in ns, a 16-byte publisher id, in Zenoh's
-//! serialisation). The type hash is the REP-2011 hash of the type (ROS 2 Jazzy and later,
+//! serialisation). As rmw_zenoh does for ROS 2's graph (`ros2 topic list`, `ros2 node list`),
+//! the publisher also holds a liveliness token for its node (`uwnav`) and one per topic
+//! (`@ros2_lv/<domain>/<session id>/0/<entity>/MP/%/%/uwnav/<topic, / as %>/<type>/<hash>/<QoS>`,
+//! the QoS that of ROS 2's default profile: reliable, volatile, keep last 10). The type hash is the REP-2011 hash of the type (ROS 2 Jazzy and later,
 //! [`TypeHash::Rihs01`]), or `TypeHashNotSupported` for Humble's rmw_zenoh
 //! ([`TypeHash::Humble`]); the definitions are Humble's, which Jazzy's of these types equal.
 
@@ -13,6 +16,7 @@ use std::collections::BTreeMap;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use uw_ros::{RosError, TopicSink};
+use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
@@ -26,6 +30,20 @@ pub enum TypeHash {
     Humble,
 }
 
+/// The node the published topics belong to in ROS 2's graph.
+pub const NODE_NAME: &str = "uwnav";
+
+/// ROS 2's default QoS profile (reliable, volatile, keep last 10, no deadline, lifespan or
+/// lease) in rmw_zenoh's liveliness form, where an empty field is the default.
+const DEFAULT_QOS: &str = "::,10:,:,:,,";
+
+fn hash_text(type_name: &str, hash: TypeHash) -> Result<String, RosError> {
+    Ok(match hash {
+        TypeHash::Rihs01 => uw_ros::type_hash::type_hash(type_name)?,
+        TypeHash::Humble => "TypeHashNotSupported".into(),
+    })
+}
+
 /// The key expression of `topic` carrying `type_name` (`pkg/msg/Type`) in `domain_id`.
 pub fn topic_key(
     domain_id: u32,
@@ -33,14 +51,29 @@ pub fn topic_key(
     type_name: &str,
     hash: TypeHash,
 ) -> Result<String, RosError> {
-    let hash = match hash {
-        TypeHash::Rihs01 => uw_ros::type_hash::type_hash(type_name)?,
-        TypeHash::Humble => "TypeHashNotSupported".into(),
-    };
     Ok(format!(
-        "{domain_id}/{}/{}/{hash}",
+        "{domain_id}/{}/{}/{}",
         topic.trim_matches('/'),
         dds_type_name(type_name),
+        hash_text(type_name, hash)?
+    ))
+}
+
+/// The liveliness key of a publisher of `topic` (entity `entity` of node [`NODE_NAME`] in the
+/// session `session_id`), as rmw_zenoh announces one to ROS 2's graph.
+pub fn publisher_token_key(
+    domain_id: u32,
+    session_id: &str,
+    entity: u64,
+    topic: &str,
+    type_name: &str,
+    hash: TypeHash,
+) -> Result<String, RosError> {
+    Ok(format!(
+        "@ros2_lv/{domain_id}/{session_id}/0/{entity}/MP/%/%/{NODE_NAME}/{}/{}/{}/{DEFAULT_QOS}",
+        topic.replace('/', "%"),
+        dds_type_name(type_name),
+        hash_text(type_name, hash)?
     ))
 }
 
@@ -57,8 +90,10 @@ pub struct LivePublisher {
     session: Session,
     domain_id: u32,
     hash: TypeHash,
-    /// Topic to its publisher and the sequence number of its last message.
-    publishers: BTreeMap<String, (Publisher<'static>, i64)>,
+    /// Topic to its publisher, the sequence number of its last message and its token.
+    publishers: BTreeMap<String, (Publisher<'static>, i64, LivelinessToken)>,
+    /// The node's own token, held while publishing.
+    node_token: Option<LivelinessToken>,
     /// rmw_zenoh's GID: one per publishing process here, from the session's id.
     gid: [u8; 16],
 }
@@ -68,19 +103,27 @@ impl std::fmt::Debug for LivePublisher {
         f.debug_struct("LivePublisher")
             .field("domain_id", &self.domain_id)
             .field("topics", &self.publishers.keys().collect::<Vec<_>>())
+            .field("node_token", &self.node_token.is_some())
             .finish_non_exhaustive()
     }
 }
 
 impl LivePublisher {
-    /// Publishes on `session` in ROS domain `domain_id`.
+    /// Publishes on `session` in ROS domain `domain_id`; the node's liveliness token is declared
+    /// now (a session that refuses it only costs the graph entry: the topics still go out).
     pub fn new(session: Session, domain_id: u32, hash: TypeHash) -> Self {
         let gid = session.zid().to_le_bytes();
+        let node_key = format!(
+            "@ros2_lv/{domain_id}/{}/0/0/NN/%/%/{NODE_NAME}",
+            session.zid()
+        );
+        let node_token = session.liveliness().declare_token(node_key).wait().ok();
         Self {
             session,
             domain_id,
             hash,
             publishers: BTreeMap::new(),
+            node_token,
             gid,
         }
     }
@@ -89,7 +132,7 @@ impl LivePublisher {
     pub fn keys(&self) -> Vec<String> {
         self.publishers
             .values()
-            .map(|(p, _)| p.key_expr().to_string())
+            .map(|(p, _, _)| p.key_expr().to_string())
             .collect()
     }
 }
@@ -116,9 +159,25 @@ impl TopicSink for LivePublisher {
                 .declare_publisher(key)
                 .wait()
                 .map_err(|e| ros_error(topic, e))?;
-            self.publishers.insert(topic.to_string(), (publisher, 0));
+            let entity = self.publishers.len() as u64 + 1;
+            let token_key = publisher_token_key(
+                self.domain_id,
+                &self.session.zid().to_string(),
+                entity,
+                topic,
+                type_name,
+                self.hash,
+            )?;
+            let token = self
+                .session
+                .liveliness()
+                .declare_token(token_key)
+                .wait()
+                .map_err(|e| ros_error(topic, e))?;
+            self.publishers
+                .insert(topic.to_string(), (publisher, 0, token));
         }
-        let Some((publisher, sequence)) = self.publishers.get_mut(topic) else {
+        let Some((publisher, sequence, _)) = self.publishers.get_mut(topic) else {
             return Ok(());
         };
         *sequence += 1;
@@ -146,6 +205,23 @@ impl TopicSink for LivePublisher {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tokens_are_laid_out_as_rmw_zenoh_does() -> Result<(), RosError> {
+        assert_eq!(
+            publisher_token_key(
+                0,
+                "ab12",
+                3,
+                "/uwnav/odometry",
+                "nav_msgs/msg/Odometry",
+                TypeHash::Humble
+            )?,
+            "@ros2_lv/0/ab12/0/3/MP/%/%/uwnav/%uwnav%odometry/nav_msgs::msg::dds_::Odometry_/\
+             TypeHashNotSupported/::,10:,:,:,,"
+        );
+        Ok(())
+    }
 
     #[test]
     fn keys_are_laid_out_as_rmw_zenoh_does() -> Result<(), RosError> {
