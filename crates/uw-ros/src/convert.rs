@@ -540,12 +540,24 @@ pub fn image(frame: &ImageFrame) -> Image {
     }
 }
 
-/// A frame as a JPEG in [`CAMERA`] (`quality` 1-100).
-pub fn compressed_image(frame: &ImageFrame, quality: u8) -> Result<CompressedImage, RosError> {
-    let color = match frame.format {
+fn color_type(format: PixelFormat) -> image::ExtendedColorType {
+    match format {
         PixelFormat::Gray8 => image::ExtendedColorType::L8,
         PixelFormat::Rgb8 => image::ExtendedColorType::Rgb8,
-    };
+    }
+}
+
+/// An image that does not read, named with its declared format.
+fn unreadable(image: &CompressedImage, e: &dyn std::fmt::Display) -> RosError {
+    content(
+        CompressedImage::NAME,
+        format!("format {:?}: {e}", image.format),
+    )
+}
+
+/// A frame as a JPEG in [`CAMERA`] (`quality` 1-100).
+pub fn compressed_image(frame: &ImageFrame, quality: u8) -> Result<CompressedImage, RosError> {
+    let color = color_type(frame.format);
     let mut data = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, quality.clamp(1, 100))
         .encode(&frame.data, frame.width_px, frame.height_px, color)
@@ -561,10 +573,7 @@ pub fn compressed_image(frame: &ImageFrame, quality: u8) -> Result<CompressedIma
 /// pixels (fast compression: a camera stream, not an archive).
 pub fn compressed_image_png(frame: &ImageFrame) -> Result<CompressedImage, RosError> {
     use image::ImageEncoder as _;
-    let color = match frame.format {
-        PixelFormat::Gray8 => image::ExtendedColorType::L8,
-        PixelFormat::Rgb8 => image::ExtendedColorType::Rgb8,
-    };
+    let color = color_type(frame.format);
     let mut data = Vec::new();
     image::codecs::png::PngEncoder::new_with_quality(
         &mut data,
@@ -585,23 +594,15 @@ fn compressed_reader(
 ) -> Result<image::ImageReader<std::io::Cursor<&Vec<u8>>>, RosError> {
     image::ImageReader::new(std::io::Cursor::new(&image.data))
         .with_guessed_format()
-        .map_err(|e| {
-            content(
-                CompressedImage::NAME,
-                format!("format {:?}: {e}", image.format),
-            )
-        })
+        .map_err(|e| unreadable(image, &e))
 }
 
 /// Width and height of a JPEG or PNG image, from its header alone (nothing is decoded), so a
 /// receiver can refuse an image too large for it before decoding it.
 pub fn compressed_image_size(image: &CompressedImage) -> Result<(u32, u32), RosError> {
-    compressed_reader(image)?.into_dimensions().map_err(|e| {
-        content(
-            CompressedImage::NAME,
-            format!("format {:?}: {e}", image.format),
-        )
-    })
+    compressed_reader(image)?
+        .into_dimensions()
+        .map_err(|e| unreadable(image, &e))
 }
 
 /// A JPEG or PNG image as a frame (grey stays grey, colour becomes RGB). Its size must be
@@ -612,12 +613,7 @@ pub fn image_frame_from_compressed(
     camera: &str,
     (width_px, height_px): (u32, u32),
 ) -> Result<ImageFrame, RosError> {
-    let fail = |e: &dyn std::fmt::Display| {
-        content(
-            CompressedImage::NAME,
-            format!("format {:?}: {e}", image.format),
-        )
-    };
+    let fail = |e: &dyn std::fmt::Display| unreadable(image, e);
     let reader = || compressed_reader(image);
     let (w, h) = compressed_image_size(image)?;
     if (w, h) != (width_px, height_px) {
