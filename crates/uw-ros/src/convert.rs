@@ -614,7 +614,6 @@ pub fn image_frame_from_compressed(
     (width_px, height_px): (u32, u32),
 ) -> Result<ImageFrame, RosError> {
     let fail = |e: &dyn std::fmt::Display| unreadable(image, e);
-    let reader = || compressed_reader(image);
     let (w, h) = compressed_image_size(image)?;
     if (w, h) != (width_px, height_px) {
         return Err(fail(&format!(
@@ -624,7 +623,7 @@ pub fn image_frame_from_compressed(
     let mut limits = image::Limits::default();
     // Decoded RGBA at most, with room for the decoder's own buffers.
     limits.max_alloc = Some(2 * 4 * u64::from(w) * u64::from(h) + (1 << 20));
-    let mut decoder = reader()?;
+    let mut decoder = compressed_reader(image)?;
     decoder.limits(limits);
     let decoded = decoder.decode().map_err(|e| fail(&e))?;
     let stamp = stamp_from_time(image.header.stamp)?;
