@@ -1,4 +1,4 @@
-use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::{CoreError, Timestamp};
@@ -82,6 +82,26 @@ impl PoseWithCovariance {
 /// The cross-product matrix: `skew(v) * w == v.cross(w)`.
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Iterations of nalgebra's nearest-rotation fit in [`rotation_from_matrix`]. From a start this
+/// close it converges in a few; the bound is what matters: unbounded (`from_matrix`), the fit
+/// never ends on some inputs, a half-turn from its identity start among them (nalgebra issues
+/// 1177, 1529).
+const NEAREST_ROTATION_ITERATIONS: usize = 100;
+
+/// The rotation nearest to `m`, a matrix that is a rotation up to rounding (a pose read from a
+/// file, Umeyama's `U S Vᵀ`): Shepperd's closed form as the start, then nalgebra's iterative
+/// fit, bounded. Always returns; the caller checks that `m` is near a rotation at all.
+pub fn rotation_from_matrix(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    let start = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*m));
+    let nearest = Rotation3::from_matrix_eps(
+        m,
+        f64::EPSILON,
+        NEAREST_ROTATION_ITERATIONS,
+        start.to_rotation_matrix(),
+    );
+    UnitQuaternion::from_rotation_matrix(&nearest)
 }
 
 /// Least-squares `(R, t, c)` with `y ≈ c R x + t` over paired points (Umeyama 1991); `c = 1`
@@ -168,6 +188,40 @@ mod tests {
             let point_in_world = x * point_in_body;
             let back = x.inverse() * point_in_world;
             prop_assert!((back - point_in_body).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_half_turn_is_recovered_where_the_unbounded_fit_never_ends() {
+        // Half-turns about these axes: nalgebra 0.33's `from_matrix` iterates for ever on them
+        // (found by the alignment of a 30-minute simulated mission, which never returned).
+        for axis in [
+            Vector3::new(
+                -0.296_421_041_146_382_5,
+                -0.868_661_469_614_346,
+                0.396_940_571_840_595_9,
+            ),
+            Vector3::new(
+                0.407_768_883_037_365_8,
+                -0.380_056_338_790_424_4,
+                -0.830_229_918_379_045_8,
+            ),
+            Vector3::z(),
+        ] {
+            let axis = nalgebra::Unit::new_normalize(axis);
+            let m = *Rotation3::from_axis_angle(&axis, std::f64::consts::PI).matrix();
+            let q = rotation_from_matrix(&m);
+            let error = (q.to_rotation_matrix().matrix() - m).abs().max();
+            assert!(error < 1e-12, "{axis:?}: error {error}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn the_nearest_rotation_of_a_rotation_is_itself(x in isometry(), noise in -1e-9f64..1e-9) {
+            let m = x.rotation.to_rotation_matrix().into_inner().add_scalar(noise);
+            let q = rotation_from_matrix(&m);
+            prop_assert!(q.angle_to(&x.rotation) < 1e-8);
         }
     }
 

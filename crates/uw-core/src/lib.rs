@@ -34,7 +34,7 @@ mod traits;
 pub use camera::CameraIntrinsics;
 pub use detection::{BoundingBox, ClassId, Detection};
 pub use error::{CoreError, StageError, StageErrorKind};
-pub use geometry::{PoseWithCovariance, StampedPose, skew, umeyama};
+pub use geometry::{PoseWithCovariance, StampedPose, rotation_from_matrix, skew, umeyama};
 pub use grid::{CostMap, GridGeometry, NEIGHBOURS_8, Route, Target, Waypoint};
 pub use sensors::{
     DepthSample, DvlSample, ImageFrame, ImuGravity, ImuSample, Measurement, PixelFormat,

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Translation3, Vector3};
 use opencv::core::{Mat, Vector};
 use opencv::prelude::*;
 use uw_core::{CameraIntrinsics, ImageFrame, PixelFormat, Timestamp};
@@ -45,12 +45,10 @@ fn bad(path: &Path, line: usize, reason: impl std::fmt::Display) -> SlamError {
     }
 }
 
-/// The numbers in `key: [a, b, ...]` (one line) or `key:` followed by `data: [...]` lines.
 /// Largest `|RᵀR - I|` of `T_BS`'s rotation (EuRoC's are orthonormal to about 1e-9).
 const T_BS_ROTATION_TOLERANCE: f64 = 1e-3;
-/// Iterations of the nearest-rotation fit of `T_BS` (it converges in a few).
-const ROTATION_ITERATIONS: usize = 100;
 
+/// The numbers in `key: [a, b, ...]` (one line) or `key:` followed by `data: [...]` lines.
 fn yaml_numbers(text: &str, key: &str) -> Option<Vec<f64>> {
     let start = text.find(&format!("{key}:"))?;
     let rest = &text[start..];
@@ -123,15 +121,9 @@ fn camera_model(dir: &Path, camera: &str) -> Result<CameraModel, SlamError> {
                     ),
                 ));
             }
-            let r = Rotation3::from_matrix_eps(
-                &rotation,
-                f64::EPSILON,
-                ROTATION_ITERATIONS,
-                Rotation3::identity(),
-            );
             Isometry3::from_parts(
                 Translation3::from(Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)])),
-                UnitQuaternion::from_rotation_matrix(&r),
+                uw_core::rotation_from_matrix(&rotation),
             )
         }
         None => Isometry3::identity(),

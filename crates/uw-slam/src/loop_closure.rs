@@ -191,6 +191,27 @@ fn damped_lower(
     SparseColMat::try_new_from_triplets(dim, dim, &triplets).ok()
 }
 
+/// Whether every number of a node is finite.
+fn is_finite(s: &Similarity3<f64>) -> bool {
+    s.scaling().is_finite()
+        && s.isometry.translation.vector.iter().all(|v| v.is_finite())
+        && s.isometry.rotation.coords.iter().all(|v| v.is_finite())
+}
+
+/// Whether the pose graph moves the nodes' scales: only where the loops measure a scale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum GraphScale {
+    /// Seven degrees of freedom a node (monocular scale drift corrected).
+    Free,
+    /// Six: every node keeps its scale. Loops verified without a scale (their edges all say 1)
+    /// leave the scale unobserved, and a free scale then absorbs the translation error of
+    /// inconsistent loops instead: in a 10-minute simulated survey's second lap it scaled the
+    /// points of the newest keyframes by up to 1.9 over successive loops, each loop's initial
+    /// cost about ten times the last one's, until the graph's cost overflowed to NaN
+    /// (`docs/results.md`, issue #22).
+    Fixed,
+}
+
 /// Levenberg-Marquardt over the poses, node 0 fixed (the map frame); returns the final cost.
 /// Jacobians are numerical (forward differences of the 7 perturbation coordinates), the normal
 /// equations sparse: a chain of keyframes plus loop edges. They are solved by faer's sparse
@@ -201,7 +222,13 @@ pub(crate) fn optimise_pose_graph(
     nodes: &mut [Similarity3<f64>],
     edges: &[GraphEdge],
     iterations: usize,
+    scale: GraphScale,
 ) -> f64 {
+    // A fixed scale: its Jacobian column stays zero, so its gradient and step are zero.
+    let dof = match scale {
+        GraphScale::Free => 7,
+        GraphScale::Fixed => 6,
+    };
     let n = nodes.len();
     if n < 2 {
         return 0.0;
@@ -221,7 +248,7 @@ pub(crate) fn optimise_pose_graph(
             let (si, sj) = (&nodes[e.i], &nodes[e.j]);
             let mut ji = Matrix7::zeros();
             let mut jj = Matrix7::zeros();
-            for k in 0..7 {
+            for k in 0..dof {
                 let d = Vector7::ith(k, H);
                 ji.set_column(k, &((edge_residual(e, &perturbed(si, &d), sj) - r) / H));
                 jj.set_column(k, &((edge_residual(e, si, &perturbed(sj, &d)) - r) / H));
@@ -483,11 +510,23 @@ impl MonoTracker {
             measured: e.measured,
         }));
         let mut nodes: Vec<Similarity3<f64>> = live.iter().map(|&k| poses[k]).collect();
+        let scale = if self.config.loop_closure.correct_scale {
+            GraphScale::Free
+        } else {
+            GraphScale::Fixed
+        };
         optimise_pose_graph(
             &mut nodes,
             &edges,
             self.config.loop_closure.graph_iterations,
+            scale,
         );
+        if !nodes.iter().all(is_finite) {
+            // Nothing is corrected with a graph that diverged; the loop's edge goes too, so
+            // that it cannot poison the next optimisation.
+            self.loop_edges.pop();
+            return;
+        }
         // A culled keyframe moves with the live one before it (keyframe 0 is never culled).
         let mut corrected = Vec::with_capacity(poses.len());
         let mut correction = Similarity3::identity();
@@ -645,10 +684,62 @@ mod tests {
                 .fold(0.0, f64::max)
         };
         let before = error(&nodes);
-        let final_cost = optimise_pose_graph(&mut nodes, &edges, 30);
+        let final_cost = optimise_pose_graph(&mut nodes, &edges, 30, GraphScale::Free);
         let after = error(&nodes);
         assert!(final_cost.is_finite());
         assert!(after < 0.25 * before, "max error {before} -> {after}");
+    }
+
+    /// Loops verified without a scale: the graph spreads a heading and position drift and
+    /// leaves every scale at 1, where a free scale would take up part of the error.
+    #[test]
+    fn a_fixed_scale_graph_corrects_the_pose_and_keeps_every_scale() {
+        let truth: Vec<Similarity3<f64>> = (0..40)
+            .map(|k| {
+                let a = k as f64 / 40.0 * std::f64::consts::TAU;
+                sim(5.0 * a.sin(), 5.0 - 5.0 * a.cos(), a, 1.0)
+            })
+            .collect();
+        let bias = sim(0.01, 0.002, 0.004, 1.0);
+        let mut nodes = vec![truth[0]];
+        let mut edges = Vec::new();
+        for k in 1..truth.len() {
+            let step = truth[k - 1].inverse() * truth[k] * bias;
+            nodes.push(nodes[k - 1] * step);
+            edges.push(GraphEdge {
+                i: k - 1,
+                j: k,
+                measured: step,
+            });
+        }
+        let last = truth.len() - 1;
+        edges.push(GraphEdge {
+            i: 0,
+            j: last,
+            measured: truth[0].inverse() * truth[last],
+        });
+        let error = |nodes: &[Similarity3<f64>]| {
+            nodes
+                .iter()
+                .zip(&truth)
+                .map(|(a, b)| {
+                    (a.isometry.translation.vector - b.isometry.translation.vector).norm()
+                })
+                .fold(0.0, f64::max)
+        };
+        let before = error(&nodes);
+        let mut free = nodes.clone();
+        optimise_pose_graph(&mut free, &edges, 30, GraphScale::Free);
+        let final_cost = optimise_pose_graph(&mut nodes, &edges, 30, GraphScale::Fixed);
+        assert!(final_cost.is_finite());
+        assert!(
+            error(&nodes) < 0.25 * before,
+            "max error {before} -> {}",
+            error(&nodes)
+        );
+        assert!(nodes.iter().all(|n| n.scaling() == 1.0));
+        // The free graph does move the scales on the same edges: the test sees the difference.
+        assert!(free.iter().any(|n| (n.scaling() - 1.0).abs() > 1e-6));
     }
 
     #[test]
@@ -708,7 +799,7 @@ mod tests {
                 measured: tiny,
             },
         ];
-        let final_cost = optimise_pose_graph(&mut nodes, &edges, 20);
+        let final_cost = optimise_pose_graph(&mut nodes, &edges, 20, GraphScale::Free);
         assert!(final_cost.is_finite());
         assert!(
             nodes.iter().all(|n| n.scaling() > 0.0

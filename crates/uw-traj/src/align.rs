@@ -1,4 +1,4 @@
-use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::{Matches, TrajError};
@@ -67,6 +67,7 @@ pub fn align(
     method: Alignment,
     first_n: Option<usize>,
 ) -> Result<Sim3, TrajError> {
+    check_finite(matches)?;
     if method == Alignment::None {
         return Ok(Sim3::identity());
     }
@@ -92,7 +93,7 @@ pub fn align(
             scale,
             reference_from_estimate: Isometry3::from_parts(
                 Translation3::from(translation),
-                UnitQuaternion::from_matrix(&rotation),
+                uw_core::rotation_from_matrix(&rotation),
             ),
         }
     };
@@ -100,6 +101,32 @@ pub fn align(
         pose.world_from_body = sim3.apply(&pose.world_from_body);
     }
     Ok(sim3)
+}
+
+/// Every pose of both sides finite: a NaN would make every figure NaN (or, inside the
+/// alignment's rotation fit, never return).
+fn check_finite(matches: &Matches) -> Result<(), TrajError> {
+    let sides = [
+        ("reference", &matches.reference),
+        ("estimate", &matches.estimate),
+    ];
+    for (which, trajectory) in sides {
+        let bad = trajectory.poses.iter().enumerate().find(|(_, p)| {
+            let (t, q) = (
+                &p.world_from_body.translation.vector,
+                p.world_from_body.rotation.coords,
+            );
+            !(t.iter().all(|v| v.is_finite()) && q.iter().all(|v| v.is_finite()))
+        });
+        if let Some((index, pose)) = bad {
+            return Err(TrajError::NonFinite {
+                which,
+                index,
+                stamp_s: pose.stamp.as_secs(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Umeyama's fit (in uw-core, which uw-slam shares), with this crate's error.

@@ -50,6 +50,16 @@ pub enum TrajError {
         /// Pairs there are.
         got: usize,
     },
+    /// A pose that is not a number (NaN or infinite) among the pairs to score, named.
+    #[error("the {which} pose at {stamp_s} s (pair {index}) is not finite")]
+    NonFinite {
+        /// `"estimate"` or `"reference"`.
+        which: &'static str,
+        /// The pair, from 0.
+        index: usize,
+        /// Its time stamp, seconds.
+        stamp_s: f64,
+    },
     /// The points do not fix an alignment (all in one place, or on a line), named.
     #[error("alignment is degenerate: {0}")]
     Degenerate(&'static str),

@@ -3,7 +3,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 use uw_core::{StampedPose, Timestamp};
 
@@ -211,7 +211,7 @@ pub fn parse(
                         format!("not a rotation matrix (|RᵀR - I| = {orthonormality:.3e})"),
                     ));
                 }
-                let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m));
+                let rotation = uw_core::rotation_from_matrix(&m);
                 StampedPose {
                     stamp: stamp(path, line, rows.len() as f64)?,
                     world_from_body: pose(x, y, z, rotation),

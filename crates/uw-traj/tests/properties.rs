@@ -160,3 +160,60 @@ proptest! {
         prop_assert_eq!(original, shuffled);
     }
 }
+
+/// An estimate a half-turn away from its reference (a monocular map whose first camera faces
+/// the other way): the alignment's rotation is a half-turn, the case that nalgebra's
+/// nearest-rotation fit, started at the identity, handles worst (`uw_core::rotation_from_matrix`).
+#[test]
+fn a_copy_a_half_turn_away_aligns_to_zero_error() -> Result<(), TestCaseError> {
+    let poses = (0..40)
+        .map(|i| {
+            let t = f64::from(i);
+            StampedPose {
+                stamp: Timestamp::from_nanos(i64::from(i) * 100_000_000),
+                world_from_body: Isometry3::from_parts(
+                    Translation3::new(t, (i % 7) as f64, (i % 5) as f64),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1 * t),
+                ),
+            }
+        })
+        .collect();
+    let reference = Trajectory { poses };
+    let half_turn = Sim3 {
+        scale: 1.0,
+        reference_from_estimate: Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        ),
+    };
+    let estimate = transformed(&reference, &half_turn);
+    for method in [Alignment::Se3, Alignment::Sim3] {
+        let rmse = ape_rmse_after(&reference, &estimate, method)?;
+        prop_assert!(rmse < 1e-9, "{method}: {rmse}");
+    }
+    Ok(())
+}
+
+#[test]
+fn a_nan_pose_is_named_not_scored() -> Result<(), Box<dyn std::error::Error>> {
+    let poses: Vec<StampedPose> = (0..10)
+        .map(|i| StampedPose {
+            stamp: Timestamp::from_nanos(i64::from(i) * 100_000_000),
+            world_from_body: Isometry3::translation(f64::from(i), f64::from(i % 3), 0.0),
+        })
+        .collect();
+    let reference = Trajectory {
+        poses: poses.clone(),
+    };
+    let mut estimate = Trajectory { poses };
+    estimate.poses[4].world_from_body.translation.vector.y = f64::NAN;
+    for method in [Alignment::Sim3, Alignment::None] {
+        let mut m = match_by_index(&reference, &estimate)?;
+        let message = match align(&mut m, method, None) {
+            Ok(_) => String::from("accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert_eq!(message, "the estimate pose at 0.4 s (pair 4) is not finite");
+    }
+    Ok(())
+}
