@@ -643,19 +643,18 @@ mod tests {
         )
     }
 
-    /// A square loop whose odometry drifted in heading and scale: the loop edge pulls the last
-    /// node back onto the first, and the graph spreads the correction so that the poses come
-    /// close to the truth, far closer than the drifted chain.
-    #[test]
-    fn loop_edge_removes_accumulated_drift() {
+    /// A closed circuit of 40 poses (the truth), the chain of them that odometry biased by
+    /// `bias` a step gives, its edges, and the loop edge measuring the last pose exactly
+    /// against the first.
+    fn drifted_circuit(
+        bias: Similarity3<f64>,
+    ) -> (Vec<Similarity3<f64>>, Vec<Similarity3<f64>>, Vec<GraphEdge>) {
         let truth: Vec<Similarity3<f64>> = (0..40)
             .map(|k| {
                 let a = k as f64 / 40.0 * std::f64::consts::TAU;
                 sim(5.0 * a.sin(), 5.0 - 5.0 * a.cos(), a, 1.0)
             })
             .collect();
-        // Odometry with a small bias per step: a little yaw and a little scale.
-        let bias = sim(0.01, 0.0, 0.004, 1.003);
         let mut nodes = vec![truth[0]];
         let mut edges = Vec::new();
         for k in 1..truth.len() {
@@ -667,76 +666,49 @@ mod tests {
                 measured: step,
             });
         }
-        // Loop: the last pose measured exactly against the first.
         let last = truth.len() - 1;
         edges.push(GraphEdge {
             i: 0,
             j: last,
             measured: truth[0].inverse() * truth[last],
         });
-        let error = |nodes: &[Similarity3<f64>]| {
-            nodes
-                .iter()
-                .zip(&truth)
-                .map(|(a, b)| {
-                    (a.isometry.translation.vector - b.isometry.translation.vector).norm()
-                })
-                .fold(0.0, f64::max)
-        };
-        let before = error(&nodes);
+        (truth, nodes, edges)
+    }
+
+    /// The largest distance between a node's position and the truth's.
+    fn max_position_error(nodes: &[Similarity3<f64>], truth: &[Similarity3<f64>]) -> f64 {
+        nodes
+            .iter()
+            .zip(truth)
+            .map(|(a, b)| (a.isometry.translation.vector - b.isometry.translation.vector).norm())
+            .fold(0.0, f64::max)
+    }
+
+    /// Odometry that drifted in heading and scale: the loop edge pulls the last node back
+    /// onto the first, and the graph spreads the correction so that the poses come close to
+    /// the truth, far closer than the drifted chain.
+    #[test]
+    fn loop_edge_removes_accumulated_drift() {
+        let (truth, mut nodes, edges) = drifted_circuit(sim(0.01, 0.0, 0.004, 1.003));
+        let before = max_position_error(&nodes, &truth);
         let final_cost = optimise_pose_graph(&mut nodes, &edges, 30, GraphScale::Free);
-        let after = error(&nodes);
+        let after = max_position_error(&nodes, &truth);
         assert!(final_cost.is_finite());
         assert!(after < 0.25 * before, "max error {before} -> {after}");
     }
 
     /// Loops verified without a scale: the graph spreads a heading and position drift and
-    /// leaves every scale at 1, where a free scale would take up part of the error.
+    /// leaves every scale at 1, where a free scale takes up part of the error.
     #[test]
     fn a_fixed_scale_graph_corrects_the_pose_and_keeps_every_scale() {
-        let truth: Vec<Similarity3<f64>> = (0..40)
-            .map(|k| {
-                let a = k as f64 / 40.0 * std::f64::consts::TAU;
-                sim(5.0 * a.sin(), 5.0 - 5.0 * a.cos(), a, 1.0)
-            })
-            .collect();
-        let bias = sim(0.01, 0.002, 0.004, 1.0);
-        let mut nodes = vec![truth[0]];
-        let mut edges = Vec::new();
-        for k in 1..truth.len() {
-            let step = truth[k - 1].inverse() * truth[k] * bias;
-            nodes.push(nodes[k - 1] * step);
-            edges.push(GraphEdge {
-                i: k - 1,
-                j: k,
-                measured: step,
-            });
-        }
-        let last = truth.len() - 1;
-        edges.push(GraphEdge {
-            i: 0,
-            j: last,
-            measured: truth[0].inverse() * truth[last],
-        });
-        let error = |nodes: &[Similarity3<f64>]| {
-            nodes
-                .iter()
-                .zip(&truth)
-                .map(|(a, b)| {
-                    (a.isometry.translation.vector - b.isometry.translation.vector).norm()
-                })
-                .fold(0.0, f64::max)
-        };
-        let before = error(&nodes);
+        let (truth, mut nodes, edges) = drifted_circuit(sim(0.01, 0.002, 0.004, 1.0));
+        let before = max_position_error(&nodes, &truth);
         let mut free = nodes.clone();
         optimise_pose_graph(&mut free, &edges, 30, GraphScale::Free);
         let final_cost = optimise_pose_graph(&mut nodes, &edges, 30, GraphScale::Fixed);
+        let after = max_position_error(&nodes, &truth);
         assert!(final_cost.is_finite());
-        assert!(
-            error(&nodes) < 0.25 * before,
-            "max error {before} -> {}",
-            error(&nodes)
-        );
+        assert!(after < 0.25 * before, "max error {before} -> {after}");
         assert!(nodes.iter().all(|n| n.scaling() == 1.0));
         // The free graph does move the scales on the same edges: the test sees the difference.
         assert!(free.iter().any(|n| (n.scaling() - 1.0).abs() > 1e-6));
