@@ -405,17 +405,26 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             .collect(),
     };
     uw_traj::write_tum(&out.join("slam_keyframes.tum"), &keyframes)?;
-    // The keyframe trajectory as it ends, after every loop correction.
-    let (keyframe_report, _) = uw_traj::evaluate(&reference, &keyframes, &eval)?;
+    // The keyframe trajectory as it ends, after every loop correction. A keyframe trajectory
+    // that cannot be scored (a NaN pose) is named, and the frames' figures are still written.
+    let keyframe_report = uw_traj::evaluate(&reference, &keyframes, &eval)
+        .map(|(report, _)| report)
+        .map_err(|e| {
+            eprintln!("warning: the keyframe trajectory is not scored: {e}");
+            e.to_string()
+        });
     // The map as it ends, put in the world by the keyframes' Sim(3) alignment, against the
     // simulator's true surfaces.
-    let mapping_accuracy = truth.map(|sim| {
-        let points: Vec<_> = map
-            .iter()
-            .map(|p| keyframe_report.sim3.apply_point(&p.point_in_map))
-            .collect();
-        sim.world.mapping_accuracy(&points)
-    });
+    let mapping_accuracy = match (&truth, &keyframe_report) {
+        (Some(sim), Ok(keyframe_report)) => {
+            let points: Vec<_> = map
+                .iter()
+                .map(|p| keyframe_report.sim3.apply_point(&p.point_in_map))
+                .collect();
+            Some(sim.world.mapping_accuracy(&points))
+        }
+        _ => None,
+    };
     // A stereo map is metric: the error without fitting a scale.
     let metric_ape_m = match args.stereo {
         Some(_) => Some(
@@ -452,7 +461,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "fps": n as f64 / tracking_s.max(1e-9),
         "semantic_gating": !args.no_gating,
         "gravity_hint": gravity.is_some(),
-        "keyframe_ape_rmse_m": keyframe_report.ape.rmse,
+        "keyframe_ape_rmse_m": keyframe_report.as_ref().ok().map(|r| r.ape.rmse),
+        "keyframe_error": keyframe_report.as_ref().err(),
         "mapping_accuracy": mapping_accuracy,
         "matching_accuracy": matching.as_ref().map(MatchingAccuracy::json),
         "clahe": args.clahe,
