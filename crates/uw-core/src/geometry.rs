@@ -194,7 +194,8 @@ mod tests {
     #[test]
     fn a_half_turn_is_recovered_where_the_unbounded_fit_never_ends() {
         // Half-turns about these axes: nalgebra 0.33's `from_matrix` iterates for ever on them
-        // (found by the alignment of a 30-minute simulated mission, which never returned).
+        // (found by a sweep of 2,000 axes, after the alignment of a 10-minute simulated mission
+        // never returned on a NaN pose).
         for axis in [
             Vector3::new(
                 -0.296_421_041_146_382_5,

@@ -213,7 +213,8 @@ pub(crate) enum GraphScale {
 }
 
 /// Levenberg-Marquardt over the poses, node 0 fixed (the map frame); returns the final cost.
-/// Jacobians are numerical (forward differences of the 7 perturbation coordinates), the normal
+/// Jacobians are numerical (forward differences of the 7 perturbation coordinates, 6 with
+/// [`GraphScale::Fixed`]), the normal
 /// equations sparse: a chain of keyframes plus loop edges. They are solved by faer's sparse
 /// Cholesky with its fill-reducing (AMD) ordering, analysed once per call: without an
 /// ordering, each loop edge fills the factor along the whole chain between its ends, and that
