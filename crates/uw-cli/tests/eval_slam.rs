@@ -67,3 +67,35 @@ fn a_sequence_that_never_initialises_says_why_and_still_writes_slam_json() -> Te
     std::fs::remove_dir_all(dir)?;
     Ok(())
 }
+
+#[test]
+fn a_simulated_run_writes_its_ground_truth_beside_the_estimate() -> TestResult {
+    let out = temp("reference");
+    let run = Command::new(env!("CARGO_BIN_EXE_uwnav-eval"))
+        .args(["eval", "slam", "--sim", "1", "--duration", "3", "--out"])
+        .arg(&out)
+        .output()?;
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let reference = uw_traj::read_tum(&out.join("slam_reference.tum"))?;
+    let estimate = uw_traj::read_tum(&out.join("slam_frames.tum"))?;
+    // 3 s at 10 Hz: frames 0..=30, every one with ground truth; the estimate's stamps are a
+    // subset of the reference's (the pair evo would be given).
+    assert_eq!(reference.poses.len(), 31);
+    assert!(!estimate.poses.is_empty());
+    for pose in &estimate.poses {
+        assert!(
+            reference
+                .poses
+                .iter()
+                .any(|r| (r.stamp.as_secs() - pose.stamp.as_secs()).abs() < 1e-6),
+            "estimate stamp {} has no reference",
+            pose.stamp.as_secs()
+        );
+    }
+    std::fs::remove_dir_all(out)?;
+    Ok(())
+}

@@ -171,7 +171,7 @@ pub fn run(root: &Path, args: EvalArgs) -> Result<()> {
             write_json(&out.join("slam.json"), &r.json)?;
             println!("{}\n{}", r.data, serde_json::to_string_pretty(&r.json)?);
             println!(
-                "wrote {}, slam_frames.tum and slam_top.png",
+                "wrote {}, slam_frames.tum, slam_reference.tum and slam_top.png",
                 out.join("slam.json").display()
             );
             Ok(())

@@ -381,6 +381,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     };
     let (report, matches) = uw_traj::evaluate(&reference, &estimate, &eval)?;
     uw_traj::write_tum(&out.join("slam_frames.tum"), &estimate)?;
+    // The ground truth beside the estimate, so that evo (or any TUM reader) scores the same pair.
+    uw_traj::write_tum(&out.join("slam_reference.tum"), &reference)?;
     plot::trajectories_top_view(
         &out.join("slam_top.png"),
         "uw-slam (Sim(3) aligned)",
