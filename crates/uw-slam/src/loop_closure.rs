@@ -11,7 +11,8 @@
 //! eval slam --sim 5 --area 10,6 --duration 62`, semantic gating on): keyframe APE 0.027 m
 //! without loop closure, 0.020 m with pose-only correction, 0.050 m when the scale is corrected
 //! too, and worse still with a similarity fitted to the 3D-3D pairs: young triangulated points
-//! are too noisy to measure a drift of under 1 %. Accepted, the correction goes into a Sim(3)
+//! are too noisy to measure a drift of under 1 % (measured with a 10-keyframe cooldown and 4
+//! loops; with today's 60 it closes 1 there, keyframe APE 0.021 m). Accepted, the correction goes into a Sim(3)
 //! pose graph over
 //! all keyframes (sequential edges from the current estimates plus every loop edge so far),
 //! optimised by Levenberg-Marquardt on faer's sparse Cholesky (AMD ordering); points follow
@@ -59,7 +60,13 @@ pub struct LoopConfig {
     pub min_inliers: usize,
     /// Iterations of the pose-graph optimisation.
     pub graph_iterations: usize,
-    /// Keyframes after a closure before the next may be closed.
+    /// Keyframes after a closure before the next may be closed. On a lap flown again every
+    /// loop is a re-closure of the same lap, and each correction bends the map that the next
+    /// one measures: at 10 (about 3 s of survey), the 10-minute simulated survey's corrections
+    /// grew tenfold a loop from 297 s until the map was lost at 470 s (4,694 of 6,001 frames
+    /// tracked); at 60 (about 18 s) it tracks all 6,001 with corrections of at most 0.11 map
+    /// units, for 2.20 -> 2.60 cm frame APE on the 62 s revisit, which then closes 1 loop
+    /// instead of 4 (`docs/results.md`, issue #22).
     pub cooldown_keyframes: usize,
     /// Correct the map's scale at a loop too (median ratio of old to current point depths).
     /// Off by default: on our missions the monocular scale drifts by less than that estimate's
@@ -80,7 +87,7 @@ impl Default for LoopConfig {
             candidates: 3,
             min_inliers: 50,
             graph_iterations: 20,
-            cooldown_keyframes: 10,
+            cooldown_keyframes: 60,
             correct_scale: false,
             vocabulary: None,
         }
