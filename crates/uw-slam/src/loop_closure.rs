@@ -12,11 +12,11 @@
 //! without loop closure, 0.020 m with pose-only correction, 0.050 m when the scale is corrected
 //! too, and worse still with a similarity fitted to the 3D-3D pairs: young triangulated points
 //! are too noisy to measure a drift of under 1 % (measured with a 10-keyframe cooldown and 4
-//! loops; with today's 60 it closes 1 there, keyframe APE 0.021 m). Accepted, the correction goes into a Sim(3)
-//! pose graph over
-//! all keyframes (sequential edges from the current estimates plus every loop edge so far),
-//! optimised by Levenberg-Marquardt on faer's sparse Cholesky (AMD ordering); points follow
-//! their reference keyframe, and matched duplicates are fused into the old points.
+//! loops; with today's 60 it closes 1 there, keyframe APE 0.021 m). Accepted, the correction
+//! goes into a Sim(3) pose graph over all keyframes (sequential edges from the current
+//! estimates plus every loop edge so far), optimised by Levenberg-Marquardt on faer's sparse
+//! Cholesky (AMD ordering); points follow their reference keyframe, and matched duplicates are
+//! fused into the old points.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 
