@@ -7,6 +7,10 @@ use crate::contrast::ContrastConfig;
 use crate::features::FeatureConfig;
 use crate::loop_closure::LoopConfig;
 
+/// The default [`SlamConfig::new_map_after_lost_s`]: a second of relocalisation attempts (ten
+/// frames at 10 Hz, one at a low-rate camera's 1 Hz).
+const NEW_MAP_AFTER_LOST_S: f64 = 1.0;
+
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 /// Every setting of [`crate::MonoTracker`]; the defaults serve KITTI, the simulator and the
@@ -94,6 +98,14 @@ pub struct SlamConfig {
     /// camera's long gap need not be motion (the vehicle slowed or stopped), and the stretched
     /// prediction can lead the search past the right match.
     pub retry_motion_hypotheses: bool,
+    /// A loss that relocalisation has not ended after this many seconds (and two frames)
+    /// starts a new map from the current frame, joined to the old one where it lost track:
+    /// its first pose is the old map's last, its scale the old map's recent step per frame
+    /// (`recovery.rs`). ORB-SLAM3 starts a new map in its atlas after such a loss; without
+    /// one, a turn into a view never mapped (the SUBVO pool's first turn) ends the run. The
+    /// old map stays for relocalisation. `None` never starts one. KITTI 07 and the simulated
+    /// missions lose no frame, so never start one (`docs/results.md`).
+    pub new_map_after_lost_s: Option<f64>,
     /// Burned-in overlays (a date stamp) found from the images and kept free of features.
     pub static_mask: crate::static_mask::StaticMaskConfig,
 }
@@ -127,6 +139,7 @@ impl Default for SlamConfig {
             flow_fallback_attempts: 3,
             flow_fallback_on_loss: true,
             retry_motion_hypotheses: true,
+            new_map_after_lost_s: Some(NEW_MAP_AFTER_LOST_S),
             static_mask: crate::static_mask::StaticMaskConfig::default(),
         }
     }

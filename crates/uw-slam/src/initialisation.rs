@@ -103,7 +103,11 @@ pub(crate) struct InitReference {
 
 impl InitReference {
     /// A frame's features as the reference, each followed from where it is.
-    fn at(features: &Features, stamp: Timestamp, down_in_camera: Option<UnitVector3<f64>>) -> Self {
+    pub(crate) fn at(
+        features: &Features,
+        stamp: Timestamp,
+        down_in_camera: Option<UnitVector3<f64>>,
+    ) -> Self {
         Self {
             features: features.clone(),
             stamp,
@@ -162,7 +166,7 @@ impl MonoTracker {
 
     /// After a monocular initialisation: poses for the frames that waited for it.
     pub(crate) fn pose_initialisation_frames(&mut self) -> Result<(), SlamError> {
-        if let Some(origin) = self.map.keyframes.first() {
+        if let Some(origin) = self.map.keyframes.get(self.map_origin_keyframe) {
             self.late_poses.push(StampedMapPose {
                 stamp: origin.stamp,
                 map_from_camera: origin.camera_from_map.inverse(),
@@ -403,14 +407,26 @@ impl MonoTracker {
         if kept.len() < self.config.init_min_points {
             return Ok(AttemptEnd::TooFewPoints);
         }
-        // Scale: median depth 1 in the first camera, as ORB-SLAM does.
+        // Scale: median depth 1 in the first camera, as ORB-SLAM does; a map started after a
+        // loss takes the old map's step instead, from where the old one left off (the
+        // median depth of the new view is not the old one's: measured 3x off on the pool).
         let mut depths: Vec<f64> = kept.iter().map(|(_, _, p)| p.z).collect();
         depths.sort_by(f64::total_cmp);
-        let s = 1.0 / depths[depths.len() / 2].max(1e-9);
+        let (reference_pose, s) = match self.map_link.take() {
+            Some(link) => (
+                link.camera_from_map,
+                link.scale(
+                    self.frame_index.saturating_sub(1),
+                    second.translation.vector.norm(),
+                ),
+            ),
+            None => (reference_pose, 1.0 / depths[depths.len() / 2].max(1e-9)),
+        };
         let second = Isometry3::from_parts(
             Translation3::from(second.translation.vector * s),
             second.rotation,
-        );
+        ) * reference_pose;
+        let map_from_reference = reference_pose.inverse();
         let reference_features = reference_features.clone();
         let mut first_kf = Keyframe {
             stamp: reference_stamp,
@@ -432,7 +448,7 @@ impl MonoTracker {
         self.record_triangulated(reference_stamp, &first_kf.features, features, pairs);
         for (i, j, p) in kept {
             let index = self.add_point(
-                p * s,
+                map_from_reference * (p * s),
                 features.descriptors[j],
                 features.points[j],
                 detections,
@@ -441,6 +457,7 @@ impl MonoTracker {
             first_kf.point_of[i] = Some(index);
             second_kf.point_of[j] = Some(index);
         }
+        self.map_origin_keyframe = self.map.keyframes.len();
         self.map.keyframes.push(first_kf);
         self.map.keyframes.push(second_kf);
         self.camera_from_map = second;

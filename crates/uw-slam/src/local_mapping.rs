@@ -242,8 +242,11 @@ impl MonoTracker {
         } else {
             YOUNG_MAP_FIXED_KEYFRAMES
         };
+        // A map started after a loss shares no point with the old one: its first two
+        // keyframes hold its gauge and scale as a young map's do.
+        let origin = self.map_origin_keyframe..self.map_origin_keyframe + YOUNG_MAP_FIXED_KEYFRAMES;
         let fixed: Vec<bool> = (0..window + outside)
-            .map(|w| w < fixed_in_window || w >= window)
+            .map(|w| w < fixed_in_window || w >= window || origin.contains(&(first + w)))
             .collect();
         crate::bundle::adjust(
             &self.intrinsics,

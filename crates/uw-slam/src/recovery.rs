@@ -11,6 +11,7 @@ use uw_core::{CameraIntrinsics, Detection, Timestamp, TrackedFrame, TrackingStat
 use crate::SlamError;
 use crate::features::Features;
 use crate::flow;
+use crate::initialisation::InitReference;
 use crate::tracker::{Links, MonoTracker, State};
 
 /// The last frame tracked before a loss, kept to follow later frames from by flow.
@@ -20,6 +21,36 @@ pub(crate) struct LastTracked {
     features: Features,
     motion: MotionState,
     stamp: Option<Timestamp>,
+}
+
+/// How many tracked steps [`MonoTracker::remember_step`] keeps: their median is the step a map
+/// started after a loss takes as its scale. Twenty spans a turn, where a few steps are short.
+pub(crate) const STEPS_KEPT: usize = 20;
+
+/// A loss lasts at least this many frames before a new map starts, however long the gap.
+const NEW_MAP_MIN_LOST_FRAMES: usize = 2;
+
+/// Where a map started after a loss joins the old one, ORB-SLAM3's atlas without its merge:
+/// its reference frame at the old map's last tracked pose, and its scale from the old map's
+/// steps.
+#[derive(Debug, Clone)]
+pub(crate) struct MapLink {
+    /// The last tracked pose of the old map: the new map's reference frame is put there.
+    pub(crate) camera_from_map: Isometry3<f64>,
+    /// The median length of the old map's last tracked frame-to-frame steps, map units.
+    pub(crate) step: f64,
+    /// The reference frame's index.
+    pub(crate) frame: usize,
+}
+
+impl MapLink {
+    /// The scale of a two-view start from the reference to frame `frame` whose motion's
+    /// translation is `baseline` long: the old map's step per frame, since a low-rate camera's
+    /// gaps need not be motion.
+    pub(crate) fn scale(&self, frame: usize, baseline: f64) -> f64 {
+        let frames = frame.saturating_sub(self.frame).max(1) as f64;
+        self.step * frames / baseline.max(f64::EPSILON)
+    }
 }
 
 /// One more try at a frame tracking lost ([`MonoTracker::retries`]).
@@ -40,6 +71,60 @@ pub(crate) struct MotionState {
 }
 
 impl MonoTracker {
+    /// After a loss that relocalisation has not ended for [`SlamConfig::new_map_after_lost_s`]
+    /// (and [`NEW_MAP_MIN_LOST_FRAMES`] frames), this frame becomes the reference of a new
+    /// map, as ORB-SLAM3 starts a new map in its atlas; the new map continues the old one's
+    /// frame and scale through a [`MapLink`]. The old map stays: relocalisation can still
+    /// find it.
+    ///
+    /// [`SlamConfig::new_map_after_lost_s`]: crate::SlamConfig::new_map_after_lost_s
+    pub(crate) fn start_new_map_after_loss(
+        &mut self,
+        features: &Features,
+        stamp: Timestamp,
+        state: TrackingState,
+    ) {
+        if state != TrackingState::Lost {
+            self.lost_in_row = 0;
+            return;
+        }
+        self.lost_in_row += 1;
+        let Some(after_s) = self.config.new_map_after_lost_s else {
+            return;
+        };
+        let lost_for_s = self.last_tracked_stamp.map_or(0.0, |t| stamp - t);
+        if self.lost_in_row < NEW_MAP_MIN_LOST_FRAMES || lost_for_s < after_s {
+            return;
+        }
+        let mut steps: Vec<f64> = self.recent_steps.iter().copied().collect();
+        steps.sort_by(f64::total_cmp);
+        let Some(&step) = steps.get(steps.len() / 2) else {
+            return;
+        };
+        let frame = self.frame_index.saturating_sub(1);
+        self.map_link = Some(MapLink {
+            camera_from_map: self.camera_from_map,
+            step,
+            frame,
+        });
+        self.new_maps_at.push(frame);
+        self.last_tracked = None;
+        self.lost_in_row = 0;
+        self.pending_initialisation.clear();
+        self.state = State::Initializing {
+            reference: Some(InitReference::at(features, stamp, self.down_in_camera)),
+        };
+    }
+
+    /// Keeps the length of the frame-to-frame step just tracked (the motion model's).
+    pub(crate) fn remember_step(&mut self) {
+        if self.recent_steps.len() == STEPS_KEPT {
+            self.recent_steps.pop_front();
+        }
+        self.recent_steps
+            .push_back(self.velocity.translation.vector.norm());
+    }
+
     /// A frame through tracking (or relocalisation while lost), then through the recovery of
     /// a lost frame: its features and what came of it.
     pub(crate) fn track_or_recover(
@@ -234,6 +319,98 @@ mod tests {
     use nalgebra::Point2;
 
     use super::*;
+    use crate::test_scene::{Scene, TestResult, camera_at, stamp, tracker};
+
+    /// One frame through the state machine as `MonoTracker::step` drives it, without images.
+    fn frame(t: &mut MonoTracker, s: f64, features: &Features) -> Result<TrackingState, SlamError> {
+        t.frame_index += 1;
+        let stamp = stamp(s)?;
+        let state = if matches!(t.state, State::Initializing { .. }) {
+            t.step_initialising(features, &[], stamp, &[])?.state
+        } else {
+            let motion = t.predicted_motion(None);
+            let state = t
+                .step_tracking(features, &[], &[], stamp, (&motion, None), &[])?
+                .state;
+            if state == TrackingState::Ok {
+                // As `track_or_recover` keeps it.
+                t.last_tracked_stamp = Some(stamp);
+            }
+            t.start_new_map_after_loss(features, stamp, state);
+            state
+        };
+        Ok(state)
+    }
+
+    /// The camera centre of `camera_from_map`, map frame.
+    fn centre(camera_from_map: &Isometry3<f64>) -> Vector3<f64> {
+        camera_from_map.inverse().translation.vector
+    }
+
+    #[test]
+    fn a_long_loss_starts_a_new_map_where_the_old_one_left_off_at_its_scale() -> TestResult {
+        let (old_place, new_place) = (Scene::new(400, 13), Scene::new(400, 14));
+        let view = |scene: &Scene, x: f64| scene.seen_from(&camera_at(Vector3::new(x, 0.0, 0.0))).0;
+        for new_maps in [false, true] {
+            let mut t = tracker(false)?;
+            if !new_maps {
+                t.config.new_map_after_lost_s = None;
+            }
+            // Initialised over 0.3 m, then steps of 0.1 m a second.
+            frame(&mut t, 0.0, &view(&old_place, 0.0))?;
+            for (s, x) in [(1.0, 0.3), (2.0, 0.4), (3.0, 0.5), (4.0, 0.6)] {
+                assert_eq!(frame(&mut t, s, &view(&old_place, x))?, TrackingState::Ok);
+            }
+            let map_per_m = (centre(&t.camera_from_map)
+                - t.map.keyframes[1]
+                    .camera_from_map
+                    .inverse()
+                    .translation
+                    .vector)
+                .norm()
+                / 0.3;
+            let last_tracked = centre(&t.camera_from_map);
+            // Then somewhere never mapped, for two frames and 2 s: a new map there.
+            assert_eq!(
+                frame(&mut t, 5.0, &view(&new_place, 0.7))?,
+                TrackingState::Lost
+            );
+            assert_eq!(
+                frame(&mut t, 6.0, &view(&new_place, 0.8))?,
+                TrackingState::Lost
+            );
+            if !new_maps {
+                assert!(matches!(t.state, State::Lost));
+                assert!(t.new_maps_at().is_empty());
+                continue;
+            }
+            assert!(matches!(
+                t.state,
+                State::Initializing { reference: Some(_) }
+            ));
+            assert_eq!(t.new_maps_at(), [6]);
+            // Three more steps of 0.1 m give the new map its parallax.
+            let mut states = Vec::new();
+            for (s, x) in [(7.0, 0.9), (8.0, 1.0), (9.0, 1.1)] {
+                states.push(frame(&mut t, s, &view(&new_place, x))?);
+            }
+            assert_eq!(states.last(), Some(&TrackingState::Ok), "{states:?}");
+            // The new map's first pose is the old map's last, and its scale the old map's step:
+            // 0.3 m on from where the old map last tracked, along x.
+            let moved = (centre(&t.camera_from_map) - last_tracked) / map_per_m;
+            assert!(
+                (moved - Vector3::new(0.3, 0.0, 0.0)).norm() < 0.02,
+                "{moved:?}"
+            );
+            // Its two first keyframes hold the gauge: they stay where they were put.
+            let origin = t.map_origin_keyframe;
+            assert!(origin > 0);
+            assert!(
+                (centre(&t.map.keyframes[origin].camera_from_map) - last_tracked).norm() < 1e-9
+            );
+        }
+        Ok(())
+    }
 
     #[test]
     fn the_rotation_for_an_image_shift_moves_the_centre_by_it() {

@@ -12,6 +12,8 @@
 //! Poses inside the tracker are `camera_from_map`: the map frame is the first keyframe's
 //! camera, with the monocular scale of the initialisation. uw-pipeline ties it to the world.
 
+use std::collections::VecDeque;
+
 use nalgebra::{Isometry3, Matrix6, Point2, UnitVector3};
 use opencv::core::{self, Mat, MatTraitConst, MatTraitConstManual};
 use opencv::imgproc;
@@ -105,6 +107,17 @@ pub struct MonoTracker {
     /// The last frame tracked before the current loss, and the stamp of the latest tracked.
     pub(crate) last_tracked: Option<crate::recovery::LastTracked>,
     pub(crate) last_tracked_stamp: Option<Timestamp>,
+    /// Where the map being initialised after a loss joins the old one (`recovery.rs`).
+    pub(crate) map_link: Option<crate::recovery::MapLink>,
+    /// The lengths of the latest tracked frame-to-frame steps, map units, oldest first (at
+    /// most [`crate::recovery::STEPS_KEPT`]).
+    pub(crate) recent_steps: VecDeque<f64>,
+    /// Frames lost in a row.
+    pub(crate) lost_in_row: usize,
+    /// The first keyframe of the newest map (0 unless a map was started after a loss).
+    pub(crate) map_origin_keyframe: usize,
+    /// Frames (index from 0) that started a new map after a loss.
+    pub(crate) new_maps_at: Vec<usize>,
 }
 
 /// What optical flow followed into a frame's features ([`MonoTracker::features_of`]).
@@ -145,6 +158,11 @@ impl MonoTracker {
             flow_since_frame: config.optical_flow.then_some(0),
             last_tracked: None,
             last_tracked_stamp: None,
+            map_link: None,
+            recent_steps: VecDeque::new(),
+            lost_in_row: 0,
+            map_origin_keyframe: 0,
+            new_maps_at: Vec::new(),
             config,
             intrinsics,
             state: State::Initializing { reference: None },
@@ -155,6 +173,13 @@ impl MonoTracker {
             frames_since_keyframe: 0,
             last_stamp: None,
         })
+    }
+
+    /// Frames (index from 0) from which a new map was started after a loss
+    /// ([`SlamConfig::new_map_after_lost_s`]), each joined to the one before where that one
+    /// lost track.
+    pub fn new_maps_at(&self) -> &[usize] {
+        &self.new_maps_at
     }
 
     /// Keyframes in the map.
@@ -358,6 +383,7 @@ impl MonoTracker {
                     detections,
                 )?;
                 features = tracked.0;
+                self.start_new_map_after_loss(&features, frame.stamp, tracked.1.state);
                 Ok(tracked.1)
             }
         };
@@ -570,6 +596,9 @@ impl MonoTracker {
         self.remember_tracks(&inliers);
         self.last_inliers.clone_from(&inliers);
         self.camera_from_map = pose;
+        if !was_lost {
+            self.remember_step();
+        }
         self.state = State::Tracking;
         self.observe(&inliers, features, detections);
         self.frames_since_keyframe += 1;

@@ -2,7 +2,8 @@
 //! frames at about 1 Hz over a tiled floor) with the default configuration: descriptor
 //! matching cannot hold the tiles, and optical flow is switched on where it fails, while
 //! initialising or, with a focal length 20 % off, when tracking first loses a frame, which is
-//! then tried again under other motion predictions.
+//! then tried again under other motion predictions; a loss that nothing ends (the first turn)
+//! starts a new map.
 
 use uw_core::{Tracker, TrackingState};
 use uw_slam::kitti::KittiSequence;
@@ -46,6 +47,7 @@ fn a_focal_length_20_percent_off_either_way_is_tracked_through_losses() -> TestR
     let without = SlamConfig {
         flow_fallback_on_loss: false,
         retry_motion_hypotheses: false,
+        new_map_after_lost_s: None,
         ..SlamConfig::default()
     };
     let Some((descriptors_only, never)) = track(0.8, without)? else {
@@ -66,11 +68,10 @@ fn a_focal_length_20_percent_off_either_way_is_tracked_through_losses() -> TestR
         since.is_some_and(|f| f <= descriptors_only + 1),
         "flow from {since:?}"
     );
+    // With a new map after each loss that relocalisation does not end, 104 and 98 of 110
+    // frames are tracked (one map: 78 and 80, lost in the first turn).
     for (scale, tracked) in [(0.8, short), (1.2, long)] {
-        assert!(
-            tracked >= 2 * descriptors_only + 20,
-            "x{scale}: {tracked} tracked"
-        );
+        assert!(tracked >= 90, "x{scale}: {tracked} tracked");
     }
     Ok(())
 }
@@ -80,9 +81,19 @@ fn the_default_configuration_initialises_on_the_tiles() -> TestResult {
     let Some((tracked, since)) = track(1.0, SlamConfig::default())? else {
         return Ok(());
     };
-    eprintln!("SUBVO: {tracked} tracked, flow from frame {since:?}");
-    // Measured: 76 of 110, flow from frame 5 (docs/results.md).
+    let one_map = SlamConfig {
+        new_map_after_lost_s: None,
+        ..SlamConfig::default()
+    };
+    let Some((in_one_map, _)) = track(1.0, one_map)? else {
+        return Ok(());
+    };
+    eprintln!("SUBVO: {tracked} tracked, flow from frame {since:?}; {in_one_map} without new maps");
+    // Measured (docs/results.md): flow from frame 5; 78 frames in one map, lost for good in
+    // the first turn, and 96 with the maps started after it (posed as they are tracked; the
+    // reference frames of the new maps are posed later).
     assert!(since.is_some_and(|f| f <= 10), "flow from {since:?}");
-    assert!(tracked >= 75, "{tracked} of 110 tracked");
+    assert!(in_one_map >= 75, "{in_one_map} of 110 tracked in one map");
+    assert!(tracked >= in_one_map + 15, "{tracked} of 110 tracked");
     Ok(())
 }

@@ -366,6 +366,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             "lost_frames": lost,
             "states": states,
             "optical_flow_from_frame": tracker.optical_flow_since(),
+            "new_maps_at": tracker.new_maps_at(),
             "failure": reason,
         });
         crate::report::write_json(&out.join("slam.json"), &json)?;
@@ -469,6 +470,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "matching_accuracy": matching.as_ref().map(MatchingAccuracy::json),
         "clahe": args.clahe,
         "optical_flow_from_frame": tracker.optical_flow_since(),
+        "new_maps_at": tracker.new_maps_at(),
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
         "stereo_baseline_m": args.stereo,
