@@ -283,8 +283,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     let mut tracker = MonoTracker::new(intrinsics, config)?;
     let mut matching = truth.as_deref().map(MatchingAccuracy::new);
     let mut estimate = Trajectory::default();
-    let (mut tracked, mut lost, mut initialising, mut posed_late) =
-        (0usize, 0usize, 0usize, 0usize);
+    let mut posed_late = 0usize;
     let bar = ProgressBar::new(n as u64).with_style(
         ProgressStyle::with_template("slam {bar:40} {pos}/{len} {per_sec} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -302,7 +301,6 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
                 bail!("stereo initialisation found too few points on the first pair");
             }
             tracking_s += started.elapsed().as_secs_f64();
-            tracked += 1;
             stamps.push(frame.stamp);
             states.push("ok");
             estimate.poses.push(StampedPose {
@@ -327,20 +325,16 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             TrackingState::Lost => "lost",
             TrackingState::Initializing => "initialising",
         });
-        match result.state {
-            TrackingState::Ok => {
-                tracked += 1;
-                estimate.poses.push(StampedPose {
-                    stamp: result.stamp,
-                    // The map stands in for the world: the evaluation's Sim(3) alignment
-                    // finds world_from_map.
-                    world_from_body: result.map_from_camera,
-                });
-            }
-            TrackingState::Lost => lost += 1,
-            TrackingState::Initializing => initialising += 1,
+        if result.state == TrackingState::Ok {
+            estimate.poses.push(StampedPose {
+                stamp: result.stamp,
+                // The map stands in for the world: the evaluation's Sim(3) alignment finds
+                // world_from_map.
+                world_from_body: result.map_from_camera,
+            });
         }
-        // Frames reported initialising, posed in the first map once it exists.
+        // Frames reported initialising (or lost, where one started a new map), posed once
+        // the map exists.
         for late in tracker.take_late_poses() {
             posed_late += 1;
             if let Some(k) = stamps.iter().position(|s| *s == late.stamp) {
@@ -351,8 +345,10 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     }
     bar.finish_and_clear();
     estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
-    let initialising = initialising - posed_late;
-    let tracked = tracked + posed_late;
+    // A frame posed late was reported initialising, or lost where it started a new map:
+    // counted from the final states.
+    let count = |state: &str| states.iter().filter(|s| **s == state).count();
+    let (tracked, lost, initialising) = (count("ok"), count("lost"), count("initialising"));
     if estimate.poses.is_empty() {
         let reason = format!(
             "never initialised on {n} frames: {}",
