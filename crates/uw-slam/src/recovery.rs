@@ -11,7 +11,7 @@ use uw_core::{CameraIntrinsics, Detection, Timestamp, TrackedFrame, TrackingStat
 use crate::SlamError;
 use crate::features::Features;
 use crate::flow;
-use crate::initialisation::InitReference;
+use crate::initialisation::{InitReference, MAX_PENDING_FRAMES};
 use crate::tracker::{Links, MonoTracker, State};
 
 /// The last frame tracked before a loss, kept to follow later frames from by flow.
@@ -85,15 +85,18 @@ impl MonoTracker {
         state: TrackingState,
     ) {
         if state != TrackingState::Lost {
-            self.lost_in_row = 0;
+            self.lost_streak.clear();
             return;
         }
-        self.lost_in_row += 1;
         let Some(after_s) = self.config.new_map_after_lost_s else {
             return;
         };
         let lost_for_s = self.last_tracked_stamp.map_or(0.0, |t| stamp - t);
-        if self.lost_in_row < NEW_MAP_MIN_LOST_FRAMES || lost_for_s < after_s {
+        if self.lost_streak.len() + 1 < NEW_MAP_MIN_LOST_FRAMES || lost_for_s < after_s {
+            if self.lost_streak.len() == MAX_PENDING_FRAMES {
+                self.lost_streak.remove(0);
+            }
+            self.lost_streak.push((features.clone(), stamp));
             return;
         }
         let mut steps: Vec<f64> = self.recent_steps.iter().copied().collect();
@@ -109,8 +112,9 @@ impl MonoTracker {
         });
         self.new_maps_at.push(frame);
         self.last_tracked = None;
-        self.lost_in_row = 0;
-        self.pending_initialisation.clear();
+        // The frames lost before this one wait, as those after it do, to be posed once the
+        // new map exists.
+        self.pending_initialisation = std::mem::take(&mut self.lost_streak);
         self.state = State::Initializing {
             reference: Some(InitReference::at(features, stamp, self.down_in_camera)),
         };
@@ -395,6 +399,16 @@ mod tests {
                 states.push(frame(&mut t, s, &view(&new_place, x))?);
             }
             assert_eq!(states.last(), Some(&TrackingState::Ok), "{states:?}");
+            // The lost frame before the new map's reference, the reference and the frames
+            // that waited are posed once the new map exists.
+            let late: Vec<f64> = t
+                .take_late_poses()
+                .iter()
+                .map(|p| p.stamp.as_secs())
+                .collect();
+            for s in [5.0, 6.0] {
+                assert!(late.contains(&s), "{late:?}");
+            }
             // The new map's first pose is the old map's last, and its scale the old map's step:
             // 0.3 m on from where the old map last tracked, along x.
             let moved = (centre(&t.camera_from_map) - last_tracked) / map_per_m;

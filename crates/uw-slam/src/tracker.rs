@@ -112,8 +112,11 @@ pub struct MonoTracker {
     /// The lengths of the latest tracked frame-to-frame steps, map units, oldest first (at
     /// most [`crate::recovery::STEPS_KEPT`]).
     pub(crate) recent_steps: VecDeque<f64>,
-    /// Frames lost in a row.
-    pub(crate) lost_in_row: usize,
+    /// The features of the frames lost in a row (the newest [`MAX_PENDING_FRAMES`]): posed in
+    /// the new map if one starts.
+    ///
+    /// [`MAX_PENDING_FRAMES`]: crate::initialisation::MAX_PENDING_FRAMES
+    pub(crate) lost_streak: Vec<(Features, Timestamp)>,
     /// The first keyframe of the newest map (0 unless a map was started after a loss).
     pub(crate) map_origin_keyframe: usize,
     /// Frames (index from 0) that started a new map after a loss.
@@ -160,7 +163,7 @@ impl MonoTracker {
             last_tracked_stamp: None,
             map_link: None,
             recent_steps: VecDeque::new(),
-            lost_in_row: 0,
+            lost_streak: Vec::new(),
             map_origin_keyframe: 0,
             new_maps_at: Vec::new(),
             config,
