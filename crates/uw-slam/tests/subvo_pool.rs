@@ -27,12 +27,21 @@ fn track(
     intrinsics.fx *= focal_scale;
     intrinsics.fy *= focal_scale;
     let mut tracker = MonoTracker::new(intrinsics, config)?;
-    let mut tracked = 0;
+    // Each frame's stamp and whether it has a pose: as tracked, or later (the frames that
+    // waited for an initialisation, a new map's first frames).
+    let mut posed = Vec::new();
     for i in 0..sequence.images.len() {
-        if tracker.track(&sequence.frame(i)?, &[])?.state == TrackingState::Ok {
-            tracked += 1;
+        let frame = sequence.frame(i)?;
+        let state = tracker.track(&frame, &[])?.state;
+        posed.push((frame.stamp, state == TrackingState::Ok));
+        for late in tracker.take_late_poses() {
+            posed
+                .iter_mut()
+                .filter(|(stamp, _)| *stamp == late.stamp)
+                .for_each(|(_, ok)| *ok = true);
         }
     }
+    let tracked = posed.iter().filter(|(_, ok)| *ok).count();
     Ok(Some((tracked, tracker.optical_flow_since())))
 }
 
@@ -57,8 +66,8 @@ fn a_focal_length_20_percent_off_either_way_is_tracked_through_losses() -> TestR
         "SUBVO, focal x0.8: {short} tracked, flow from frame {since:?}; x1.2: {long}; \
          x0.8 without the retries of a lost frame: {descriptors_only}"
     );
-    // Measured in docs/results.md (session 18): 24 tracked at x0.8 without the retries, 3 to 4
-    // times as many with them.
+    // Measured in docs/results.md (session 18): 24-25 tracked at x0.8 without the retries,
+    // 3 to 4 times as many with them.
     assert_eq!(never, None);
     assert!(
         descriptors_only <= 30,
@@ -68,8 +77,8 @@ fn a_focal_length_20_percent_off_either_way_is_tracked_through_losses() -> TestR
         since.is_some_and(|f| f <= descriptors_only + 1),
         "flow from {since:?}"
     );
-    // With a new map after each loss that relocalisation does not end, 104 and 98 of 110
-    // frames are tracked (one map: 78 and 80, lost in the first turn).
+    // With a new map after each loss that relocalisation does not end, 109 and 107 of 110
+    // frames are posed (in one map 78-88, lost in the first turn: docs/results.md).
     for (scale, tracked) in [(0.8, short), (1.2, long)] {
         assert!(tracked >= 90, "x{scale}: {tracked} tracked");
     }
@@ -89,11 +98,10 @@ fn the_default_configuration_initialises_on_the_tiles() -> TestResult {
         return Ok(());
     };
     eprintln!("SUBVO: {tracked} tracked, flow from frame {since:?}; {in_one_map} without new maps");
-    // Measured (docs/results.md): flow from frame 5; 78 frames in one map, lost for good in
-    // the first turn, and 96 with the maps started after it (posed as they are tracked; the
-    // reference frames of the new maps are posed later).
+    // Measured (docs/results.md): flow from frame 5; 80 frames in one map, lost for good in
+    // the first turn, and 104 with the maps started after it.
     assert!(since.is_some_and(|f| f <= 10), "flow from {since:?}");
     assert!(in_one_map >= 75, "{in_one_map} of 110 tracked in one map");
-    assert!(tracked >= in_one_map + 15, "{tracked} of 110 tracked");
+    assert!(tracked >= 100, "{tracked} of 110 tracked");
     Ok(())
 }
