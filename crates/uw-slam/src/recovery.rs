@@ -30,6 +30,14 @@ pub(crate) const STEPS_KEPT: usize = 20;
 /// A loss lasts at least this many frames before a new map starts, however long the gap.
 const NEW_MAP_MIN_LOST_FRAMES: usize = 2;
 
+/// A map with this many keyframes has held: a new map lost before it has so many failed.
+pub(crate) const ESTABLISHED_KEYFRAMES: usize = 5;
+
+/// After this many failed new maps in a row, a loss starts no more until tracking holds a map
+/// again: a view that no map can hold would otherwise start one every few frames, each adding
+/// keyframes and points (ORB-SLAM3 resets such young maps).
+const MAX_FAILED_NEW_MAPS: usize = 3;
+
 /// Where a map started after a loss joins the old one, ORB-SLAM3's atlas without its merge:
 /// its reference frame at the old map's last tracked pose, and its scale from the old map's
 /// steps.
@@ -84,13 +92,20 @@ impl MonoTracker {
         stamp: Timestamp,
         state: TrackingState,
     ) {
+        let newest_map_keyframes = self.map.keyframes.len() - self.map_origin_keyframe;
         if state != TrackingState::Lost {
             self.lost_streak.clear();
+            if newest_map_keyframes >= ESTABLISHED_KEYFRAMES {
+                self.failed_new_maps = 0;
+            }
             return;
         }
         let Some(after_s) = self.config.new_map_after_lost_s else {
             return;
         };
+        if self.failed_new_maps >= MAX_FAILED_NEW_MAPS {
+            return;
+        }
         let lost_for_s = self.last_tracked_stamp.map_or(0.0, |t| stamp - t);
         if self.lost_streak.len() + 1 < NEW_MAP_MIN_LOST_FRAMES || lost_for_s < after_s {
             if self.lost_streak.len() == MAX_PENDING_FRAMES {
@@ -105,6 +120,9 @@ impl MonoTracker {
             return;
         };
         let frame = self.frame_index.saturating_sub(1);
+        if !self.new_maps_at.is_empty() && newest_map_keyframes < ESTABLISHED_KEYFRAMES {
+            self.failed_new_maps += 1;
+        }
         self.map_link = Some(MapLink {
             camera_from_map: self.camera_from_map,
             step,
@@ -349,6 +367,31 @@ mod tests {
     /// The camera centre of `camera_from_map`, map frame.
     fn centre(camera_from_map: &Isometry3<f64>) -> Vector3<f64> {
         camera_from_map.inverse().translation.vector
+    }
+
+    #[test]
+    fn views_no_map_holds_start_a_bounded_number_of_new_maps() -> TestResult {
+        let view = |seed: u64, x: f64| {
+            Scene::new(400, seed)
+                .seen_from(&camera_at(Vector3::new(x, 0.0, 0.0)))
+                .0
+        };
+        let mut t = tracker(false)?;
+        frame(&mut t, 0.0, &view(13, 0.0))?;
+        for (s, x) in [(1.0, 0.3), (2.0, 0.4), (3.0, 0.5), (4.0, 0.6)] {
+            frame(&mut t, s, &view(13, x))?;
+        }
+        // Each new place is seen long enough for a new map to start and initialise, then left
+        // for the next: every new map fails young.
+        let mut s = 5.0;
+        for place in 20..28 {
+            for x in [0.0, 0.05, 0.35] {
+                frame(&mut t, s, &view(place, x))?;
+                s += 1.0;
+            }
+        }
+        assert_eq!(t.new_maps_at().len(), 1 + MAX_FAILED_NEW_MAPS);
+        Ok(())
     }
 
     #[test]

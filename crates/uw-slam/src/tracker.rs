@@ -119,6 +119,9 @@ pub struct MonoTracker {
     pub(crate) lost_streak: Vec<(Features, Timestamp)>,
     /// The first keyframe of the newest map (0 unless a map was started after a loss).
     pub(crate) map_origin_keyframe: usize,
+    /// New maps in a row lost before they made [`crate::recovery::ESTABLISHED_KEYFRAMES`]
+    /// keyframes.
+    pub(crate) failed_new_maps: usize,
     /// Frames (index from 0) that started a new map after a loss.
     pub(crate) new_maps_at: Vec<usize>,
 }
@@ -165,6 +168,7 @@ impl MonoTracker {
             recent_steps: VecDeque::new(),
             lost_streak: Vec::new(),
             map_origin_keyframe: 0,
+            failed_new_maps: 0,
             new_maps_at: Vec::new(),
             config,
             intrinsics,
@@ -517,6 +521,8 @@ impl MonoTracker {
     ) -> Result<TrackedFrame, SlamError> {
         let initialised = self.try_initialise(features, followed, stamp, detections)?;
         if initialised {
+            // The frame that initialises is tracked: a loss after it is timed from here.
+            self.last_tracked_stamp = Some(stamp);
             self.pose_initialisation_frames()?;
         } else if self.is_initialisation_reference(stamp) {
             self.pending_initialisation.clear();
