@@ -137,6 +137,12 @@ pub trait Tracker: Send {
     fn map_origin_stamp(&self) -> Option<Timestamp> {
         None
     }
+    /// How many new maps the tracker has started after losing track for good (each placed
+    /// where the one before lost track, joined by a guess, not by a merge). A pipeline that
+    /// anchored the first map should not take a later map's poses as the first map's.
+    fn maps_started_after_loss(&self) -> usize {
+        0
+    }
 }
 
 /// What one estimator step did, for logs and consistency checks.

@@ -507,6 +507,20 @@ impl Pipeline {
         if self.slam_distrusted {
             return;
         }
+        if self.tracker.maps_started_after_loss() > 0 {
+            // The anchor and the estimator's map states are the first map's; a new map's
+            // poses are joined to it only by a guess. Until a new map is re-anchored, the
+            // estimator goes on without SLAM.
+            self.slam_distrusted = true;
+            self.record.note(
+                "SLAM started a new map",
+                format!(
+                    "SLAM lost track for good and started a new map (t={:.1} s): its poses are not fused in this run",
+                    stamp.as_secs()
+                ),
+            );
+            return;
+        }
         if !self.scale_fixed {
             let Some(now) = self.estimator.estimate() else {
                 return;

@@ -265,6 +265,9 @@ pub struct Faults {
     pub dvl_stops_at_s: Option<f64>,
     /// This frame arrives truncated (half its bytes).
     pub corrupt_frame: Option<usize>,
+    /// The camera sees nothing (black frames) from the first to the second time, seconds: a
+    /// sediment cloud, a covered lens.
+    pub camera_blind_s: Option<(f64, f64)>,
 }
 
 /// Attitude variance of the start fix, rad² (a compass and the IMU's gravity at the surface).
@@ -385,6 +388,11 @@ pub fn run_mission(
         msg.map(|(i, mut frame)| {
             if faults.corrupt_frame == Some(i) {
                 frame.data.truncate(frame.data.len() / 2);
+            }
+            if let Some((from, to)) = faults.camera_blind_s
+                && (from..to).contains(&frame.stamp.as_secs())
+            {
+                frame.data.fill(0);
             }
             (i, frame)
         })

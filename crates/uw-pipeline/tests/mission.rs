@@ -133,11 +133,50 @@ fn mission_fuses_better_than_slam_alone_and_routes_clear_of_bio() -> Result<(), 
 }
 
 #[test]
+fn a_new_slam_map_after_a_blind_camera_is_not_fused_into_the_first() -> Result<(), PipelineError> {
+    let faults = Faults {
+        camera_blind_s: Some((14.0, 16.0)),
+        ..Faults::default()
+    };
+    let outcome = run_mission(sim(1, 21.0)?, &lockstep(), &faults, None, &mut |_, _| {})?;
+    assert!(outcome.error.is_none(), "{:?}", outcome.error);
+    let notes = outcome.record.notes.join("\n");
+    let fused_before = outcome.record.fusing_since.map(|t| t.as_secs());
+    assert!(
+        fused_before.is_some_and(|t| t < 14.0),
+        "fusing since {fused_before:?}; {notes}"
+    );
+    assert!(
+        notes.contains("SLAM lost track for good and started a new map"),
+        "{notes}"
+    );
+    // The estimator goes on without SLAM: a fused pose for every frame to the end, close to
+    // the truth (DVL, IMU and depth hold it over 5 s).
+    let (report, _) = uw_traj::evaluate(
+        &outcome.ground_truth,
+        &outcome.record.fused,
+        &uw_traj::EvalConfig {
+            association: Some(uw_traj::Association {
+                max_diff_s: 0.01,
+                offset_s: 0.0,
+            }),
+            alignment: uw_traj::Alignment::None,
+            ..uw_traj::EvalConfig::default()
+        },
+    )?;
+    assert!(report.ape.rmse < 0.3, "fused rmse {}", report.ape.rmse);
+    let last = outcome.record.fused.poses.last().map(|p| p.stamp.as_secs());
+    assert!(last.is_some_and(|t| t > 20.8), "{last:?}");
+    Ok(())
+}
+
+#[test]
 fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
     let faults = Faults {
         nan_imu_at_s: Some(3.0),
         dvl_stops_at_s: Some(8.0),
         corrupt_frame: Some(50),
+        ..Faults::default()
     };
     let outcome = run_mission(sim(1, 12.0)?, &lockstep(), &faults, None, &mut |_, _| {})?;
     let c = &outcome.record.counts;

@@ -662,6 +662,10 @@ impl Tracker for MonoTracker {
         self.map.semantic_points()
     }
 
+    fn maps_started_after_loss(&self) -> usize {
+        self.new_maps_at.len()
+    }
+
     fn map_origin_stamp(&self) -> Option<Timestamp> {
         // The first keyframe is the map frame and stays fixed in bundle adjustment.
         self.map.keyframes.first().map(|k| k.stamp)
