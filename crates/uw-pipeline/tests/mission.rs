@@ -13,6 +13,26 @@ fn sim(seed: u64, duration_s: f64) -> Result<Arc<uw_sim::Simulation>, PipelineEr
     Ok(Arc::new(uw_sim::Simulation::new(config)?))
 }
 
+/// The APE of `estimate` against `truth` in the world frame as it is (no alignment), metres.
+fn unaligned_ape_m(
+    truth: &uw_traj::Trajectory,
+    estimate: &uw_traj::Trajectory,
+) -> Result<f64, PipelineError> {
+    let (report, _) = uw_traj::evaluate(
+        truth,
+        estimate,
+        &uw_traj::EvalConfig {
+            association: Some(uw_traj::Association {
+                max_diff_s: 0.01,
+                offset_s: 0.0,
+            }),
+            alignment: uw_traj::Alignment::None,
+            ..uw_traj::EvalConfig::default()
+        },
+    )?;
+    Ok(report.ape.rmse)
+}
+
 fn lockstep() -> PipelineConfig {
     let mut config = PipelineConfig::default();
     config.run.lockstep_detection = true;
@@ -152,19 +172,8 @@ fn a_new_slam_map_after_a_blind_camera_is_not_fused_into_the_first() -> Result<(
     );
     // The estimator goes on without SLAM: a fused pose for every frame to the end, close to
     // the truth (DVL, IMU and depth hold it over 5 s).
-    let (report, _) = uw_traj::evaluate(
-        &outcome.ground_truth,
-        &outcome.record.fused,
-        &uw_traj::EvalConfig {
-            association: Some(uw_traj::Association {
-                max_diff_s: 0.01,
-                offset_s: 0.0,
-            }),
-            alignment: uw_traj::Alignment::None,
-            ..uw_traj::EvalConfig::default()
-        },
-    )?;
-    assert!(report.ape.rmse < 0.3, "fused rmse {}", report.ape.rmse);
+    let rmse = unaligned_ape_m(&outcome.ground_truth, &outcome.record.fused)?;
+    assert!(rmse < 0.3, "fused rmse {rmse}");
     let last = outcome.record.fused.poses.last().map(|p| p.stamp.as_secs());
     assert!(last.is_some_and(|t| t > 20.8), "{last:?}");
     Ok(())
@@ -203,23 +212,11 @@ fn bad_input_is_refused_and_the_run_goes_on() -> Result<(), PipelineError> {
             .cloned()
             .collect(),
     };
-    let (report, _) = uw_traj::evaluate(
+    let rmse = unaligned_ape_m(
         &before(&outcome.ground_truth),
         &before(&outcome.record.fused),
-        &uw_traj::EvalConfig {
-            association: Some(uw_traj::Association {
-                max_diff_s: 0.01,
-                offset_s: 0.0,
-            }),
-            alignment: uw_traj::Alignment::None,
-            ..uw_traj::EvalConfig::default()
-        },
     )?;
-    assert!(
-        report.ape.rmse < 0.3,
-        "fused rmse before the DVL stopped: {}",
-        report.ape.rmse
-    );
+    assert!(rmse < 0.3, "fused rmse before the DVL stopped: {rmse}");
     Ok(())
 }
 
