@@ -99,7 +99,8 @@ pub struct SlamConfig {
     /// prediction can lead the search past the right match.
     pub retry_motion_hypotheses: bool,
     /// A loss that relocalisation has not ended after this many seconds (and two frames)
-    /// starts a new map from the current frame, joined to the old one where it lost track:
+    /// starts a new map from the current frame (one with at least `init_min_matches`
+    /// features: a blank view starts none), joined to the old one where it lost track:
     /// its first pose is the old map's last, its scale the old map's recent step per frame
     /// (`recovery.rs`). ORB-SLAM3 starts a new map in its atlas after such a loss; without
     /// one, a turn into a view never mapped (the SUBVO pool's first turn) ends the run. The

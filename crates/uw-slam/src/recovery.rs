@@ -80,8 +80,8 @@ pub(crate) struct MotionState {
 
 impl MonoTracker {
     /// After a loss that relocalisation has not ended for [`SlamConfig::new_map_after_lost_s`]
-    /// (and [`NEW_MAP_MIN_LOST_FRAMES`] frames), this frame becomes the reference of a new
-    /// map, as ORB-SLAM3 starts a new map in its atlas; the new map continues the old one's
+    /// (and [`NEW_MAP_MIN_LOST_FRAMES`] frames), this frame, if it has the features to start
+    /// from, becomes the reference of a new map, as ORB-SLAM3 starts a new map in its atlas; the new map continues the old one's
     /// frame and scale through a [`MapLink`]. The old map stays: relocalisation can still
     /// find it.
     ///
@@ -107,7 +107,12 @@ impl MonoTracker {
             return;
         }
         let lost_for_s = self.last_tracked_stamp.map_or(0.0, |t| stamp - t);
-        if self.lost_streak.len() + 1 < NEW_MAP_MIN_LOST_FRAMES || lost_for_s < after_s {
+        // A frame with too few features to initialise from (a blank or blinded view) is no
+        // reference: the loss goes on, and relocalisation keeps trying the old map.
+        if self.lost_streak.len() + 1 < NEW_MAP_MIN_LOST_FRAMES
+            || lost_for_s < after_s
+            || features.len() < self.config.init_min_matches
+        {
             if self.lost_streak.len() == MAX_PENDING_FRAMES {
                 self.lost_streak.remove(0);
             }
