@@ -3,6 +3,8 @@
 //! before the loss, under each [`Retry`] in turn (optical flow switched on, other predictions
 //! of the motion), and while lost, later frames are followed by flow from the last frame
 //! tracked before the loss, seeded by the whole image's shift ([`crate::flow::image_shift`]).
+//! A loss that none of this ends starts a new map, joined to the old one where it lost track
+//! ([`MapLink`]; ORB-SLAM3's atlas without its merge).
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use opencv::core::Mat;
@@ -81,9 +83,9 @@ pub(crate) struct MotionState {
 impl MonoTracker {
     /// After a loss that relocalisation has not ended for [`SlamConfig::new_map_after_lost_s`]
     /// (and [`NEW_MAP_MIN_LOST_FRAMES`] frames), this frame, if it has the features to start
-    /// from, becomes the reference of a new map, as ORB-SLAM3 starts a new map in its atlas; the new map continues the old one's
-    /// frame and scale through a [`MapLink`]. The old map stays: relocalisation can still
-    /// find it.
+    /// from, becomes the reference of a new map, as ORB-SLAM3 starts a new map in its atlas;
+    /// the new map continues the old one's frame and scale through a [`MapLink`]. The old map
+    /// stays: relocalisation can still find it.
     ///
     /// [`SlamConfig::new_map_after_lost_s`]: crate::SlamConfig::new_map_after_lost_s
     pub(crate) fn start_new_map_after_loss(
@@ -92,7 +94,11 @@ impl MonoTracker {
         stamp: Timestamp,
         state: TrackingState,
     ) {
-        let newest_map_keyframes = self.map.keyframes.len() - self.map_origin_keyframe;
+        let newest_map_keyframes = self
+            .map
+            .keyframes
+            .len()
+            .saturating_sub(self.map_origin_keyframe);
         if state != TrackingState::Lost {
             self.lost_streak.clear();
             if newest_map_keyframes >= ESTABLISHED_KEYFRAMES {
