@@ -9,7 +9,7 @@ use uw_core::{
     Planner, PoseWithCovariance, SemanticWorldPoint, StageErrorKind, StampedMapPose, StampedPose,
     StateEstimator, Timestamp, Tracker, TrackingState,
 };
-use uw_plan::{MissionTarget, PlannerConfig, plan_mission_with};
+use uw_plan::{MissionTarget, plan_mission_with};
 
 use crate::detection::{DetectionResult, DetectionWorker};
 use crate::record::{DetectionLine, FrameRecord, PlanRecord, RunRecord};
@@ -104,7 +104,6 @@ impl Reference {
 )]
 pub struct Pipeline {
     run: RunConfig,
-    planner_config: PlannerConfig,
     tracker: Box<dyn Tracker>,
     estimator: Box<dyn StateEstimator>,
     mapper: Box<dyn MapperObject>,
@@ -139,7 +138,6 @@ impl Pipeline {
     pub fn new(
         stages: Stages,
         run: RunConfig,
-        planner_config: PlannerConfig,
         body_from_camera: Isometry3<f64>,
         start_fix: Option<PoseWithCovariance>,
     ) -> Result<Self, PipelineError> {
@@ -162,7 +160,6 @@ impl Pipeline {
         let intrinsics = *stages.tracker.intrinsics();
         let mut p = Self {
             run,
-            planner_config,
             tracker: stages.tracker,
             estimator: stages.estimator,
             mapper: stages.mapper,
@@ -779,13 +776,7 @@ impl Pipeline {
             })
             .collect();
         let t = Instant::now();
-        match plan_mission_with(
-            &map,
-            start_m,
-            &mission_targets,
-            self.planner_config,
-            self.planner.as_mut(),
-        ) {
+        match plan_mission_with(&map, start_m, &mission_targets, self.planner.as_mut()) {
             Ok(plan) => {
                 self.record.counts.plans += 1;
                 self.known_targets = targets.iter().map(|t| t.position_m).collect();

@@ -60,13 +60,8 @@ pub fn run_recorded(
     };
     let body_from_camera = seq.body_from_camera();
     let stages = crate::sim::build_stages(config, seq.intrinsics(), grid, None)?;
-    let mut pipeline = crate::Pipeline::new(
-        stages,
-        config.run.clone(),
-        config.planner,
-        body_from_camera,
-        Some(fix),
-    )?;
+    let mut pipeline =
+        crate::Pipeline::new(stages, config.run.clone(), body_from_camera, Some(fix))?;
     if seq.ground_truth().is_none() {
         pipeline.record.note(
             "no ground truth",

@@ -309,13 +309,7 @@ pub fn run_mission(
         .frame_ground_truth(0)
         .ok_or_else(|| PipelineError::Config("the simulation has no frames".into()))?;
     let fix = start_fix(&config.run, start.stamp, start.world_from_body)?;
-    let mut pipeline = Pipeline::new(
-        stages,
-        config.run.clone(),
-        config.planner,
-        body_from_camera,
-        Some(fix),
-    )?;
+    let mut pipeline = Pipeline::new(stages, config.run.clone(), body_from_camera, Some(fix))?;
     let default = GridConfig::default();
     let [ax, ay] = sim.config.area_m;
     let (configured, used) = (&config.grid, sim_grid_config(&sim, &config.grid));

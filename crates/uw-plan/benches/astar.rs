@@ -5,6 +5,9 @@
 //! 2. criterion: 1000 x 1000 grids (100 m at 10 cm), 20 % random obstacles, corner to corner:
 //!    plain, semantic, and `pathfinding::astar`. The default configuration searches grids this
 //!    size from both ends on two threads; the `one_way` entries are the same searches on one.
+//! 3. criterion: a collection mission, 20 targets on a 300 x 300 grid (30 m at 10 cm, 10 %
+//!    random obstacles): `plan_mission` whole, and the pairwise plain A* searches its ordering
+//!    took before one search per stop replaced them (`distances.rs`).
 #![allow(
     missing_docs,
     reason = "criterion_group! defines an undocumented public function"
@@ -20,7 +23,7 @@ use movingai::Map2D;
 use nalgebra::Point2;
 use rand::{Rng, SeedableRng};
 use uw_core::{CostMap, GridGeometry};
-use uw_plan::{AStarPlanner, Heuristic, Mode, PlannerConfig};
+use uw_plan::{AStarPlanner, Heuristic, MissionTarget, Mode, PlannerConfig, plan_mission};
 
 const MICRO: f64 = 1e6;
 
@@ -157,6 +160,77 @@ fn random_grid(seed: u64) -> CostMap {
     m
 }
 
+/// A 300 x 300 grid with 10 % obstacles and 20 free target cells, the start at the centre.
+fn mission_grid(seed: u64) -> (CostMap, (usize, usize), Vec<(usize, usize)>) {
+    const SIDE: usize = 300;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let geometry = GridGeometry {
+        origin_m: Point2::origin(),
+        resolution_m: 0.1,
+        width: SIDE,
+        height: SIDE,
+    };
+    let mut m = CostMap::free(geometry);
+    for b in m.blocked.iter_mut() {
+        *b = rng.random_bool(0.1);
+    }
+    let start = (SIDE / 2, SIDE / 2);
+    m.blocked[start.1 * SIDE + start.0] = false;
+    let targets = (0..20)
+        .map(|_| {
+            let cell = (rng.random_range(0..SIDE), rng.random_range(0..SIDE));
+            m.blocked[cell.1 * SIDE + cell.0] = false;
+            cell
+        })
+        .collect();
+    (m, start, targets)
+}
+
+fn mission(c: &mut Criterion) {
+    let (m, start, cells) = mission_grid(11);
+    let centre = |(col, row): (usize, usize)| m.geometry.center_of(col, row);
+    let targets: Vec<MissionTarget> = cells
+        .iter()
+        .enumerate()
+        .map(|(k, &cell)| MissionTarget {
+            position_m: centre(cell),
+            priority: 1.0 + (k % 3) as f32,
+        })
+        .collect();
+    let config = PlannerConfig::default();
+    if let Ok(plan) = plan_mission(&m, centre(start), &targets, config) {
+        println!(
+            "mission 300x300, 20 targets: {} visited, {} unreachable, {:.1} m",
+            plan.order.len(),
+            plan.unreachable.len(),
+            plan.total_length_m
+        );
+    }
+    let mut plain = AStarPlanner::new(PlannerConfig {
+        mode: Mode::Plain,
+        smoothing: false,
+        ..config
+    });
+    let stops: Vec<(usize, usize)> = std::iter::once(start)
+        .chain(cells.iter().copied())
+        .collect();
+    let mut group = c.benchmark_group("mission_300x300_20_targets");
+    group.sample_size(10);
+    group.bench_function("plan_mission", |b| {
+        b.iter(|| black_box(plan_mission(&m, centre(start), &targets, config).ok()))
+    });
+    group.bench_function("pairwise_plain_a_star", |b| {
+        b.iter(|| {
+            for (a, &from) in stops.iter().enumerate() {
+                for &to in &stops[a + 1..] {
+                    black_box(plain.search(&m, from, to).ok());
+                }
+            }
+        })
+    });
+    group.finish();
+}
+
 fn grids(c: &mut Criterion) {
     let m = random_grid(7);
     let (start, goal) = ((0, 0), (999, 999));
@@ -227,7 +301,7 @@ fn grids(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, grids);
+criterion_group!(benches, grids, mission);
 
 fn main() {
     maze512();

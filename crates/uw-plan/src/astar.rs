@@ -977,7 +977,7 @@ fn least_free(values: &[f32], blocked: &[bool]) -> (f32, bool) {
 /// Fills `moves` with each cell's allowed moves (bit `k` for `NEIGHBOURS_8[k]`): inside the
 /// grid, into a free cell, and for a diagonal both cells it passes between free. Row slices of a
 /// padded copy keep it branch-free: a few instructions per cell (cachegrind).
-fn allowed_moves(map: &CostMap, padded: &mut Vec<u8>, moves: &mut Vec<u8>) {
+pub(crate) fn allowed_moves(map: &CostMap, padded: &mut Vec<u8>, moves: &mut Vec<u8>) {
     let (w, h) = (map.geometry.width, map.geometry.height);
     let pw = w + 2;
     padded.clear();
@@ -1065,7 +1065,7 @@ impl Planner for AStarPlanner {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
     use uw_core::GridGeometry;
@@ -1084,7 +1084,7 @@ mod tests {
     }
 
     /// A square grid of 10 cm cells at the origin.
-    fn square(cells: usize) -> GridGeometry {
+    pub(crate) fn square(cells: usize) -> GridGeometry {
         GridGeometry {
             origin_m: Point2::origin(),
             resolution_m: 0.1,
@@ -1093,7 +1093,7 @@ mod tests {
         }
     }
 
-    fn random_map() -> impl Strategy<Value = CostMap> {
+    pub(crate) fn random_map() -> impl Strategy<Value = CostMap> {
         (
             prop::collection::vec(0.0f64..1.0, 40 * 40),
             prop::collection::vec(0.0f32..2.0, 40 * 40),

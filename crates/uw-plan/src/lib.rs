@@ -89,6 +89,7 @@
 
 mod astar;
 mod bidir;
+mod distances;
 mod metrics;
 mod mission;
 mod queue;

@@ -2,7 +2,8 @@ use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 use uw_core::{CostMap, Planner, Route};
 
-use crate::{AStarPlanner, Mode, PlanError, PlannerConfig};
+use crate::distances::Distances;
+use crate::{AStarPlanner, PlanError, PlannerConfig};
 
 /// Something to collect.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -29,58 +30,55 @@ pub struct MissionPlan {
 }
 
 /// Orders targets and chains routes (see the crate docs). Distances between stops are plain
-/// A* path lengths; legs are planned with `config` (semantic by default).
+/// shortest path lengths; legs are planned with `config` (semantic by default).
 pub fn plan_mission(
     map: &CostMap,
     start_m: Point2<f64>,
     targets: &[MissionTarget],
     config: PlannerConfig,
 ) -> Result<MissionPlan, PlanError> {
-    plan_mission_with(
-        map,
-        start_m,
-        targets,
-        config,
-        &mut AStarPlanner::new(config),
-    )
+    plan_mission_with(map, start_m, targets, &mut AStarPlanner::new(config))
 }
 
 /// [`plan_mission`] with the legs planned by any [`Planner`] (the order is still found on
-/// plain A* distances with `config`'s connectivity).
+/// plain shortest path lengths).
 pub fn plan_mission_with(
     map: &CostMap,
     start_m: Point2<f64>,
     targets: &[MissionTarget],
-    config: PlannerConfig,
     leg_planner: &mut dyn Planner,
 ) -> Result<MissionPlan, PlanError> {
-    let mut plain = AStarPlanner::new(PlannerConfig {
-        mode: Mode::Plain,
-        smoothing: false,
-        ..config
-    });
     let res = map.geometry.resolution_m;
     let start = AStarPlanner::cell_for(map, "start", &start_m)?;
     let mut unreachable = Vec::new();
+    let mut candidates = Vec::new();
+    for (k, t) in targets.iter().enumerate() {
+        match AStarPlanner::cell_for(map, "target", &t.position_m) {
+            Ok(cell) => candidates.push((k, cell)),
+            Err(e) => unreachable.push((k, e.to_string())),
+        }
+    }
+    let mut distances = Distances::new(map);
+    let cells: Vec<(usize, usize)> = candidates.iter().map(|&(_, cell)| cell).collect();
     let mut stops = vec![start];
     let mut kept = Vec::new();
-    for (k, t) in targets.iter().enumerate() {
-        match AStarPlanner::cell_for(map, "target", &t.position_m)
-            .and_then(|cell| plain.search(map, start, cell).map(|_| cell))
-        {
-            Ok(cell) => {
+    for (&(k, cell), reached) in candidates.iter().zip(distances.from(map, start, &cells)) {
+        match reached {
+            Ok(_) => {
                 stops.push(cell);
                 kept.push(k);
             }
             Err(e) => unreachable.push((k, e.to_string())),
         }
     }
-    // Path distances between all stops (symmetric: the grid's moves are reversible).
+    unreachable.sort_by_key(|&(k, _)| k);
+    // Path distances between all stops (symmetric: the grid's moves are reversible), one
+    // search per stop to the stops after it.
     let n = stops.len();
     let mut dist = vec![vec![0.0; n]; n];
     for a in 0..n {
-        for b in a + 1..n {
-            let d = plain.search(map, stops[a], stops[b])?.length_cells * res;
+        for (b, length) in (a + 1..n).zip(distances.from(map, stops[a], &stops[a + 1..])) {
+            let d = length? * res;
             dist[a][b] = d;
             dist[b][a] = d;
         }

@@ -172,8 +172,19 @@ impl MonoTracker {
                 map_from_camera: origin.camera_from_map.inverse(),
             });
         }
+        let origin = self
+            .map
+            .keyframes
+            .get(self.map_origin_keyframe)
+            .map(|k| k.camera_from_map);
         for (features, stamp) in std::mem::take(&mut self.pending_initialisation) {
-            if let Some((camera_from_map, _)) = self.relocalise(&features)? {
+            // Where descriptors alone do not place it (repetitive texture), a window search
+            // around the map's origin does: every waiting frame was taken near it.
+            let mut fix = self.relocalise(&features)?;
+            if let (None, Some(origin)) = (&fix, origin) {
+                fix = self.track_from(&features, &[], origin)?;
+            }
+            if let Some((camera_from_map, _)) = fix {
                 self.late_poses.push(StampedMapPose {
                     stamp,
                     map_from_camera: camera_from_map.inverse(),

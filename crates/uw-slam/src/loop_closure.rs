@@ -24,7 +24,7 @@ use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, Side};
-use nalgebra::{SMatrix, SVector, Similarity3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Point3, SMatrix, SVector, Similarity3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use uw_core::Timestamp;
 
@@ -36,6 +36,9 @@ use crate::vocabulary::Vocabulary;
 /// Keyframes each side of a loop candidate whose points join its verification and, once the
 /// loop is closed, the local map.
 const CANDIDATE_NEIGHBOURS: usize = 2;
+
+/// Default of [`LoopConfig::max_correction_per_path`].
+const MAX_CORRECTION_PER_PATH: f64 = 0.2;
 
 /// A verified loop: `map_old_from_map_current` and the inlier `(current point, old point)`
 /// pairs.
@@ -68,6 +71,16 @@ pub struct LoopConfig {
     /// units, for 2.20 -> 2.60 cm frame APE on the 62 s revisit, which then closes 1 loop
     /// instead of 4 (`docs/results.md`, issue #22).
     pub cooldown_keyframes: usize,
+    /// The largest correction a loop may make, as a share of the path the camera travelled
+    /// since the map last agreed with the old place (the last closure, or the matched keyframe
+    /// if later); the verified correction and the pose graph's are both held to it. Monocular
+    /// drift is a few percent of the path; a correction beyond this is a map already bent or a
+    /// place mistaken, and a graph that moves the keyframe further than that has loops that
+    /// disagree. In the 15-minute simulated survey, healthy corrections were at most 6.5 % of
+    /// their 18 s of path, the ones that broke the map 46 % and more, and a graph once moved a
+    /// keyframe 62 map units for a loop within bounds (`docs/results.md`, issue #22). Refused,
+    /// the map keeps its drift and the next keyframe tries again.
+    pub max_correction_per_path: f64,
     /// Correct the map's scale at a loop too (median ratio of old to current point depths).
     /// Off by default: on our missions the monocular scale drifts by less than that estimate's
     /// noise (the ratios of one loop spread by ±4 %), and measured, correcting it made the
@@ -88,6 +101,7 @@ impl Default for LoopConfig {
             min_inliers: 50,
             graph_iterations: 20,
             cooldown_keyframes: 60,
+            max_correction_per_path: MAX_CORRECTION_PER_PATH,
             correct_scale: false,
             vocabulary: None,
         }
@@ -351,11 +365,45 @@ impl MonoTracker {
         scored.sort_by(|a, b| b.1.total_cmp(&a.1));
         for &(candidate, score) in scored.iter().take(config.candidates) {
             if let Some((similarity, pairs)) = self.verify_loop(current, candidate)? {
-                self.apply_loop(current, candidate, score, similarity, &pairs);
+                let limit = self.correction_limit(current, candidate);
+                let centre = self.centre(current);
+                let raw = (similarity.transform_point(&centre) - centre).norm();
+                if raw > limit
+                    || !self.apply_loop(current, candidate, score, similarity, &pairs, limit)
+                {
+                    self.refused_loops += 1;
+                }
                 break;
             }
         }
         Ok(())
+    }
+
+    /// Keyframe `k`'s centre in the map.
+    fn centre(&self, k: usize) -> Point3<f64> {
+        Point3::from(
+            self.map.keyframes[k]
+                .camera_from_map
+                .inverse()
+                .translation
+                .vector,
+        )
+    }
+
+    /// The most a loop may move the current keyframe, map units:
+    /// [`LoopConfig::max_correction_per_path`] of the path since the map last agreed with the
+    /// old place (the last closure's keyframe, or the candidate when that is later). The
+    /// verified correction is held to it, and so is the pose graph's: a graph whose loops
+    /// disagree can move the keyframe far beyond what its own loop measured.
+    fn correction_limit(&self, current: usize, candidate: usize) -> f64 {
+        let since = self
+            .loop_closures
+            .last()
+            .map_or(candidate, |c| c.keyframe.max(candidate));
+        let path: f64 = (since..current)
+            .map(|k| (self.centre(k + 1) - self.centre(k)).norm())
+            .sum();
+        self.config.loop_closure.max_correction_per_path * path
     }
 
     /// Matches the current keyframe's map points to those of the candidate and its two
@@ -473,7 +521,8 @@ impl MonoTracker {
 
     /// Corrects the map with a verified loop: pose graph over all keyframes, points moved with
     /// their reference keyframe, matched points fused into the old ones, the old place brought
-    /// back into the local map.
+    /// back into the local map. Nothing changes, and false is returned, where the graph
+    /// diverges or moves the current keyframe by more than `limit`.
     fn apply_loop(
         &mut self,
         current: usize,
@@ -481,7 +530,8 @@ impl MonoTracker {
         score: f32,
         map_old_from_map_current: Similarity3<f64>,
         pairs: &[(usize, usize)],
-    ) {
+        limit: f64,
+    ) -> bool {
         let poses: Vec<Similarity3<f64>> = self
             .map
             .keyframes
@@ -529,11 +579,14 @@ impl MonoTracker {
             self.config.loop_closure.graph_iterations,
             scale,
         );
-        if !nodes.iter().all(is_finite) {
-            // Nothing is corrected with a graph that diverged; the loop's edge goes too, so
-            // that it cannot poison the next optimisation.
+        let moved = (nodes[node_of[current]].isometry.translation.vector
+            - poses[current].isometry.translation.vector)
+            .norm();
+        if !nodes.iter().all(is_finite) || moved > limit {
+            // Nothing is corrected with a graph that diverged or bent; the loop's edge goes
+            // too, so that it cannot poison the next optimisation.
             self.loop_edges.pop();
-            return;
+            return false;
         }
         // A culled keyframe moves with the live one before it (keyframe 0 is never culled).
         let mut corrected = Vec::with_capacity(poses.len());
@@ -594,6 +647,7 @@ impl MonoTracker {
             correction: (after - before).norm(),
             fused_points: merged.len(),
         });
+        true
     }
 }
 
@@ -604,10 +658,14 @@ mod tests {
     use super::*;
     use crate::test_scene::{Scene, TestResult, add_keyframe, tracker};
 
+    /// Radius of the circuit the in-between keyframes of [`revisit`] fly, m: about 12.6 m of
+    /// path, so that a drift of a few decimetres is a plausible monocular drift.
+    const CIRCUIT_RADIUS_M: f64 = 2.0;
+
     /// A map that comes back to where it began: keyframe 0 sees `first`, the in-between
-    /// keyframes (no points) drift linearly, and the last sees `last` from the start pose
-    /// drifted by `drift` (so the same place looks the same through points shifted by
-    /// `drift`).
+    /// keyframes (no points) fly a circle and drift linearly, and the last sees `last` from
+    /// the start pose drifted by `drift` (so the same place looks the same through points
+    /// shifted by `drift`).
     fn revisit(
         first: &Scene,
         last: &Scene,
@@ -617,7 +675,9 @@ mod tests {
         add_keyframe(&mut t, first, &mut Vec::new(), Isometry3::identity(), 0.0)?;
         let n = t.config.loop_closure.min_keyframe_gap + 2;
         let drifted = |share: f64| {
-            let back = -drift * share;
+            let angle = share * std::f64::consts::TAU;
+            let circuit = Vector3::new(angle.sin(), 0.0, 1.0 - angle.cos()) * CIRCUIT_RADIUS_M;
+            let back = -drift * share - circuit;
             Isometry3::translation(back.x, back.y, back.z)
         };
         let empty = Scene {
@@ -749,6 +809,28 @@ mod tests {
         assert_eq!(closure.fused_points, scene.points.len());
         assert_eq!(t.map_point_count(), points_before - scene.points.len());
         assert!(error(&t) < 0.1 * before, "{} -> {}", before, error(&t));
+        Ok(())
+    }
+
+    /// A correction of a quarter of the path flown since the matched keyframe is a bent map or
+    /// a mistaken place: verified, but refused, and the map keeps its poses. Allowed a larger
+    /// share, the same loop is closed.
+    #[test]
+    fn a_correction_too_large_for_the_path_is_refused() -> TestResult {
+        let drift = Vector3::new(3.0, 0.0, 1.0);
+        let scene = Scene::new(300, 11);
+        let mut t = revisit(&scene, &scene, drift)?;
+        let before: Vec<Isometry3<f64>> =
+            t.map.keyframes.iter().map(|k| k.camera_from_map).collect();
+        t.close_loop()?;
+        assert!(t.loop_closures().is_empty());
+        assert_eq!(t.refused_loops(), 1);
+        let after: Vec<Isometry3<f64>> =
+            t.map.keyframes.iter().map(|k| k.camera_from_map).collect();
+        assert_eq!(before, after);
+        t.config.loop_closure.max_correction_per_path = 0.5;
+        t.close_loop()?;
+        assert_eq!(t.loop_closures().len(), 1);
         Ok(())
     }
 

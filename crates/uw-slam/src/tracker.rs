@@ -74,6 +74,8 @@ pub struct MonoTracker {
     /// Every accepted loop edge, kept for later pose-graph optimisations.
     pub(crate) loop_edges: Vec<GraphEdge>,
     pub(crate) loop_closures: Vec<LoopClosure>,
+    /// Verified loops refused as implausible ([`crate::loop_closure::LoopConfig::max_correction_per_path`]).
+    pub(crate) refused_loops: usize,
     /// Frames after the initialisation reference, waiting for a map to be posed in.
     pub(crate) pending_initialisation: Vec<(Features, Timestamp)>,
     /// Frames reported `Initializing`, posed once the map existed.
@@ -148,6 +150,7 @@ impl MonoTracker {
             vocabulary,
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
+            refused_loops: 0,
             pending_initialisation: Vec::new(),
             late_poses: Vec::new(),
             down_in_camera: None,
@@ -220,6 +223,12 @@ impl MonoTracker {
     /// The loops closed so far, in order.
     pub fn loop_closures(&self) -> &[LoopClosure] {
         &self.loop_closures
+    }
+
+    /// Verified loops refused because their correction was implausibly large for the path
+    /// travelled ([`crate::loop_closure::LoopConfig::max_correction_per_path`]).
+    pub fn refused_loops(&self) -> usize {
+        self.refused_loops
     }
 
     /// Poses of frames that [`Tracker::track`] reported `Initializing`, found once the
@@ -510,8 +519,8 @@ impl MonoTracker {
         Ok((followed, sources))
     }
 
-    /// `Initializing`: tries the two-view start; frames between the reference and the
-    /// initialising one wait (a bounded number) to be posed once the map exists.
+    /// `Initializing`: tries the two-view start; the frames since the first attempt (references
+    /// given up included) wait, a bounded number, to be posed once the map exists.
     pub(crate) fn step_initialising(
         &mut self,
         features: &Features,
@@ -519,18 +528,27 @@ impl MonoTracker {
         stamp: Timestamp,
         detections: &[Detection],
     ) -> Result<TrackedFrame, SlamError> {
+        let reference_before = match &self.state {
+            State::Initializing { reference: Some(r) } => Some((r.features.clone(), r.stamp)),
+            _ => None,
+        };
         let initialised = self.try_initialise(features, followed, stamp, detections)?;
         if initialised {
             // The frame that initialises is tracked: a loss after it is timed from here.
             self.last_tracked_stamp = Some(stamp);
             self.pose_initialisation_frames()?;
-        } else if self.is_initialisation_reference(stamp) {
-            self.pending_initialisation.clear();
         } else {
-            if self.pending_initialisation.len() == MAX_PENDING_FRAMES {
-                self.pending_initialisation.remove(0);
+            // A reference given up for a newer one waits to be posed like any other frame.
+            let replaced =
+                reference_before.filter(|(_, before)| !self.is_initialisation_reference(*before));
+            let waiting =
+                (!self.is_initialisation_reference(stamp)).then(|| (features.clone(), stamp));
+            for frame in replaced.into_iter().chain(waiting) {
+                if self.pending_initialisation.len() == MAX_PENDING_FRAMES {
+                    self.pending_initialisation.remove(0);
+                }
+                self.pending_initialisation.push(frame);
             }
-            self.pending_initialisation.push((features.clone(), stamp));
         }
         let state = if initialised {
             TrackingState::Ok

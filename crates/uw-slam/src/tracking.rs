@@ -244,7 +244,17 @@ impl MonoTracker {
         followed: &[(usize, usize)],
         motion: &Isometry3<f64>,
     ) -> Result<Option<PoseFix>, SlamError> {
-        let predicted = motion * self.camera_from_map;
+        self.track_from(features, followed, motion * self.camera_from_map)
+    }
+
+    /// [`Self::track_frame`] from a predicted pose: the local map searched around its
+    /// projection (and flow's pairs), PnP, then a tight search with the refined pose.
+    pub(crate) fn track_from(
+        &self,
+        features: &Features,
+        followed: &[(usize, usize)],
+        predicted: Isometry3<f64>,
+    ) -> Result<Option<PoseFix>, SlamError> {
         // The points optical flow followed first: flow finds the right tile corner where a
         // window search around the prediction finds its neighbours too.
         let mut pairs = followed.to_vec();

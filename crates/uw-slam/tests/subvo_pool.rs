@@ -98,10 +98,11 @@ fn the_default_configuration_initialises_on_the_tiles() -> TestResult {
         return Ok(());
     };
     eprintln!("SUBVO: {tracked} tracked, flow from frame {since:?}; {in_one_map} without new maps");
-    // Measured (docs/results.md): flow from frame 5; 80 frames in one map, lost for good in
-    // the first turn, and 104 with the maps started after it.
+    // Measured (docs/results.md): flow from frame 5; 84 frames in one map, lost for good in
+    // the first turn, and 108 with the maps started after it (the frames of the descriptor
+    // attempts before flow, posed once the map exists, included; 104 without them).
     assert!(since.is_some_and(|f| f <= 10), "flow from {since:?}");
     assert!(in_one_map >= 75, "{in_one_map} of 110 tracked in one map");
-    assert!(tracked >= 100, "{tracked} of 110 tracked");
+    assert!(tracked >= 105, "{tracked} of 110 tracked");
     Ok(())
 }

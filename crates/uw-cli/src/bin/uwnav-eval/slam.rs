@@ -469,6 +469,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "new_maps_at": tracker.new_maps_at(),
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
+        "refused_loops": tracker.refused_loops(),
         "stereo_baseline_m": args.stereo,
         "se3_ape_rmse_m": metric_ape_m,
         "states": states,
