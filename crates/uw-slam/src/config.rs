@@ -10,6 +10,9 @@ use crate::loop_closure::LoopConfig;
 /// The default [`SlamConfig::new_map_after_lost_s`]: a second of relocalisation attempts (ten
 /// frames at 10 Hz, one at a low-rate camera's 1 Hz).
 const NEW_MAP_AFTER_LOST_S: f64 = 1.0;
+/// Default of [`SlamConfig::max_live_keyframes`]: at about 30 KiB a retired keyframe with its
+/// points, about 60 MiB of map.
+const MAX_LIVE_KEYFRAMES: usize = 2000;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -56,6 +59,12 @@ pub struct SlamConfig {
     /// (`revisits.rs`): a long mission's map is then bounded by the area it covers, not by
     /// its duration. A first pass over new ground culls nothing.
     pub bounded_map: bool,
+    /// The most live (not culled) keyframes the map keeps. Past it, the live keyframe whose
+    /// points were seen longest ago is culled with the points only it holds, as a revisit is
+    /// (`revisits.rs`), so memory is bounded whatever the map's health: where the map bends
+    /// and its revisits stop looking like revisits, the culling of `bounded_map` no longer
+    /// bounds it. `None`: no bound.
+    pub max_live_keyframes: Option<usize>,
     /// Older keyframes observing the window's points that join the bundle adjustment, fixed
     /// (the nearest ones first).
     pub ba_fixed_neighbours: usize,
@@ -130,6 +139,7 @@ impl Default for SlamConfig {
             ba_window: 8,
             cull_keyframes: false,
             bounded_map: true,
+            max_live_keyframes: Some(MAX_LIVE_KEYFRAMES),
             ba_fixed_neighbours: 4,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,

@@ -119,20 +119,17 @@ impl MonoTracker {
         else {
             return;
         };
+        if let Some(stale) = self.stalest_keyframe_beyond_cap(k) {
+            self.cull(stale);
+        }
         if self.map.keyframes[k].culled {
             return;
         }
-        let cull = k > 0
-            && !self.loop_edges.iter().any(|e| e.i == k || e.j == k)
+        let cull = self.may_cull(k)
             && ((self.config.cull_keyframes && self.is_redundant(k))
                 || (self.config.bounded_map && self.revisits_covered_place(k)));
         if cull {
-            self.remove_points_held_only_by(k);
-            let kf = &mut self.map.keyframes[k];
-            kf.culled = true;
-            kf.features = Features::default();
-            kf.point_of = Vec::new();
-            kf.bow = Vec::new();
+            self.cull(k);
             return;
         }
         let kf = &mut self.map.keyframes[k];
@@ -143,6 +140,44 @@ impl MonoTracker {
             kf.features = kf.features.select(&observed);
             kf.point_of = observed.iter().map(|&f| kf.point_of[f]).collect();
         }
+    }
+
+    /// Whether keyframe `k` may be culled: not the map's first, not the end of a loop edge.
+    fn may_cull(&self, k: usize) -> bool {
+        k > 0 && !self.loop_edges.iter().any(|e| e.i == k || e.j == k)
+    }
+
+    /// Culls keyframe `k` with the points only it holds; its stamp and pose stay.
+    fn cull(&mut self, k: usize) {
+        self.remove_points_held_only_by(k);
+        let kf = &mut self.map.keyframes[k];
+        kf.culled = true;
+        kf.features = Features::default();
+        kf.point_of = Vec::new();
+        kf.bow = Vec::new();
+    }
+
+    /// Where the live keyframes exceed [`crate::SlamConfig::max_live_keyframes`], the one at or
+    /// before `retired` (the keyframe leaving the window) whose points were seen longest ago,
+    /// among those that may be culled.
+    fn stalest_keyframe_beyond_cap(&self, retired: usize) -> Option<usize> {
+        let cap = self.config.max_live_keyframes?;
+        let live = self.map.keyframes.iter().filter(|k| !k.culled).count();
+        if live <= cap {
+            return None;
+        }
+        (0..=retired)
+            .filter(|&k| !self.map.keyframes[k].culled && self.may_cull(k))
+            .min_by_key(|&k| {
+                self.map.keyframes[k]
+                    .point_of
+                    .iter()
+                    .flatten()
+                    .filter(|&&p| self.map.points[p].alive)
+                    .map(|&p| self.map.points[p].last_seen)
+                    .max()
+                    .unwrap_or(0)
+            })
     }
 
     /// ORB-SLAM's redundancy test: at least [`CULL_REDUNDANT_FRACTION`] of the keyframe's
@@ -340,6 +375,41 @@ mod tests {
             kfs[3..].iter().all(|k| !k.culled),
             "only keyframes out of the window"
         );
+        Ok(())
+    }
+
+    /// Beyond `max_live_keyframes`, the keyframes whose points were seen longest ago go first
+    /// (with their points), the map's first stays, and one seen again recently stays too.
+    #[test]
+    fn past_the_cap_the_stalest_keyframes_are_culled_with_their_points() -> TestResult {
+        for cap in [None, Some(10)] {
+            let mut t = tracker(false)?;
+            t.config.max_live_keyframes = cap;
+            for k in 0..16 {
+                // Each keyframe its own place and points, last seen at frame k.
+                t.frame_index = k;
+                let scene = Scene::new(100, 20 + k as u64);
+                let pose = camera_at(Vector3::new(2.0 * k as f64, 0.0, 0.0));
+                add_keyframe(&mut t, &scene, &mut Vec::new(), pose, k as f64)?;
+                if k == 3 {
+                    let last = t.map.points.len();
+                    for p in &mut t.map.points[last - 100..] {
+                        p.last_seen = 1000;
+                    }
+                }
+                t.retire_keyframe_leaving_window();
+            }
+            let culled: Vec<usize> = (0..16).filter(|&k| t.map.keyframes[k].culled).collect();
+            match cap {
+                None => assert!(culled.is_empty(), "{culled:?}"),
+                Some(_) => {
+                    assert_eq!(culled, [1, 2, 4, 5, 6, 7]);
+                    // Only the live keyframes' points are left (no two share one).
+                    let held: usize = t.map.keyframes.iter().map(|k| k.point_of.len()).sum();
+                    assert_eq!(t.map_point_count(), held);
+                }
+            }
+        }
         Ok(())
     }
 

@@ -76,7 +76,8 @@ pub struct MonoTracker {
     pub(crate) loop_closures: Vec<LoopClosure>,
     /// Verified loops refused as implausible ([`crate::loop_closure::LoopConfig::max_correction_per_path`]).
     pub(crate) refused_loops: usize,
-    /// Frames after the initialisation reference, waiting for a map to be posed in.
+    /// Frames of the initialisation's attempts (references given up included), or lost before
+    /// a new map's reference, waiting for a map to be posed in.
     pub(crate) pending_initialisation: Vec<(Features, Timestamp)>,
     /// Frames reported `Initializing`, posed once the map existed.
     pub(crate) late_poses: Vec<StampedMapPose>,
@@ -197,6 +198,12 @@ impl MonoTracker {
         self.map.keyframes.len()
     }
 
+    /// Keyframes in the map that are not culled (what [`SlamConfig::max_live_keyframes`]
+    /// bounds).
+    pub fn live_keyframe_count(&self) -> usize {
+        self.map.keyframes.iter().filter(|k| !k.culled).count()
+    }
+
     /// The frame (index from 0) from which features have been followed by optical flow:
     /// 0 when configured, later when descriptor matching could not initialise
     /// ([`SlamConfig::flow_fallback_attempts`]); `None` while flow is off.
@@ -233,7 +240,8 @@ impl MonoTracker {
 
     /// Poses of frames that [`Tracker::track`] reported `Initializing`, found once the
     /// monocular initialisation succeeded: the reference frame (the map origin, identity) and
-    /// each frame between it and the initialising one that PnP places in the first map.
+    /// each frame of the attempts before (up to 30, earlier references included) that
+    /// relocalisation, or a window search around the origin, places in the map.
     /// Drained by the call; a trajectory export merges them by stamp.
     pub fn take_late_poses(&mut self) -> Vec<StampedMapPose> {
         std::mem::take(&mut self.late_poses)

@@ -449,6 +449,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "initialising_frames": initialising,
         "lost_frames": lost,
         "keyframes": tracker.keyframe_count(),
+        "live_keyframes": tracker.live_keyframe_count(),
         "map_points": map.len(),
         "labelled_map_points": map.iter().filter(|p| p.class_id.is_some()).count(),
         "ape_rmse_m": report.ape.rmse,
