@@ -74,7 +74,7 @@ pub struct MonoTracker {
     /// Every accepted loop edge, kept for later pose-graph optimisations.
     pub(crate) loop_edges: Vec<GraphEdge>,
     pub(crate) loop_closures: Vec<LoopClosure>,
-    /// Verified loops refused as implausible ([`crate::loop_closure::LoopConfig::max_correction_per_path`]).
+    /// Verified loops refused (see [`Self::refused_loops`]).
     pub(crate) refused_loops: usize,
     /// Frames of the initialisation's attempts (references given up included), or lost before
     /// a new map's reference, waiting for a map to be posed in.
@@ -232,8 +232,9 @@ impl MonoTracker {
         &self.loop_closures
     }
 
-    /// Verified loops refused because their correction was implausibly large for the path
-    /// travelled ([`crate::loop_closure::LoopConfig::max_correction_per_path`]).
+    /// Verified loops refused: their correction, or their pose graph's, implausibly large for
+    /// the path travelled ([`crate::loop_closure::LoopConfig::max_correction_per_path`]), or a
+    /// pose graph that diverged.
     pub fn refused_loops(&self) -> usize {
         self.refused_loops
     }
