@@ -62,21 +62,28 @@ pub fn plan_mission_with(
     let cells: Vec<(usize, usize)> = candidates.iter().map(|&(_, cell)| cell).collect();
     let mut stops = vec![start];
     let mut kept = Vec::new();
+    let mut from_start = vec![0.0];
     for (&(k, cell), reached) in candidates.iter().zip(distances.from(map, start, &cells)) {
         match reached {
-            Ok(_) => {
+            Ok(length) => {
                 stops.push(cell);
                 kept.push(k);
+                from_start.push(length * res);
             }
             Err(e) => unreachable.push((k, e.to_string())),
         }
     }
     unreachable.sort_by_key(|&(k, _)| k);
-    // Path distances between all stops (symmetric: the grid's moves are reversible), one
-    // search per stop to the stops after it.
+    // Path distances between all stops (symmetric: the grid's moves are reversible): from
+    // the start as the reachability search found them, then one search per stop to the
+    // stops after it.
     let n = stops.len();
     let mut dist = vec![vec![0.0; n]; n];
-    for a in 0..n {
+    for (b, &d) in from_start.iter().enumerate() {
+        dist[0][b] = d;
+        dist[b][0] = d;
+    }
+    for a in 1..n {
         for (b, length) in (a + 1..n).zip(distances.from(map, stops[a], &stops[a + 1..])) {
             let d = length? * res;
             dist[a][b] = d;
