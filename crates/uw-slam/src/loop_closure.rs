@@ -40,6 +40,9 @@ const CANDIDATE_NEIGHBOURS: usize = 2;
 /// Default of [`LoopConfig::max_correction_per_path`].
 const MAX_CORRECTION_PER_PATH: f64 = 0.2;
 
+/// Default of [`LoopConfig::refusal_cooldown_keyframes`].
+const REFUSAL_COOLDOWN_KEYFRAMES: usize = 10;
+
 /// A verified loop: `map_old_from_map_current` and the inlier `(current point, old point)`
 /// pairs.
 pub(crate) type LoopFix = (Similarity3<f64>, Vec<(usize, usize)>);
@@ -71,6 +74,12 @@ pub struct LoopConfig {
     /// units, for 2.20 -> 2.60 cm frame APE on the 62 s revisit, which then closes 1 loop
     /// instead of 4 (`docs/results.md`, issue #22).
     pub cooldown_keyframes: usize,
+    /// Keyframes after a refused loop (see [`Self::max_correction_per_path`]) before loops are
+    /// looked for again. A map that a loop would bend too far is still bent at the next
+    /// keyframe, and each refusal by the pose graph costs a whole graph optimisation, O(live
+    /// keyframes): retried at every keyframe, those set the tracking thread's slowest frames
+    /// on a long mission (`docs/results.md`, issue #22).
+    pub refusal_cooldown_keyframes: usize,
     /// The largest correction a loop may make, as a share of the path the camera travelled
     /// since the map last agreed with the old place (the last closure, or the matched keyframe
     /// if later); the verified correction and the pose graph's are both held to it. Monocular
@@ -101,6 +110,7 @@ impl Default for LoopConfig {
             min_inliers: 50,
             graph_iterations: 20,
             cooldown_keyframes: 60,
+            refusal_cooldown_keyframes: REFUSAL_COOLDOWN_KEYFRAMES,
             max_correction_per_path: MAX_CORRECTION_PER_PATH,
             correct_scale: false,
             vocabulary: None,
@@ -347,11 +357,14 @@ impl MonoTracker {
             return Ok(());
         }
         let current = n - 1;
-        if self
+        let closed_recently = self
             .loop_closures
             .last()
-            .is_some_and(|c| current < c.keyframe + config.cooldown_keyframes)
-        {
+            .is_some_and(|c| current < c.keyframe + config.cooldown_keyframes);
+        let refused_recently = self
+            .last_refused_keyframe
+            .is_some_and(|k| current < k + config.refusal_cooldown_keyframes);
+        if closed_recently || refused_recently {
             return Ok(());
         }
         let bow = &self.map.keyframes[current].bow;
@@ -372,6 +385,7 @@ impl MonoTracker {
                     || !self.apply_loop(current, candidate, score, similarity, &pairs, limit)
                 {
                     self.refused_loops += 1;
+                    self.last_refused_keyframe = Some(current);
                 }
                 break;
             }
@@ -828,7 +842,11 @@ mod tests {
         let after: Vec<Isometry3<f64>> =
             t.map.keyframes.iter().map(|k| k.camera_from_map).collect();
         assert_eq!(before, after);
+        // Not tried again on the next keyframes.
+        t.close_loop()?;
+        assert_eq!(t.refused_loops(), 1);
         t.config.loop_closure.max_correction_per_path = 0.5;
+        t.config.loop_closure.refusal_cooldown_keyframes = 0;
         t.close_loop()?;
         assert_eq!(t.loop_closures().len(), 1);
         Ok(())

@@ -76,6 +76,8 @@ pub struct MonoTracker {
     pub(crate) loop_closures: Vec<LoopClosure>,
     /// Verified loops refused (see [`Self::refused_loops`]).
     pub(crate) refused_loops: usize,
+    /// The keyframe whose loop was refused last.
+    pub(crate) last_refused_keyframe: Option<usize>,
     /// Frames of the initialisation's attempts (references given up included), or lost before
     /// a new map's reference, waiting for a map to be posed in.
     pub(crate) pending_initialisation: Vec<(Features, Timestamp)>,
@@ -152,6 +154,7 @@ impl MonoTracker {
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
             refused_loops: 0,
+            last_refused_keyframe: None,
             pending_initialisation: Vec::new(),
             late_poses: Vec::new(),
             down_in_camera: None,
