@@ -95,6 +95,34 @@ def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
     return path
 
 
+def parse_oversample(pairs: list[str]) -> dict[int, int]:
+    """`CLASS=FACTOR` pairs (a class id or name, a whole factor of at least 1)."""
+    ids = {v: k for k, v in NAMES.items()}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        cls = ids.get(key, int(key) if key.isdigit() else None)
+        if not sep or cls not in NAMES or not value.isdigit() or int(value) < 1:
+            raise SystemExit(f"--oversample {pair!r}: expected CLASS=FACTOR, CLASS one of "
+                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, FACTOR 1 or more")
+        out[cls] = int(value)
+    return out
+
+
+def oversampled_list(train_list: Path, factors: dict[int, int], out: Path) -> Path:
+    """The image list with each image repeated by the largest factor of the classes it shows
+    (darknet labels beside the images; an image without a label file shows none): class-
+    balanced sampling by repetition, so each epoch sees those images more often."""
+    lines = []
+    for image in train_list.read_text().split():
+        label = Path(image).with_suffix(".txt")
+        shown = {int(row.split()[0]) for row in label.read_text().splitlines() if row.strip()} if label.is_file() else set()
+        lines += [image] * max([factors.get(c, 1) for c in shown] + [1])
+    path = out / "train-oversampled.txt"
+    path.write_text("".join(f"{i}\n" for i in lines))
+    return path
+
+
 def model_config(arch: str) -> str:
     if arch == "yolov8n":
         return "yolov8n.yaml"
@@ -186,6 +214,14 @@ def main() -> None:
         help="an ultralytics training hyper-parameter, e.g. mixup=0.1 (repeatable; ultralytics "
         "rejects unknown keys)",
     )
+    p.add_argument(
+        "--oversample",
+        action="append",
+        default=[],
+        metavar="CLASS=FACTOR",
+        help="repeat the training images that show CLASS (id or name) FACTOR times, e.g. bio=3 "
+        "(repeatable; needs --train-list, which cargo xtask train passes; a resumed run keeps its own)",
+    )
     p.add_argument("--out", type=Path, help="where the ONNX, .pt and .json go (not with --save-checkpoint)")
     p.add_argument(
         "--resume",
@@ -214,7 +250,14 @@ def main() -> None:
         raise SystemExit("--out is needed to train")
     a.out.mkdir(parents=True, exist_ok=True)
     run.mkdir(parents=True, exist_ok=True)
-    data = dataset_yaml(a.data.resolve(), a.train_list, run)
+    start_file, legs_file = run / "uwnav-start.json", run / "uwnav-legs.json"
+    # A resumed run samples as it began, whatever this command line says.
+    begun_file = json.loads(start_file.read_text()) if a.resume and start_file.is_file() else {}
+    oversample = {int(k): v for k, v in begun_file.get("oversample", {}).items()} if a.resume else parse_oversample(a.oversample)
+    if oversample and not a.train_list:
+        raise SystemExit("--oversample needs --train-list (cargo xtask train passes it)")
+    train_list = oversampled_list(a.train_list, oversample, run) if oversample else a.train_list
+    data = dataset_yaml(a.data.resolve(), train_list, run)
     config = model_config(a.arch)  # registers the paper's modules before a checkpoint loads
     if a.resume:
         model = YOLO(str(resume_checkpoint(run, committed)))
@@ -241,9 +284,8 @@ def main() -> None:
         extra["trainer"] = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None)
     # What a fresh start was given, so the metadata of a resumed run says how it began, and
     # the wall-clock time of every leg, so it says what the whole run cost.
-    start_file, legs_file = run / "uwnav-start.json", run / "uwnav-legs.json"
     if not a.resume:
-        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion}))
+        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion, "oversample": oversample}))
         legs_file.write_text("[]")
     begun = json.loads(start_file.read_text()) if start_file.is_file() else {"hyp": hyp}
     start = time.time()
@@ -305,6 +347,7 @@ def main() -> None:
         "box_loss_class_weights": weights,
         "box_loss_occlusion_weight": occlusion,
         "hyperparameters": begun["hyp"] or "ultralytics defaults",
+        "oversample": {NAMES[c]: f for c, f in oversample.items()} or None,
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

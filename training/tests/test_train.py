@@ -103,3 +103,30 @@ def test_saved_checkpoint_is_smaller_and_still_resumes(tmp_path):
     moment = resumed.state[weight]["exp_avg"]
     assert moment.dtype == torch.float32
     assert torch.allclose(moment, optimizer.state[weight]["exp_avg"], rtol=1e-2, atol=1e-6)
+
+
+def test_oversampling_repeats_the_images_of_a_class_by_its_largest_factor(tmp_path):
+    from train import oversampled_list, parse_oversample
+
+    labels = {"a": "0 0.5 0.5 0.1 0.1\n", "b": "1 0.5 0.5 0.1 0.1\n0 0.2 0.2 0.1 0.1\n", "c": "2 0.5 0.5 0.2 0.2\n", "d": ""}
+    images = []
+    for stem, text in labels.items():
+        (tmp_path / f"{stem}.txt").write_text(text)
+        images.append(str(tmp_path / f"{stem}.jpg"))
+    images.append(str(tmp_path / "unlabelled.jpg"))
+    listing = tmp_path / "list.txt"
+    listing.write_text("\n".join(images) + "\n")
+    factors = parse_oversample(["bio=3", "2=2"])
+    assert factors == {1: 3, 2: 2}
+    out = oversampled_list(listing, factors, tmp_path).read_text().split()
+    counts = {Path(i).stem: out.count(i) for i in images}
+    assert counts == {"a": 1, "b": 3, "c": 2, "d": 1, "unlabelled": 1}
+
+
+def test_a_malformed_oversample_names_itself():
+    import pytest
+    from train import parse_oversample
+
+    for bad in ["bio", "fish=2", "bio=0", "1=1.5", "=2"]:
+        with pytest.raises(SystemExit, match="--oversample"):
+            parse_oversample([bad])
