@@ -75,10 +75,12 @@ pub struct LoopConfig {
     /// instead of 4 (`docs/results.md`, issue #22).
     pub cooldown_keyframes: usize,
     /// Keyframes after a refused loop (see [`Self::max_correction_per_path`]) before loops are
-    /// looked for again. A map that a loop would bend too far is still bent at the next
-    /// keyframe, and each refusal by the pose graph costs a whole graph optimisation, O(live
-    /// keyframes): retried at every keyframe, those set the tracking thread's slowest frames
-    /// on a long mission (`docs/results.md`, issue #22).
+    /// looked for again, doubled at each refusal that follows without a closure between, up to
+    /// [`Self::cooldown_keyframes`]. A map that a loop would bend too far is still bent at the
+    /// next keyframe, and each refusal by the pose graph costs a whole graph optimisation,
+    /// O(live keyframes): retried at every keyframe, or every tenth on a map that stays bent,
+    /// those set the tracking thread's slowest frames on a long mission (`docs/results.md`,
+    /// issue #22).
     pub refusal_cooldown_keyframes: usize,
     /// The largest correction a loop may make, as a share of the path the camera travelled
     /// since the map last agreed with the old place (the last closure, or the matched keyframe
@@ -157,6 +159,16 @@ fn log7(e: &Similarity3<f64>) -> Vector7 {
     let t = e.isometry.translation.vector;
     let w = e.isometry.rotation.scaled_axis();
     Vector7::from_column_slice(&[t.x, t.y, t.z, w.x, w.y, w.z, e.scaling().ln()])
+}
+
+/// Keyframes to wait after a refusal: `first` after a closure (or at the start), then twice the
+/// previous wait at each further refusal, never more than `most` (nor less than `first`).
+fn next_refusal_wait(previous: usize, first: usize, most: usize) -> usize {
+    if previous == 0 {
+        first
+    } else {
+        previous.saturating_mul(2).min(most.max(first))
+    }
 }
 
 /// `exp(δ) · s`: the left perturbation the graph optimises.
@@ -361,9 +373,7 @@ impl MonoTracker {
             .loop_closures
             .last()
             .is_some_and(|c| current < c.keyframe + config.cooldown_keyframes);
-        let refused_recently = self
-            .last_refused_keyframe
-            .is_some_and(|k| current < k + config.refusal_cooldown_keyframes);
+        let refused_recently = self.loops_paused_until.is_some_and(|k| current < k);
         if closed_recently || refused_recently {
             return Ok(());
         }
@@ -385,7 +395,14 @@ impl MonoTracker {
                     || !self.apply_loop(current, candidate, score, similarity, &pairs, limit)
                 {
                     self.refused_loops += 1;
-                    self.last_refused_keyframe = Some(current);
+                    self.refusal_wait = next_refusal_wait(
+                        self.refusal_wait,
+                        config.refusal_cooldown_keyframes,
+                        config.cooldown_keyframes,
+                    );
+                    self.loops_paused_until = Some(current + self.refusal_wait);
+                } else {
+                    self.refusal_wait = 0;
                 }
                 break;
             }
@@ -846,10 +863,23 @@ mod tests {
         t.close_loop()?;
         assert_eq!(t.refused_loops(), 1);
         t.config.loop_closure.max_correction_per_path = 0.5;
-        t.config.loop_closure.refusal_cooldown_keyframes = 0;
+        t.loops_paused_until = None; // as at the keyframe the wait ends
         t.close_loop()?;
         assert_eq!(t.loop_closures().len(), 1);
         Ok(())
+    }
+
+    #[test]
+    fn refusals_in_a_row_wait_twice_as_long_up_to_the_closure_cooldown() {
+        let waits: Vec<usize> =
+            std::iter::successors(Some(0), |&w| Some(next_refusal_wait(w, 10, 60)))
+                .skip(1)
+                .take(6)
+                .collect();
+        assert_eq!(waits, [10, 20, 40, 60, 60, 60]);
+        assert_eq!(next_refusal_wait(0, 0, 60), 0);
+        assert_eq!(next_refusal_wait(usize::MAX, 10, usize::MAX), usize::MAX);
+        assert_eq!(next_refusal_wait(0, 80, 60), 80);
     }
 
     #[test]

@@ -76,8 +76,10 @@ pub struct MonoTracker {
     pub(crate) loop_closures: Vec<LoopClosure>,
     /// Verified loops refused (see [`Self::refused_loops`]).
     pub(crate) refused_loops: usize,
-    /// The keyframe whose loop was refused last.
-    pub(crate) last_refused_keyframe: Option<usize>,
+    /// After refusals, the keyframe from which loops are looked for again, and the wait that
+    /// set it (0 after a closure; `loop_closure.rs`).
+    pub(crate) loops_paused_until: Option<usize>,
+    pub(crate) refusal_wait: usize,
     /// Frames of the initialisation's attempts (references given up included), or lost before
     /// a new map's reference, waiting for a map to be posed in.
     pub(crate) pending_initialisation: Vec<(Features, Timestamp)>,
@@ -154,7 +156,8 @@ impl MonoTracker {
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
             refused_loops: 0,
-            last_refused_keyframe: None,
+            loops_paused_until: None,
+            refusal_wait: 0,
             pending_initialisation: Vec::new(),
             late_poses: Vec::new(),
             down_in_camera: None,
