@@ -400,7 +400,7 @@ impl MonoTracker {
                         config.refusal_cooldown_keyframes,
                         config.cooldown_keyframes,
                     );
-                    self.loops_paused_until = Some(current + self.refusal_wait);
+                    self.loops_paused_until = Some(current.saturating_add(self.refusal_wait));
                 } else {
                     self.refusal_wait = 0;
                 }
