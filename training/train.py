@@ -287,7 +287,7 @@ def main() -> None:
     if not a.resume:
         start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion, "oversample": oversample}))
         legs_file.write_text("[]")
-    begun = json.loads(start_file.read_text()) if start_file.is_file() else {"hyp": hyp}
+    begun = begun_file or (json.loads(start_file.read_text()) if start_file.is_file() else {"hyp": hyp})
     start = time.time()
     if a.resume:
         # ultralytics takes every setting from the checkpoint; the data file is rewritten above
