@@ -109,6 +109,24 @@ def parse_oversample(pairs: list[str]) -> dict[int, int]:
     return out
 
 
+def parse_paste(pairs: list[str]) -> dict[int, float]:
+    """`CLASS=P` pairs (a class id or name, a probability in (0, 1])."""
+    ids = {v: k for k, v in NAMES.items()}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        cls = ids.get(key, int(key) if key.isdigit() else None)
+        try:
+            prob = float(value)
+        except ValueError:
+            prob = float("nan")
+        if not sep or cls not in NAMES or not 0 < prob <= 1:
+            raise SystemExit(f"--paste {pair!r}: expected CLASS=P, CLASS one of "
+                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, P in (0, 1]")
+        out[cls] = prob
+    return out
+
+
 def oversampled_list(train_list: Path, factors: dict[int, int], out: Path) -> Path:
     """The image list with each image repeated by the largest factor of the classes it shows
     (darknet labels beside the images; an image without a label file shows none): class-
@@ -222,6 +240,15 @@ def main() -> None:
         help="repeat the training images that show CLASS (id or name) FACTOR times, e.g. bio=3 "
         "(repeatable; needs --train-list, which cargo xtask train passes; a resumed run keeps its own)",
     )
+    p.add_argument(
+        "--paste",
+        action="append",
+        default=[],
+        metavar="CLASS=P",
+        help="with probability P per training image, paste a crop of a CLASS box from another "
+        "training image (box copy-paste, training/box_paste.py), e.g. bio=0.5 (repeatable; "
+        "needs --train-list; a resumed run keeps its own)",
+    )
     p.add_argument("--out", type=Path, help="where the ONNX, .pt and .json go (not with --save-checkpoint)")
     p.add_argument(
         "--resume",
@@ -254,8 +281,9 @@ def main() -> None:
     # A resumed run samples as it began, whatever this command line says.
     begun_file = json.loads(start_file.read_text()) if a.resume and start_file.is_file() else {}
     oversample = {int(k): v for k, v in begun_file.get("oversample", {}).items()} if a.resume else parse_oversample(a.oversample)
-    if oversample and not a.train_list:
-        raise SystemExit("--oversample needs --train-list (cargo xtask train passes it)")
+    paste = {int(k): v for k, v in begun_file.get("paste", {}).items()} if a.resume else parse_paste(a.paste)
+    if (oversample or paste) and not a.train_list:
+        raise SystemExit("--oversample and --paste need --train-list (cargo xtask train passes it)")
     train_list = oversampled_list(a.train_list, oversample, run) if oversample else a.train_list
     data = dataset_yaml(a.data.resolve(), train_list, run)
     config = model_config(a.arch)  # registers the paper's modules before a checkpoint loads
@@ -275,17 +303,25 @@ def main() -> None:
     if own:
         raise SystemExit(f"--hyp {', '.join(sorted(own))}: set by train.py's own flags")
     extra = dict(hyp)
+    sys.path.insert(0, str(Path(__file__).parent))
+    from ultralytics.models.yolo.detect import DetectionTrainer
+
+    trainer_class = None
     if weights or occlusion != 1.0:
-        sys.path.insert(0, str(Path(__file__).parent))
-        from ultralytics.models.yolo.detect import DetectionTrainer
         from uw_loss import use_uw_loss
 
         class_weights = [float(w) for w in (weights or "1,1,1").split(",")]
-        extra["trainer"] = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None)
+        trainer_class = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None)
+    for cls, prob in paste.items():
+        from box_paste import use_box_paste
+
+        trainer_class = use_box_paste(trainer_class or DetectionTrainer, a.train_list, cls, prob, a.seed)
+    if trainer_class:
+        extra["trainer"] = trainer_class
     # What a fresh start was given, so the metadata of a resumed run says how it began, and
     # the wall-clock time of every leg, so it says what the whole run cost.
     if not a.resume:
-        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion, "oversample": oversample}))
+        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion, "oversample": oversample, "paste": paste}))
         legs_file.write_text("[]")
     begun = begun_file or (json.loads(start_file.read_text()) if start_file.is_file() else {"hyp": hyp})
     start = time.time()
@@ -348,6 +384,7 @@ def main() -> None:
         "box_loss_occlusion_weight": occlusion,
         "hyperparameters": begun["hyp"] or "ultralytics defaults",
         "oversample": {NAMES[c]: f for c, f in oversample.items()} or None,
+        "box_paste": {NAMES[c]: p for c, p in paste.items()} or None,
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

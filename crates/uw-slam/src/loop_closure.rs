@@ -3,11 +3,12 @@
 //!
 //! Each new keyframe is scored against every keyframe at least `min_keyframe_gap` keyframes
 //! older ([`crate::vocabulary`]); the best few above both an absolute score and a fraction of
-//! the score to the previous keyframe are verified geometrically. Verification matches the
-//! current keyframe's map points to those of the candidate and its neighbours by descriptor,
-//! places the current keyframe in the old map by PnP RANSAC on the old points and, optionally
-//! (`correct_scale`), takes the scale between the maps as the median ratio of old to current
-//! point depths in the current camera. Measured on the 62 s lawn-mower revisit (`cargo xtask
+//! the score to the previous keyframe are verified geometrically once the same place has been
+//! among them for `consistent_keyframes` keyframes in a row (ORB-SLAM's consistent groups).
+//! Verification matches the current keyframe's map points to those of the candidate and its
+//! neighbours by descriptor, places the current keyframe in the old map by PnP RANSAC on the
+//! old points and, optionally (`correct_scale`), takes the scale between the maps as the median
+//! ratio of old to current point depths in the current camera. Measured on the 62 s lawn-mower revisit (`cargo xtask
 //! eval slam --sim 5 --area 10,6 --duration 62`, semantic gating on): keyframe APE 0.027 m
 //! without loop closure, 0.020 m with pose-only correction, 0.050 m when the scale is corrected
 //! too, and worse still with a similarity fitted to the 3D-3D pairs: young triangulated points
@@ -42,6 +43,14 @@ const MAX_CORRECTION_PER_PATH: f64 = 0.2;
 
 /// Default of [`LoopConfig::refusal_cooldown_keyframes`].
 const REFUSAL_COOLDOWN_KEYFRAMES: usize = 10;
+
+/// Default of [`LoopConfig::consistent_keyframes`].
+const CONSISTENT_KEYFRAMES: usize = 3;
+
+/// Two candidates of consecutive keyframes this many keyframes apart or fewer are the same
+/// place: their verification groups (each candidate and [`CANDIDATE_NEIGHBOURS`] either side)
+/// overlap.
+const SAME_PLACE_KEYFRAMES: usize = 2 * CANDIDATE_NEIGHBOURS;
 
 /// A verified loop: `map_old_from_map_current` and the inlier `(current point, old point)`
 /// pairs.
@@ -82,6 +91,12 @@ pub struct LoopConfig {
     /// those set the tracking thread's slowest frames on a long mission (`docs/results.md`,
     /// issue #22).
     pub refusal_cooldown_keyframes: usize,
+    /// Keyframes in a row, this one included, that must each have a place among their best
+    /// [`Self::candidates`] before it is verified (ORB-SLAM's consistent groups; 1 verifies at
+    /// once). A place the camera really revisits stays a candidate from keyframe to keyframe;
+    /// a look-alike rarely does, and each failed verification costs a descriptor search and a
+    /// PnP RANSAC (about 18 ms at a thousand live keyframes). 0 counts as 1.
+    pub consistent_keyframes: usize,
     /// The largest correction a loop may make, as a share of the path the camera travelled
     /// since the map last agreed with the old place (the last closure, or the matched keyframe
     /// if later); the verified correction and the pose graph's are both held to it. Monocular
@@ -113,6 +128,7 @@ impl Default for LoopConfig {
             graph_iterations: 20,
             cooldown_keyframes: 60,
             refusal_cooldown_keyframes: REFUSAL_COOLDOWN_KEYFRAMES,
+            consistent_keyframes: CONSISTENT_KEYFRAMES,
             max_correction_per_path: MAX_CORRECTION_PER_PATH,
             correct_scale: false,
             vocabulary: None,
@@ -159,6 +175,42 @@ fn log7(e: &Similarity3<f64>) -> Vector7 {
     let t = e.isometry.translation.vector;
     let w = e.isometry.rotation.scaled_axis();
     Vector7::from_column_slice(&[t.x, t.y, t.z, w.x, w.y, w.z, e.scaling().ln()])
+}
+
+/// The loop candidates of the latest keyframe that looked for loops, each with the keyframes
+/// in a row it has been one.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct CandidateStreaks {
+    keyframe: Option<usize>,
+    streaks: Vec<(usize, usize)>,
+}
+
+impl CandidateStreaks {
+    /// Records the candidates of keyframe `current` and returns each one's streak: one more
+    /// than the longest of the previous keyframe's candidates at the same place
+    /// ([`SAME_PLACE_KEYFRAMES`]), 1 where there is none or the previous keyframe did not
+    /// look (a cooldown breaks every streak).
+    pub(crate) fn update(&mut self, current: usize, candidates: &[usize]) -> Vec<usize> {
+        let follows = current
+            .checked_sub(1)
+            .is_some_and(|previous| self.keyframe == Some(previous));
+        let streaks: Vec<(usize, usize)> = candidates
+            .iter()
+            .map(|&c| {
+                let before = self
+                    .streaks
+                    .iter()
+                    .filter(|&&(old, _)| follows && old.abs_diff(c) <= SAME_PLACE_KEYFRAMES)
+                    .map(|&(_, streak)| streak)
+                    .max()
+                    .unwrap_or(0);
+                (c, before + 1)
+            })
+            .collect();
+        self.keyframe = Some(current);
+        self.streaks = streaks;
+        self.streaks.iter().map(|&(_, streak)| streak).collect()
+    }
 }
 
 /// Keyframes to wait after a refusal: `first` after a closure (or at the start), then twice the
@@ -386,7 +438,16 @@ impl MonoTracker {
             .filter(|&(_, score)| score >= threshold)
             .collect();
         scored.sort_by(|a, b| b.1.total_cmp(&a.1));
-        for &(candidate, score) in scored.iter().take(config.candidates) {
+        scored.truncate(config.candidates);
+        let places: Vec<usize> = scored.iter().map(|&(c, _)| c).collect();
+        let streaks = self.candidate_streaks.update(current, &places);
+        let consistent = scored
+            .iter()
+            .zip(streaks)
+            .filter(|&(_, streak)| streak >= config.consistent_keyframes)
+            .map(|(&c, _)| c);
+        for (candidate, score) in consistent {
+            self.loop_verifications += 1;
             if let Some((similarity, pairs)) = self.verify_loop(current, candidate)? {
                 let limit = self.correction_limit(current, candidate);
                 let centre = self.centre(current);
@@ -703,6 +764,9 @@ mod tests {
         drift: Vector3<f64>,
     ) -> Result<MonoTracker, Box<dyn std::error::Error>> {
         let mut t = tracker(true)?;
+        // One keyframe sees the old place again: verified at once (the consistency gate has
+        // tests of its own).
+        t.config.loop_closure.consistent_keyframes = 1;
         add_keyframe(&mut t, first, &mut Vec::new(), Isometry3::identity(), 0.0)?;
         let n = t.config.loop_closure.min_keyframe_gap + 2;
         let drifted = |share: f64| {
@@ -867,6 +931,48 @@ mod tests {
         t.close_loop()?;
         assert_eq!(t.loop_closures().len(), 1);
         Ok(())
+    }
+
+    /// A place is verified only once it has been a candidate of `consistent_keyframes`
+    /// keyframes in a row: the first keyframe back at the start verifies nothing, the third
+    /// closes the loop.
+    #[test]
+    fn a_revisit_is_verified_once_it_stays_a_candidate() -> TestResult {
+        let drift = Vector3::new(0.3, 0.0, 0.1);
+        let scene = Scene::new(300, 11);
+        let mut t = revisit(&scene, &scene, drift)?;
+        t.config.loop_closure.consistent_keyframes = 3;
+        t.close_loop()?;
+        assert_eq!((t.loop_verifications(), t.loop_closures().len()), (0, 0));
+        let n = t.map.keyframes.len();
+        for step in 1..=2 {
+            let pose = t.map.keyframes[n - 1].camera_from_map
+                * Isometry3::translation(0.01 * step as f64, 0.0, 0.0);
+            add_keyframe(
+                &mut t,
+                &scene.moved(drift),
+                &mut Vec::new(),
+                pose,
+                (n + step) as f64,
+            )?;
+            t.close_loop()?;
+        }
+        assert_eq!((t.loop_verifications(), t.loop_closures().len()), (1, 1));
+        assert_eq!(t.loop_closures()[0].matched_keyframe, 0);
+        Ok(())
+    }
+
+    #[test]
+    fn a_streak_grows_at_the_same_place_and_breaks_elsewhere_or_after_a_pause() {
+        let mut streaks = CandidateStreaks::default();
+        assert_eq!(streaks.update(40, &[3, 20]), [1, 1]);
+        // 5 is within SAME_PLACE_KEYFRAMES of 3; 30 is nowhere near 20.
+        assert_eq!(streaks.update(41, &[5, 30]), [2, 1]);
+        assert_eq!(streaks.update(42, &[1, 6, 31]), [3, 3, 2]);
+        // Keyframe 43 did not look (a cooldown): every streak starts again.
+        assert_eq!(streaks.update(44, &[6]), [1]);
+        assert_eq!(streaks.update(45, &[]), Vec::<usize>::new());
+        assert_eq!(streaks.update(46, &[6]), [1]);
     }
 
     #[test]

@@ -80,6 +80,9 @@ pub struct MonoTracker {
     /// set it (0 after a closure; `loop_closure.rs`).
     pub(crate) loops_paused_until: Option<usize>,
     pub(crate) refusal_wait: usize,
+    /// The latest loop candidates and how long each has been one; loop verifications run.
+    pub(crate) candidate_streaks: crate::loop_closure::CandidateStreaks,
+    pub(crate) loop_verifications: usize,
     /// Frames of the initialisation's attempts (references given up included), or lost before
     /// a new map's reference, waiting for a map to be posed in.
     pub(crate) pending_initialisation: Vec<(Features, Timestamp)>,
@@ -158,6 +161,8 @@ impl MonoTracker {
             refused_loops: 0,
             loops_paused_until: None,
             refusal_wait: 0,
+            candidate_streaks: crate::loop_closure::CandidateStreaks::default(),
+            loop_verifications: 0,
             pending_initialisation: Vec::new(),
             late_poses: Vec::new(),
             down_in_camera: None,
@@ -243,6 +248,12 @@ impl MonoTracker {
     /// pose graph that diverged.
     pub fn refused_loops(&self) -> usize {
         self.refused_loops
+    }
+
+    /// Loop candidates verified geometrically so far, closed or not (see
+    /// [`crate::loop_closure::LoopConfig::consistent_keyframes`]).
+    pub fn loop_verifications(&self) -> usize {
+        self.loop_verifications
     }
 
     /// Poses of frames that [`Tracker::track`] reported `Initializing`, found once the

@@ -471,6 +471,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
         "refused_loops": tracker.refused_loops(),
+        "loop_verifications": tracker.loop_verifications(),
         "stereo_baseline_m": args.stereo,
         "se3_ape_rmse_m": metric_ape_m,
         "states": states,
