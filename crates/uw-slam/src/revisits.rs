@@ -10,7 +10,7 @@
 //! depth of its points, and optical axes within [`REVISIT_AXIS_DEG`]. Only keyframes older
 //! than the culling neighbourhood count, so a keyframe is never culled for its own pass.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 use nalgebra::{Point3, Vector3};
 
@@ -70,35 +70,45 @@ impl MonoTracker {
     /// correction moves a point with its reference keyframe, and a culled one only follows
     /// the live keyframe before it).
     pub(crate) fn remove_points_held_only_by(&mut self, k: usize) {
-        let mut only_here: HashSet<usize> = self.map.keyframes[k]
+        // A mark per point slot, not a hash set: the scan below touches every live keyframe's
+        // points (about a million at the keyframe cap). The freed slots are given back in
+        // index order, so a run reuses the same slots every time (a hash set's order differs
+        // from process to process, and so did the 900 s survey's figures).
+        let mut mine: Vec<usize> = self.map.keyframes[k]
             .point_of
             .iter()
             .flatten()
             .copied()
             .filter(|&p| self.map.points[p].alive)
             .collect();
+        mine.sort_unstable();
+        mine.dedup();
         let mut newest_holder: HashMap<usize, usize> = HashMap::new();
+        let mut is_mine = vec![false; self.map.points.len()];
+        for &p in &mine {
+            is_mine[p] = true;
+        }
         for (j, kf) in self.map.keyframes.iter().enumerate() {
             if j == k || kf.culled {
                 continue;
             }
             for &p in kf.point_of.iter().flatten() {
-                if only_here.remove(&p) || newest_holder.contains_key(&p) {
+                if is_mine[p] {
                     newest_holder.insert(p, j);
                 }
             }
         }
-        for (&p, &j) in &newest_holder {
+        for &p in &mine {
             let point = &mut self.map.points[p];
-            if point.reference_keyframe == k {
-                point.reference_keyframe = j;
+            match newest_holder.get(&p).copied() {
+                Some(j) if point.reference_keyframe == k => point.reference_keyframe = j,
+                Some(_) => {}
+                None => {
+                    point.alive = false;
+                    point.class_votes = Vec::new();
+                    self.map.free_slots.push(p);
+                }
             }
-        }
-        for &p in &only_here {
-            let point = &mut self.map.points[p];
-            point.alive = false;
-            point.class_votes = Vec::new();
-            self.map.free_slots.push(p);
         }
     }
 }
@@ -157,6 +167,9 @@ mod tests {
             .map(|k| k.point_of.len())
             .sum();
         assert_eq!(t.map.alive_points(), first_pass_points + window_points);
+        // Freed in index order, keyframe by keyframe: the same run reuses the same slots.
+        let freed = &t.map.free_slots;
+        assert!(freed.len() > 100 && freed.is_sorted(), "{freed:?}");
         let slots = t.map.points.len();
         let scene = Scene::new(1, 999);
         t.add_point(scene.points[0], scene.descriptors[0], (10.0, 10.0), &[], 0);
