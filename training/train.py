@@ -95,13 +95,18 @@ def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
     return path
 
 
+def class_of(key: str) -> int | None:
+    """A class id from its name or number (`bio` or `1`); None for neither."""
+    ids = {v: k for k, v in NAMES.items()}
+    return ids.get(key, int(key) if key.isdigit() else None)
+
+
 def parse_oversample(pairs: list[str]) -> dict[int, int]:
     """`CLASS=FACTOR` pairs (a class id or name, a whole factor of at least 1)."""
-    ids = {v: k for k, v in NAMES.items()}
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
-        cls = ids.get(key, int(key) if key.isdigit() else None)
+        cls = class_of(key)
         if not sep or cls not in NAMES or not value.isdigit() or int(value) < 1:
             raise SystemExit(f"--oversample {pair!r}: expected CLASS=FACTOR, CLASS one of "
                              f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, FACTOR 1 or more")
@@ -111,11 +116,10 @@ def parse_oversample(pairs: list[str]) -> dict[int, int]:
 
 def parse_paste(pairs: list[str]) -> dict[int, float]:
     """`CLASS=P` pairs (a class id or name, a probability in (0, 1])."""
-    ids = {v: k for k, v in NAMES.items()}
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
-        cls = ids.get(key, int(key) if key.isdigit() else None)
+        cls = class_of(key)
         try:
             prob = float(value)
         except ValueError:
