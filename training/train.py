@@ -249,8 +249,8 @@ def main() -> None:
         action="append",
         default=[],
         metavar="CLASS=P",
-        help="with probability P per training image, paste a crop of a CLASS box from another "
-        "training image (box copy-paste, training/box_paste.py), e.g. bio=0.5 (repeatable; "
+        help="with probability P per training image, paste a crop of a CLASS box from the "
+        "training images (box copy-paste, training/box_paste.py), e.g. bio=0.5 (repeatable; "
         "needs --train-list; a resumed run keeps its own)",
     )
     p.add_argument("--out", type=Path, help="where the ONNX, .pt and .json go (not with --save-checkpoint)")

@@ -8,8 +8,9 @@
 //! Verification matches the current keyframe's map points to those of the candidate and its
 //! neighbours by descriptor, places the current keyframe in the old map by PnP RANSAC on the
 //! old points and, optionally (`correct_scale`), takes the scale between the maps as the median
-//! ratio of old to current point depths in the current camera. Measured on the 62 s lawn-mower revisit (`cargo xtask
-//! eval slam --sim 5 --area 10,6 --duration 62`, semantic gating on): keyframe APE 0.027 m
+//! ratio of old to current point depths in the current camera. Measured on the 62 s lawn-mower
+//! revisit (`cargo xtask eval slam --sim 5 --area 10,6 --duration 62`, semantic gating on),
+//! before the consistency gate: keyframe APE 0.027 m
 //! without loop closure, 0.020 m with pose-only correction, 0.050 m when the scale is corrected
 //! too, and worse still with a similarity fitted to the 3D-3D pairs: young triangulated points
 //! are too noisy to measure a drift of under 1 % (measured with a 10-keyframe cooldown and 4
