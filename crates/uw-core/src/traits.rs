@@ -132,6 +132,10 @@ pub trait Tracker: Send {
     fn observe_gravity(&mut self, _down_in_camera: UnitVector3<f64>) {}
     /// The current map, labelled.
     fn map_points(&self) -> Vec<SemanticMapPoint>;
+    /// Completes work still running beside tracking (for example a loop correction being
+    /// optimised on its own thread) so that the map and poses include every frame given. A
+    /// pipeline calls it once its input ends. By default there is none.
+    fn finish(&mut self) {}
     /// Stamp of the frame whose camera is the map frame's origin, once there is a map. A
     /// pipeline anchors the map in the world with the vehicle's pose at that instant.
     fn map_origin_stamp(&self) -> Option<Timestamp> {

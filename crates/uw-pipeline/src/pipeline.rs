@@ -387,6 +387,8 @@ impl Pipeline {
                 ),
             );
         }
+        // A loop correction still being optimised goes into the final map.
+        self.tracker.finish();
         self.place_detections();
         self.send_map();
         if let Some(stamp) = self.last_frame_stamp {

@@ -159,25 +159,38 @@ impl MonoTracker {
 
     /// Where the live keyframes exceed [`crate::SlamConfig::max_live_keyframes`], the one at or
     /// before `retired` (the keyframe leaving the window) whose points were seen longest ago,
-    /// among those that may be culled.
+    /// among those that may be culled (the first such, on a tie).
     fn stalest_keyframe_beyond_cap(&self, retired: usize) -> Option<usize> {
         let cap = self.config.max_live_keyframes?;
         let live = self.map.keyframes.iter().filter(|k| !k.culled).count();
         if live <= cap {
             return None;
         }
-        (0..=retired)
-            .filter(|&k| !self.map.keyframes[k].culled && self.may_cull(k))
-            .min_by_key(|&k| {
-                self.map.keyframes[k]
-                    .point_of
-                    .iter()
-                    .flatten()
-                    .filter(|&&p| self.map.points[p].alive)
-                    .map(|&p| self.map.points[p].last_seen)
-                    .max()
-                    .unwrap_or(0)
-            })
+        // Once the cap binds this runs at every keyframe over every live keyframe's points
+        // (about a million): each point's last sighting in one dense array (0 for a dead
+        // point, as for a keyframe without points), and a keyframe is left as soon as one of
+        // its points is as fresh as the stalest so far.
+        let last_seen: Vec<usize> = self
+            .map
+            .points
+            .iter()
+            .map(|p| if p.alive { p.last_seen } else { 0 })
+            .collect();
+        let mut stalest: Option<(usize, usize)> = None;
+        for k in (0..=retired).filter(|&k| !self.map.keyframes[k].culled && self.may_cull(k)) {
+            let bound = stalest.map_or(usize::MAX, |(_, seen)| seen);
+            let mut freshest = 0;
+            for &p in self.map.keyframes[k].point_of.iter().flatten() {
+                freshest = freshest.max(last_seen[p]);
+                if freshest >= bound {
+                    break;
+                }
+            }
+            if freshest < bound {
+                stalest = Some((k, freshest));
+            }
+        }
+        stalest.map(|(k, _)| k)
     }
 
     /// ORB-SLAM's redundancy test: at least [`CULL_REDUNDANT_FRACTION`] of the keyframe's
@@ -222,16 +235,25 @@ impl MonoTracker {
             return;
         }
         let first = n - window;
-        let mut point_slot: HashMap<usize, usize> = HashMap::new();
+        // The window's points by slot, as a dense index over every point: the search for
+        // older keyframes below looks up each of their points, and at the keyframe cap that is
+        // up to a million lookups a keyframe (a hash map's took tens of milliseconds).
+        let mut slot_of: Vec<Option<u32>> = vec![None; self.map.points.len()];
+        let mut window_points: Vec<usize> = Vec::new();
         let mut points = Vec::new();
         let mut obs = Vec::new();
         for (w, kf) in self.map.keyframes[first..].iter().enumerate() {
             for (f, p) in kf.point_of.iter().enumerate() {
                 let Some(p) = *p else { continue };
-                let slot = *point_slot.entry(p).or_insert_with(|| {
-                    points.push(self.map.points[p].position);
-                    points.len() - 1
-                });
+                let slot = match slot_of[p] {
+                    Some(slot) => slot as usize,
+                    None => {
+                        slot_of[p] = Some(points.len() as u32);
+                        window_points.push(p);
+                        points.push(self.map.points[p].position);
+                        points.len() - 1
+                    }
+                };
                 let (x, y) = kf.features.points[f];
                 obs.push(Observation {
                     pose: w,
@@ -257,7 +279,7 @@ impl MonoTracker {
             let kf = &self.map.keyframes[older];
             let pose = window + outside;
             let seen = kf.point_of.iter().enumerate().filter_map(|(f, p)| {
-                let slot = *point_slot.get(&(*p)?)?;
+                let slot = slot_of[(*p)?]? as usize;
                 let (x, y) = kf.features.points[f];
                 Some(Observation {
                     pose,
@@ -294,8 +316,8 @@ impl MonoTracker {
         for (kf, pose) in self.map.keyframes[first..].iter_mut().zip(&poses) {
             kf.camera_from_map = *pose;
         }
-        for (&p, &slot) in &point_slot {
-            self.map.points[p].position = points[slot];
+        for (&p, position) in window_points.iter().zip(&points) {
+            self.map.points[p].position = *position;
         }
         let limit = OUTLIER_HUBER_WIDTHS * BundleConfig::default().huber_px;
         for kf in &mut self.map.keyframes[first..] {

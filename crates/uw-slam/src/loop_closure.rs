@@ -17,7 +17,8 @@
 //! loops; with today's 60 it closes 1 there, keyframe APE 0.021 m). Accepted, the correction
 //! goes into a Sim(3) pose graph over all keyframes (sequential edges from the current
 //! estimates plus every loop edge so far), optimised by Levenberg-Marquardt on faer's sparse
-//! Cholesky (AMD ordering); points follow their reference keyframe, and matched duplicates are
+//! Cholesky (AMD ordering) on a thread of its own and applied a few keyframes later
+//! (`loop_correction.rs`); points follow their reference keyframe, and matched duplicates are
 //! fused into the old points.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
@@ -32,12 +33,13 @@ use uw_core::Timestamp;
 
 use crate::SlamError;
 use crate::features::{Descriptor, MATCH_RATIO, best_match};
+use crate::loop_correction::VerifiedLoop;
 use crate::tracker::MonoTracker;
 use crate::vocabulary::Vocabulary;
 
 /// Keyframes each side of a loop candidate whose points join its verification and, once the
 /// loop is closed, the local map.
-const CANDIDATE_NEIGHBOURS: usize = 2;
+pub(crate) const CANDIDATE_NEIGHBOURS: usize = 2;
 
 /// Default of [`LoopConfig::max_correction_per_path`].
 const MAX_CORRECTION_PER_PATH: f64 = 0.2;
@@ -47,6 +49,13 @@ const REFUSAL_COOLDOWN_KEYFRAMES: usize = 10;
 
 /// Default of [`LoopConfig::consistent_keyframes`].
 const CONSISTENT_KEYFRAMES: usize = 3;
+
+/// Default of [`LoopConfig::correction_delay_keyframes`]: at the keyframe cap a pose graph
+/// takes 0.2-0.6 s on one core, about two keyframes (ten frames) of a simulated survey's
+/// tracking. Delays of 0 to 3 move the 62 s revisit's frame APE within 0.0235-0.0269 m and the
+/// 15-minute survey's within 1.25-3.62 m, by no trend (where its map bends decides it); 2 gave
+/// 0.0238 and 1.25 m (`docs/results.md`, issue #22).
+const CORRECTION_DELAY_KEYFRAMES: usize = 2;
 
 /// Two candidates of consecutive keyframes this many keyframes apart or fewer are the same
 /// place: their verification groups (each candidate and [`CANDIDATE_NEIGHBOURS`] either side)
@@ -108,6 +117,13 @@ pub struct LoopConfig {
     /// keyframe 62 map units for a loop within bounds (`docs/results.md`, issue #22). Refused,
     /// the map keeps its drift and the next keyframe tries again.
     pub max_correction_per_path: f64,
+    /// Keyframes after a verified loop at which its correction is applied; its pose graph is
+    /// optimised on a thread of its own meanwhile, while tracking goes on against the map as
+    /// it was (`loop_correction.rs`). 0 optimises and applies at the loop's own keyframe, on
+    /// the tracking thread. A thread is waited for at the keyframe where its correction is
+    /// due, never applied when it happens to finish, so a run gives the same figures at every
+    /// speed of the machine.
+    pub correction_delay_keyframes: usize,
     /// Correct the map's scale at a loop too (median ratio of old to current point depths).
     /// Off by default: on our missions the monocular scale drifts by less than that estimate's
     /// noise (the ratios of one loop spread by ±4 %), and measured, correcting it made the
@@ -131,6 +147,7 @@ impl Default for LoopConfig {
             refusal_cooldown_keyframes: REFUSAL_COOLDOWN_KEYFRAMES,
             consistent_keyframes: CONSISTENT_KEYFRAMES,
             max_correction_per_path: MAX_CORRECTION_PER_PATH,
+            correction_delay_keyframes: CORRECTION_DELAY_KEYFRAMES,
             correct_scale: false,
             vocabulary: None,
         }
@@ -288,7 +305,7 @@ fn damped_lower(
 }
 
 /// Whether every number of a node is finite.
-fn is_finite(s: &Similarity3<f64>) -> bool {
+pub(crate) fn is_finite(s: &Similarity3<f64>) -> bool {
     s.scaling().is_finite()
         && s.isometry.translation.vector.iter().all(|v| v.is_finite())
         && s.isometry.rotation.coords.iter().all(|v| v.is_finite())
@@ -422,6 +439,14 @@ impl MonoTracker {
             return Ok(());
         }
         let current = n - 1;
+        if let Some(due) = self.pending_correction.as_ref().map(|p| p.due_keyframe) {
+            // One loop at a time; none is looked for at the keyframe that applies one (a
+            // cooldown follows a closure or a refusal anyway).
+            if current >= due {
+                self.finish_loop_correction();
+            }
+            return Ok(());
+        }
         let closed_recently = self
             .loop_closures
             .last()
@@ -453,23 +478,35 @@ impl MonoTracker {
                 let limit = self.correction_limit(current, candidate);
                 let centre = self.centre(current);
                 let raw = (similarity.transform_point(&centre) - centre).norm();
-                if raw > limit
-                    || !self.apply_loop(current, candidate, score, similarity, &pairs, limit)
-                {
-                    self.refused_loops += 1;
-                    self.refusal_wait = next_refusal_wait(
-                        self.refusal_wait,
-                        config.refusal_cooldown_keyframes,
-                        config.cooldown_keyframes,
-                    );
-                    self.loops_paused_until = Some(current.saturating_add(self.refusal_wait));
+                if raw > limit {
+                    self.refuse_loop(current);
                 } else {
-                    self.refusal_wait = 0;
+                    let fix = VerifiedLoop {
+                        current,
+                        candidate,
+                        score,
+                        map_old_from_map_current: similarity,
+                        pairs,
+                        limit,
+                    };
+                    self.start_loop_correction(fix);
                 }
                 break;
             }
         }
         Ok(())
+    }
+
+    /// Counts a refused loop and pauses the search, the longer the more refusals in a row.
+    pub(crate) fn refuse_loop(&mut self, current: usize) {
+        let config = &self.config.loop_closure;
+        self.refused_loops += 1;
+        self.refusal_wait = next_refusal_wait(
+            self.refusal_wait,
+            config.refusal_cooldown_keyframes,
+            config.cooldown_keyframes,
+        );
+        self.loops_paused_until = Some(current.saturating_add(self.refusal_wait));
     }
 
     /// Keyframe `k`'s centre in the map.
@@ -611,137 +648,6 @@ impl MonoTracker {
             .collect();
         Ok(Some((similarity, fused)))
     }
-
-    /// Corrects the map with a verified loop: pose graph over all keyframes, points moved with
-    /// their reference keyframe, matched points fused into the old ones, the old place brought
-    /// back into the local map. Nothing changes, and false is returned, where the graph
-    /// diverges or moves the current keyframe by more than `limit`.
-    fn apply_loop(
-        &mut self,
-        current: usize,
-        candidate: usize,
-        score: f32,
-        map_old_from_map_current: Similarity3<f64>,
-        pairs: &[(usize, usize)],
-        limit: f64,
-    ) -> bool {
-        let poses: Vec<Similarity3<f64>> = self
-            .map
-            .keyframes
-            .iter()
-            .map(|k| Similarity3::from_isometry(k.camera_from_map.inverse(), 1.0))
-            .collect();
-        let corrected_current = map_old_from_map_current * poses[current];
-        self.loop_edges.push(GraphEdge {
-            i: candidate,
-            j: current,
-            measured: poses[candidate].inverse() * corrected_current,
-        });
-        // The graph is over the live keyframes (the ends of loop edges are never culled):
-        // consecutive ones chained by their current relative poses, plus every loop edge.
-        let live: Vec<usize> = (0..poses.len())
-            .filter(|&k| !self.map.keyframes[k].culled)
-            .collect();
-        let mut node_of = vec![0; poses.len()];
-        for (node, &k) in live.iter().enumerate() {
-            node_of[k] = node;
-        }
-        let mut edges: Vec<GraphEdge> = live
-            .windows(2)
-            .enumerate()
-            .map(|(node, pair)| GraphEdge {
-                i: node,
-                j: node + 1,
-                measured: poses[pair[0]].inverse() * poses[pair[1]],
-            })
-            .collect();
-        edges.extend(self.loop_edges.iter().map(|e| GraphEdge {
-            i: node_of[e.i],
-            j: node_of[e.j],
-            measured: e.measured,
-        }));
-        let mut nodes: Vec<Similarity3<f64>> = live.iter().map(|&k| poses[k]).collect();
-        let scale = if self.config.loop_closure.correct_scale {
-            GraphScale::Free
-        } else {
-            GraphScale::Fixed
-        };
-        optimise_pose_graph(
-            &mut nodes,
-            &edges,
-            self.config.loop_closure.graph_iterations,
-            scale,
-        );
-        let moved = (nodes[node_of[current]].isometry.translation.vector
-            - poses[current].isometry.translation.vector)
-            .norm();
-        if !nodes.iter().all(is_finite) || moved > limit {
-            // Nothing is corrected with a graph that diverged or bent; the loop's edge goes
-            // too, so that it cannot poison the next optimisation.
-            self.loop_edges.pop();
-            return false;
-        }
-        // A culled keyframe moves with the live one before it (keyframe 0 is never culled).
-        let mut corrected = Vec::with_capacity(poses.len());
-        let mut correction = Similarity3::identity();
-        for (k, pose) in poses.iter().enumerate() {
-            if !self.map.keyframes[k].culled {
-                correction = nodes[node_of[k]] * pose.inverse();
-            }
-            corrected.push(correction * pose);
-        }
-        for point in self.map.points.iter_mut().filter(|p| p.alive) {
-            let r = point.reference_keyframe.min(corrected.len() - 1);
-            let point_in_camera = self.map.keyframes[r].camera_from_map * point.position;
-            point.position = corrected[r] * point_in_camera;
-        }
-        for (kf, node) in self.map.keyframes.iter_mut().zip(&corrected) {
-            kf.camera_from_map = node.isometry.inverse();
-        }
-        // Fuse the current duplicates into the old points.
-        let mut merged: HashMap<usize, usize> = HashMap::new();
-        for &(ours, theirs) in pairs {
-            if ours != theirs && !merged.contains_key(&theirs) {
-                merged.insert(ours, theirs);
-            }
-        }
-        for (&ours, &theirs) in &merged {
-            let observations = self.map.points[ours].observations;
-            self.map.points[ours].alive = false;
-            self.map.points[theirs].observations += observations;
-        }
-        for kf in &mut self.map.keyframes {
-            for p in kf.point_of.iter_mut().flatten() {
-                if let Some(&theirs) = merged.get(p) {
-                    *p = theirs;
-                }
-            }
-        }
-        // The old place joins the local map, so tracking continues against it.
-        for old in candidate.saturating_sub(CANDIDATE_NEIGHBOURS)
-            ..=(candidate + CANDIDATE_NEIGHBOURS).min(current)
-        {
-            for p in self.map.keyframes[old].point_of.iter().flatten() {
-                self.map.points[*p].last_seen = self.frame_index;
-            }
-        }
-        let before = poses[current].isometry.translation.vector;
-        let after = corrected[current].isometry.translation.vector;
-        self.velocity.translation.vector *= corrected[current].scaling();
-        self.camera_from_map = self.map.keyframes[current].camera_from_map;
-        self.loop_closures.push(LoopClosure {
-            stamp: self.map.keyframes[current].stamp,
-            keyframe: current,
-            matched_keyframe: candidate,
-            matched_stamp: self.map.keyframes[candidate].stamp,
-            score,
-            inliers: pairs.len(),
-            scale: map_old_from_map_current.scaling(),
-            correction: (after - before).norm(),
-            fused_points: merged.len(),
-        });
-        true
-    }
 }
 
 #[cfg(test)]
@@ -765,9 +671,10 @@ mod tests {
         drift: Vector3<f64>,
     ) -> Result<MonoTracker, Box<dyn std::error::Error>> {
         let mut t = tracker(true)?;
-        // One keyframe sees the old place again: verified at once (the consistency gate has
-        // tests of its own).
+        // One keyframe sees the old place again: verified at once, and corrected at once (the
+        // consistency gate and the delayed correction have tests of their own).
         t.config.loop_closure.consistent_keyframes = 1;
+        t.config.loop_closure.correction_delay_keyframes = 0;
         add_keyframe(&mut t, first, &mut Vec::new(), Isometry3::identity(), 0.0)?;
         let n = t.config.loop_closure.min_keyframe_gap + 2;
         let drifted = |share: f64| {
@@ -960,6 +867,77 @@ mod tests {
         }
         assert_eq!((t.loop_verifications(), t.loop_closures().len()), (1, 1));
         assert_eq!(t.loop_closures()[0].matched_keyframe, 0);
+        Ok(())
+    }
+
+    /// Optimised on its own thread, a loop's correction is applied at the keyframe it is due,
+    /// not before: the graph's keyframes then sit where a correction at once puts them, and
+    /// the keyframes made meanwhile keep their place relative to the loop's keyframe. At the
+    /// end of the input, `finish` applies a correction not yet due.
+    #[test]
+    fn a_delayed_correction_is_applied_where_it_is_due_and_carries_the_newer_keyframes()
+    -> TestResult {
+        let drift = Vector3::new(0.3, 0.0, 0.1);
+        let scene = Scene::new(300, 11);
+        let poses = |t: &MonoTracker| -> Vec<Isometry3<f64>> {
+            t.map.keyframes.iter().map(|k| k.camera_from_map).collect()
+        };
+        let mut at_once = revisit(&scene, &scene, drift)?;
+        at_once.close_loop()?;
+        let corrected = poses(&at_once);
+        let mut t = revisit(&scene, &scene, drift)?;
+        t.config.loop_closure.correction_delay_keyframes = 2;
+        let current = t.map.keyframes.len() - 1;
+        let before = poses(&t);
+        t.close_loop()?;
+        assert!(t.loop_closures().is_empty());
+        assert_eq!(poses(&t), before, "applied before it was due");
+        let mut added = Vec::new();
+        for step in 1..=2 {
+            let pose = before[current] * Isometry3::translation(0.05 * step as f64, 0.0, 0.0);
+            added.push(pose);
+            add_keyframe(
+                &mut t,
+                &Scene::new(100, 20 + step as u64),
+                &mut Vec::new(),
+                pose,
+                (current + step + 1) as f64,
+            )?;
+            t.close_loop()?;
+            assert_eq!(
+                t.loop_closures().len(),
+                usize::from(step == 2),
+                "keyframe {step}"
+            );
+        }
+        let after = poses(&t);
+        for k in 0..=current {
+            let apart = (after[k].inverse() * corrected[k])
+                .translation
+                .vector
+                .norm();
+            assert!(
+                apart < 1e-9,
+                "keyframe {k}: {apart} m from the correction at once"
+            );
+        }
+        for (k, pose) in added.iter().enumerate().map(|(i, p)| (current + 1 + i, p)) {
+            let was = before[current] * pose.inverse();
+            let is = after[current] * after[k].inverse();
+            let apart = (was.inverse() * is).translation.vector.norm();
+            assert!(apart < 1e-9, "keyframe {k} left behind by {apart} m");
+        }
+        assert!(
+            (after[current].translation.vector - before[current].translation.vector).norm() > 0.1
+        );
+        // Not yet due when the input ends: the tracker's `finish` applies it.
+        let mut ended = revisit(&scene, &scene, drift)?;
+        ended.config.loop_closure.correction_delay_keyframes = 5;
+        ended.close_loop()?;
+        assert!(ended.loop_closures().is_empty());
+        uw_core::Tracker::finish(&mut ended);
+        assert_eq!(ended.loop_closures().len(), 1);
+        assert_eq!(poses(&ended), corrected);
         Ok(())
     }
 

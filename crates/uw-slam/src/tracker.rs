@@ -74,6 +74,8 @@ pub struct MonoTracker {
     /// Every accepted loop edge, kept for later pose-graph optimisations.
     pub(crate) loop_edges: Vec<GraphEdge>,
     pub(crate) loop_closures: Vec<LoopClosure>,
+    /// A verified loop whose pose graph is being optimised (`loop_correction.rs`).
+    pub(crate) pending_correction: Option<crate::loop_correction::PendingCorrection>,
     /// Verified loops refused (see [`Self::refused_loops`]).
     pub(crate) refused_loops: usize,
     /// After refusals, the keyframe from which loops are looked for again, and the wait that
@@ -158,6 +160,7 @@ impl MonoTracker {
             vocabulary,
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
+            pending_correction: None,
             refused_loops: 0,
             loops_paused_until: None,
             refusal_wait: 0,
@@ -704,6 +707,10 @@ impl Tracker for MonoTracker {
 
     fn map_points(&self) -> Vec<SemanticMapPoint> {
         self.map.semantic_points()
+    }
+
+    fn finish(&mut self) {
+        self.finish_loop_correction();
     }
 
     fn maps_started_after_loss(&self) -> usize {

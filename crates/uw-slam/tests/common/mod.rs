@@ -103,5 +103,7 @@ pub fn track(
             });
         }
     }
+    // The mission has ended: a loop correction still being optimised goes into the map.
+    tracker.finish();
     Ok(run)
 }

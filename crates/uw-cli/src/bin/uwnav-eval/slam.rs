@@ -344,6 +344,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         }
     }
     bar.finish_and_clear();
+    // A loop correction still being optimised goes into the keyframes and the map.
+    tracker.finish_loop_correction();
     estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     // A frame posed late was reported initialising, or lost where it started a new map:
     // counted from the final states.
