@@ -13,6 +13,8 @@ const NEW_MAP_AFTER_LOST_S: f64 = 1.0;
 /// Default of [`SlamConfig::max_live_keyframes`]: at about 30 KiB a retired keyframe with its
 /// points, about 60 MiB of map.
 const MAX_LIVE_KEYFRAMES: usize = 2000;
+/// Default of [`SlamConfig::flow_recovery_frames`].
+const FLOW_RECOVERY_FRAMES: usize = 50;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -102,6 +104,14 @@ pub struct SlamConfig {
     /// (the pool with a focal length 20 % off). KITTI 07 never loses a frame, so never
     /// switches (`docs/results.md`).
     pub flow_fallback_on_loss: bool,
+    /// Flow switched on by a lost frame (`flow_fallback_on_loss`) is switched off again after
+    /// this many frames tracked with it, and twice as many each later time a loss needs it: a
+    /// loss on good texture (a jerk, a blur) should not cost flow's time and drift for the rest
+    /// of the mission (on the simulator flow costs 11 ms a frame and half again the APE), while
+    /// texture that defeats descriptors keeps losing them and soon keeps flow for long. 0 keeps
+    /// it on for good. Flow switched on by the initialisation's fallback or by `optical_flow`
+    /// stays on.
+    pub flow_recovery_frames: usize,
     /// A frame lost after an interval unlike the motion model's own is tracked again with
     /// the model's motion over its own interval (one step), then with no motion: a low-rate
     /// camera's long gap need not be motion (the vehicle slowed or stopped), and the stretched
@@ -149,6 +159,7 @@ impl Default for SlamConfig {
             optical_flow: false,
             flow_fallback_attempts: 3,
             flow_fallback_on_loss: true,
+            flow_recovery_frames: FLOW_RECOVERY_FRAMES,
             retry_motion_hypotheses: true,
             new_map_after_lost_s: Some(NEW_MAP_AFTER_LOST_S),
             static_mask: crate::static_mask::StaticMaskConfig::default(),

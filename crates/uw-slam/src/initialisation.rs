@@ -215,8 +215,7 @@ impl MonoTracker {
         }
         let fallback = self.config.flow_fallback_attempts;
         if !self.flow_on && fallback > 0 && attempts.incoherent >= fallback {
-            self.flow_on = true;
-            self.flow_since_frame = Some(self.frame_index.saturating_sub(1));
+            self.keep_flow_on();
             self.state = State::Initializing {
                 reference: Some(InitReference::at(features, stamp, self.down_in_camera)),
             };

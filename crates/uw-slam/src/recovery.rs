@@ -63,6 +63,20 @@ impl MapLink {
     }
 }
 
+/// Optical flow switched on by a lost frame, for a while
+/// ([`SlamConfig::flow_recovery_frames`]): a countdown over the frames tracked with it.
+///
+/// [`SlamConfig::flow_recovery_frames`]: crate::SlamConfig::flow_recovery_frames
+#[derive(Debug, Default)]
+pub(crate) struct FlowRecovery {
+    /// Tracked frames until flow is switched off; `None` where flow is off or on for good.
+    frames_left: Option<usize>,
+    /// Times a loss has switched flow on: each lasts twice as long as the one before.
+    times_on: u32,
+    /// Frames (index from 0) at which it was switched off.
+    pub(crate) switched_off_at: Vec<usize>,
+}
+
 /// One more try at a frame tracking lost ([`MonoTracker::retries`]).
 struct Retry {
     /// Follow the last frame's features by optical flow from now on.
@@ -190,8 +204,7 @@ impl MonoTracker {
             for retry in retries {
                 self.restore_motion_state(&before);
                 if retry.switch_flow_on && !self.flow_on {
-                    self.flow_on = true;
-                    self.flow_since_frame = Some(self.frame_index.saturating_sub(1));
+                    self.switch_flow_on_for_recovery();
                 }
                 let (refollowed, links) = self.features_of(grey, mask, &retry.motion)?;
                 features = refollowed;
@@ -227,8 +240,46 @@ impl MonoTracker {
         if result.state == TrackingState::Ok {
             self.last_tracked = None;
             self.last_tracked_stamp = Some(stamp);
+            self.count_down_flow_recovery();
         }
         Ok((features, result))
+    }
+
+    /// Flow on after a lost frame, for [`SlamConfig::flow_recovery_frames`] tracked frames
+    /// times two for each earlier time.
+    ///
+    /// [`SlamConfig::flow_recovery_frames`]: crate::SlamConfig::flow_recovery_frames
+    fn switch_flow_on_for_recovery(&mut self) {
+        let frame = self.frame_index.saturating_sub(1);
+        self.flow_on = true;
+        self.flow_since_frame.get_or_insert(frame);
+        let recovery = &mut self.flow_recovery;
+        let frames = self.config.flow_recovery_frames;
+        recovery.frames_left =
+            (frames > 0).then(|| frames.saturating_mul(2_usize.saturating_pow(recovery.times_on)));
+        recovery.times_on = recovery.times_on.saturating_add(1);
+    }
+
+    /// Flow switched on by a loss is switched off once its tracked frames are done.
+    fn count_down_flow_recovery(&mut self) {
+        let Some(left) = self.flow_recovery.frames_left.as_mut() else {
+            return;
+        };
+        *left = left.saturating_sub(1);
+        if *left == 0 {
+            self.flow_on = false;
+            self.flow_recovery.frames_left = None;
+            let frame = self.frame_index.saturating_sub(1);
+            self.flow_recovery.switched_off_at.push(frame);
+        }
+    }
+
+    /// Flow on for good (the initialisation's fallback): no countdown any more.
+    pub(crate) fn keep_flow_on(&mut self) {
+        self.flow_on = true;
+        self.flow_since_frame
+            .get_or_insert(self.frame_index.saturating_sub(1));
+        self.flow_recovery.frames_left = None;
     }
 
     /// A lost frame followed by flow from the last tracked one, from where the whole image's
@@ -477,6 +528,45 @@ mod tests {
                 (centre(&t.map.keyframes[origin].camera_from_map) - last_tracked).norm() < 1e-9
             );
         }
+        Ok(())
+    }
+
+    #[test]
+    fn flow_switched_on_by_a_loss_goes_off_after_its_frames_twice_as_late_each_time() -> TestResult
+    {
+        let mut t = tracker(false)?;
+        t.config.flow_recovery_frames = 3;
+        let mut off_after = Vec::new();
+        for _ in 0..3 {
+            t.frame_index += 1;
+            t.switch_flow_on_for_recovery();
+            let mut tracked = 0;
+            while t.flow_on {
+                t.frame_index += 1;
+                t.count_down_flow_recovery();
+                tracked += 1;
+                assert!(tracked <= 12, "flow never switched off");
+            }
+            off_after.push(tracked);
+        }
+        assert_eq!(off_after, [3, 6, 12]);
+        assert_eq!(t.optical_flow_since(), Some(0), "the first time is kept");
+        assert_eq!(t.optical_flow_off_at(), [3, 10, 23]);
+        // Flow the initialisation's fallback switches on stays on, countdown or not.
+        t.switch_flow_on_for_recovery();
+        t.keep_flow_on();
+        for _ in 0..100 {
+            t.count_down_flow_recovery();
+        }
+        assert!(t.flow_on);
+        // 0 keeps flow switched on by a loss for good.
+        let mut t = tracker(false)?;
+        t.config.flow_recovery_frames = 0;
+        t.switch_flow_on_for_recovery();
+        for _ in 0..100 {
+            t.count_down_flow_recovery();
+        }
+        assert!(t.flow_on);
         Ok(())
     }
 

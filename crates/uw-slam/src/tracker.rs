@@ -114,8 +114,10 @@ pub struct MonoTracker {
     /// Whether features are followed by optical flow (`flow.rs`): as configured, or since
     /// descriptor matches that no motion explains ([`SlamConfig::flow_fallback_attempts`]).
     pub(crate) flow_on: bool,
-    /// The frame (index from 0) from which flow has been on.
+    /// The frame (index from 0) from which flow was first on.
     pub(crate) flow_since_frame: Option<usize>,
+    /// Flow switched on by a lost frame, for a while (`recovery.rs`).
+    pub(crate) flow_recovery: crate::recovery::FlowRecovery,
     /// The last frame tracked before the current loss, and the stamp of the latest tracked.
     pub(crate) last_tracked: Option<crate::recovery::LastTracked>,
     pub(crate) last_tracked_stamp: Option<Timestamp>,
@@ -180,6 +182,7 @@ impl MonoTracker {
             last_triangulated: Vec::new(),
             flow_on: config.optical_flow,
             flow_since_frame: config.optical_flow.then_some(0),
+            flow_recovery: crate::recovery::FlowRecovery::default(),
             last_tracked: None,
             last_tracked_stamp: None,
             map_link: None,
@@ -218,11 +221,18 @@ impl MonoTracker {
         self.map.keyframes.iter().filter(|k| !k.culled).count()
     }
 
-    /// The frame (index from 0) from which features have been followed by optical flow:
-    /// 0 when configured, later when descriptor matching could not initialise
-    /// ([`SlamConfig::flow_fallback_attempts`]); `None` while flow is off.
+    /// The first frame (index from 0) whose features were followed by optical flow: 0 when
+    /// configured, later when descriptor matching could not initialise
+    /// ([`SlamConfig::flow_fallback_attempts`]) or lost a frame
+    /// ([`SlamConfig::flow_fallback_on_loss`]); `None` if flow was never on.
     pub fn optical_flow_since(&self) -> Option<usize> {
         self.flow_since_frame
+    }
+
+    /// Frames (index from 0) at which flow switched on by a loss was switched off again
+    /// ([`SlamConfig::flow_recovery_frames`]).
+    pub fn optical_flow_off_at(&self) -> &[usize] {
+        &self.flow_recovery.switched_off_at
     }
 
     /// Points in the map.

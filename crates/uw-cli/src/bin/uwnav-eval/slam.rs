@@ -364,6 +364,8 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             "lost_frames": lost,
             "states": states,
             "optical_flow_from_frame": tracker.optical_flow_since(),
+            "optical_flow_off_at": tracker.optical_flow_off_at(),
+        "optical_flow_off_at": tracker.optical_flow_off_at(),
             "new_maps_at": tracker.new_maps_at(),
             "failure": reason,
         });
@@ -469,6 +471,7 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "matching_accuracy": matching.as_ref().map(MatchingAccuracy::json),
         "clahe": args.clahe,
         "optical_flow_from_frame": tracker.optical_flow_since(),
+        "optical_flow_off_at": tracker.optical_flow_off_at(),
         "new_maps_at": tracker.new_maps_at(),
         "loop_closure": !args.no_loop_closure,
         "loop_closures": tracker.loop_closures(),
