@@ -71,9 +71,40 @@ def save_checkpoint(last: Path, out: Path) -> None:
     print(f"train.py: wrote {out} ({out.stat().st_size / 1e6:.1f} MB, epoch {ckpt.get('epoch')})")
 
 
+def dataset_view(split_dir: Path, out: Path) -> Path:
+    """`out/dataset`: a folder of links to the splits' folders. ultralytics writes its label
+    cache beside the labels' folder (`<split>.cache`), which would be the shared, read-only
+    dataset; through the links it lands in the run's folder. Paths through the links sort as
+    the originals do, so the run is the same."""
+    view = out / "dataset"
+    view.mkdir(parents=True, exist_ok=True)
+    for split in ("train", "val", "test"):
+        link, target = view / split, (split_dir / split).resolve()
+        if target.is_dir() and not (link.is_symlink() and link.resolve() == target):
+            if link.is_symlink():
+                link.unlink()
+            link.symlink_to(target, target_is_directory=True)
+    return view
+
+
+def viewed_list(train_list: Path, split_dir: Path, view: Path, out: Path) -> Path:
+    """The image list with paths into the dataset's splits taken through `view`."""
+    prefix = str(split_dir.resolve()) + os.sep
+    lines = [
+        str(view / image[len(prefix):]) if image.startswith(prefix) else image
+        for image in (str(Path(i).resolve()) for i in train_list.read_text().split())
+    ]
+    path = out / "train-list.txt"
+    path.write_text("".join(f"{i}\n" for i in lines))
+    return path
+
+
 def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
-    """An ultralytics data file over the released layout (labels sit beside the images)."""
-    split_dir = data / "dataset"
+    """An ultralytics data file over the released layout (labels sit beside the images), read
+    through links in `out` ([`dataset_view`]) so that nothing is written beside the data."""
+    split_dir = dataset_view(data / "dataset", out)
+    if train_list:
+        train_list = viewed_list(train_list, data / "dataset", split_dir, out)
     train = str(train_list) if train_list else str(split_dir / "train")
     val = next((split_dir / d for d in ("val", "test") if (split_dir / d).is_dir()), None)
     if val is None:
