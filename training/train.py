@@ -102,6 +102,8 @@ def viewed_list(train_list: Path, split_dir: Path, view: Path, out: Path) -> Pat
 def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
     """An ultralytics data file over the released layout (labels sit beside the images), read
     through links in `out` ([`dataset_view`]) so that nothing is written beside the data."""
+    # Absolute: ultralytics resolves a relative entry against `path`, the data root.
+    out = Path(os.path.abspath(out))
     split_dir = dataset_view(data / "dataset", out)
     if train_list:
         train_list = viewed_list(train_list, data / "dataset", split_dir, out)
@@ -115,8 +117,7 @@ def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
             images = train_list.read_text().split()[:32]
         else:
             images = sorted(str(p) for p in (split_dir / "train").glob("*.jpg"))[:32]
-        # Absolute: ultralytics resolves a relative entry against `path`, the data root.
-        val = (out / "val-list.txt").resolve()
+        val = out / "val-list.txt"
         val.write_text("".join(f"{i}\n" for i in images))
     text = f"path: {data}\ntrain: {train}\nval: {val}\nnames:\n" + "".join(
         f"  {k}: {v}\n" for k, v in NAMES.items()

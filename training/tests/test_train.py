@@ -13,27 +13,35 @@ def entries(yaml: Path) -> dict:
     return dict(line.split(": ", 1) for line in yaml.read_text().splitlines() if ": " in line)
 
 
-def test_released_layout_validates_on_test(tmp_path):
+def test_released_layout_validates_on_test_through_links_in_the_run(tmp_path):
     for split in ("train", "test"):
         (tmp_path / "data" / "dataset" / split).mkdir(parents=True)
-    yaml = entries(dataset_yaml(tmp_path / "data", None, tmp_path))
-    assert yaml["val"] == str(tmp_path / "data" / "dataset" / "test")
+    yaml = entries(dataset_yaml(tmp_path / "data", None, tmp_path / "run"))
+    # ultralytics writes its label cache beside the labels' folder: in the run, not the data.
+    val = Path(yaml["val"])
+    assert val == tmp_path / "run" / "dataset" / "test"
+    assert val.is_symlink() and val.resolve() == (tmp_path / "data" / "dataset" / "test").resolve()
+    assert Path(yaml["train"]) == tmp_path / "run" / "dataset" / "train"
 
 
 def test_train_only_root_gets_a_short_absolute_val_list(tmp_path, monkeypatch):
     train = tmp_path / "aug" / "dataset" / "train"
     train.mkdir(parents=True)
-    images = [str(train / f"seq{k:02}_frame1.jpg") for k in range(40)]
+    names = [f"seq{k:02}_frame1.jpg" for k in range(40)]
+    elsewhere = str(tmp_path / "other" / "x.jpg")
     listing = tmp_path / "list.txt"
-    listing.write_text("\n".join(images) + "\n")
+    listing.write_text("\n".join([str(train / n) for n in names] + [elsewhere]) + "\n")
     # A relative output folder, as `cargo xtask train --out target/...` passes it.
     monkeypatch.chdir(tmp_path)
     Path("out").mkdir()
     yaml = entries(dataset_yaml(tmp_path / "aug", listing, Path("out")))
+    viewed = [str(tmp_path / "out" / "dataset" / "train" / n) for n in names]
     val = Path(yaml["val"])
     assert val.is_absolute()
-    assert val.read_text().split() == images[:32]
-    assert yaml["train"] == str(listing)
+    assert val.read_text().split() == viewed[:32]
+    # The training list goes through the same links; a path outside the dataset stays.
+    assert Path(yaml["train"]).read_text().split() == viewed + [elsewhere]
+    assert sorted(viewed) == [str(tmp_path / "out" / "dataset" / "train" / n) for n in sorted(names)]
 
 
 def test_hyperparameters_are_typed():
