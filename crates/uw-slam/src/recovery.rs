@@ -250,9 +250,7 @@ impl MonoTracker {
     ///
     /// [`SlamConfig::flow_recovery_frames`]: crate::SlamConfig::flow_recovery_frames
     fn switch_flow_on_for_recovery(&mut self) {
-        let frame = self.frame_index.saturating_sub(1);
-        self.flow_on = true;
-        self.flow_since_frame.get_or_insert(frame);
+        self.keep_flow_on();
         let recovery = &mut self.flow_recovery;
         let frames = self.config.flow_recovery_frames;
         recovery.frames_left =
