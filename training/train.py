@@ -38,15 +38,28 @@ def runs_dir() -> Path:
     return Path(cache) / "uwnav" / "train"
 
 
+# What train.py records of a run beside ultralytics' own files: how it began (hyperparameters,
+# loss weights, sampling) and the wall-clock seconds of each leg. A committed checkpoint
+# carries them, so a run resumed on a fresh machine samples as it began and says so.
+RUN_RECORDS = ("uwnav-start.json", "uwnav-legs.json")
+
+
 def resume_checkpoint(run: Path, committed: Path) -> Path:
     """The checkpoint a `--resume` continues from: the run's own `last.pt`, else the committed
-    compact copy, restored into the run folder (ultralytics resumes in the folder of the file)."""
+    compact copy, restored into the run folder (ultralytics resumes in the folder of the file)
+    with the run's records."""
     last = run / "weights" / "last.pt"
     if last.is_file():
         return last
     if committed.is_file():
+        import torch
+
         last.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(committed, last)
+        records = torch.load(committed, map_location="cpu", weights_only=False).get("uwnav_records") or {}
+        for name, record in records.items():
+            if name in RUN_RECORDS and not (run / name).is_file():
+                (run / name).write_text(json.dumps(record))
         print(f"train.py: no {last}; resuming from the committed {committed}")
         return last
     raise SystemExit(f"--resume: neither {last} nor {committed} exists; start the run without --resume")
@@ -66,6 +79,8 @@ def save_checkpoint(last: Path, out: Path) -> None:
         for key, value in buffers.items():
             if key != "step" and torch.is_tensor(value) and value.dtype == torch.float32:
                 buffers[key] = value.to(torch.bfloat16)
+    run = last.parent.parent
+    ckpt["uwnav_records"] = {n: json.loads((run / n).read_text()) for n in RUN_RECORDS if (run / n).is_file()}
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(ckpt, out)
     print(f"train.py: wrote {out} ({out.stat().st_size / 1e6:.1f} MB, epoch {ckpt.get('epoch')})")
@@ -313,7 +328,9 @@ def main() -> None:
         raise SystemExit("--out is needed to train")
     a.out.mkdir(parents=True, exist_ok=True)
     run.mkdir(parents=True, exist_ok=True)
-    start_file, legs_file = run / "uwnav-start.json", run / "uwnav-legs.json"
+    start_file, legs_file = (run / n for n in RUN_RECORDS)
+    config = model_config(a.arch)  # registers the paper's modules before a checkpoint loads
+    checkpoint = resume_checkpoint(run, committed) if a.resume else None
     # A resumed run samples as it began, whatever this command line says.
     begun_file = json.loads(start_file.read_text()) if a.resume and start_file.is_file() else {}
     oversample = {int(k): v for k, v in begun_file.get("oversample", {}).items()} if a.resume else parse_oversample(a.oversample)
@@ -322,9 +339,8 @@ def main() -> None:
         raise SystemExit("--oversample and --paste need --train-list (cargo xtask train passes it)")
     train_list = oversampled_list(a.train_list, oversample, run) if oversample else a.train_list
     data = dataset_yaml(a.data.resolve(), train_list, run)
-    config = model_config(a.arch)  # registers the paper's modules before a checkpoint loads
-    if a.resume:
-        model = YOLO(str(resume_checkpoint(run, committed)))
+    if checkpoint:
+        model = YOLO(str(checkpoint))
     elif (run / "weights" / "last.pt").is_file():
         raise SystemExit(f"{run} holds a run already: add --resume, or pick another --name")
     else:

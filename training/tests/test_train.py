@@ -65,16 +65,17 @@ def test_malformed_hyperparameter_names_itself():
 
 def test_resume_prefers_the_run_then_the_committed_copy(tmp_path):
     import pytest
+    import torch
     from train import resume_checkpoint
 
     run, committed = tmp_path / "run", tmp_path / "models" / "x.pt"
     with pytest.raises(SystemExit, match="neither"):
         resume_checkpoint(run, committed)
     committed.parent.mkdir(parents=True)
-    committed.write_bytes(b"committed")
+    torch.save({"epoch": 7}, committed)
     last = resume_checkpoint(run, committed)
     assert last == run / "weights" / "last.pt"
-    assert last.read_bytes() == b"committed"
+    assert last.read_bytes() == committed.read_bytes()
     last.write_bytes(b"newer")
     assert resume_checkpoint(run, committed).read_bytes() == b"newer"
 
@@ -111,6 +112,27 @@ def test_saved_checkpoint_is_smaller_and_still_resumes(tmp_path):
     moment = resumed.state[weight]["exp_avg"]
     assert moment.dtype == torch.float32
     assert torch.allclose(moment, optimizer.state[weight]["exp_avg"], rtol=1e-2, atol=1e-6)
+
+
+def test_a_committed_checkpoint_carries_how_the_run_began(tmp_path):
+    import json
+
+    import torch
+    from train import resume_checkpoint, save_checkpoint
+
+    run = tmp_path / "run"
+    (run / "weights").mkdir(parents=True)
+    torch.save({"epoch": 5, "optimizer": None}, run / "weights" / "last.pt")
+    start = {"hyp": {"mixup": 0.15}, "oversample": {"1": 3}, "paste": {}}
+    (run / "uwnav-start.json").write_text(json.dumps(start))
+    (run / "uwnav-legs.json").write_text("[10.0, 20.0]")
+    committed = tmp_path / "models" / "run.pt"
+    save_checkpoint(run / "weights" / "last.pt", committed)
+    # A fresh machine: the cache is gone, the committed copy restores the records too.
+    fresh = tmp_path / "fresh"
+    resume_checkpoint(fresh, committed)
+    assert json.loads((fresh / "uwnav-start.json").read_text()) == start
+    assert json.loads((fresh / "uwnav-legs.json").read_text()) == [10.0, 20.0]
 
 
 def test_oversampling_repeats_the_images_of_a_class_by_its_largest_factor(tmp_path):
