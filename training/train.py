@@ -86,6 +86,10 @@ def save_checkpoint(last: Path, out: Path) -> None:
     print(f"train.py: wrote {out} ({out.stat().st_size / 1e6:.1f} MB, epoch {ckpt.get('epoch')})")
 
 
+# The image files of a split folder (Trash-ICRA19 has JPEGs beside its labels).
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp"}
+
+
 def dataset_view(split_dir: Path, out: Path) -> Path:
     """`out/dataset`: a folder of links to the splits' folders. ultralytics writes its label
     cache beside the labels' folder (`<split>.cache`), which would be the shared, read-only
@@ -100,6 +104,13 @@ def dataset_view(split_dir: Path, out: Path) -> Path:
                 link.unlink()
             link.symlink_to(target, target_is_directory=True)
     return view
+
+
+def folder_list(folder: Path, path: Path) -> Path:
+    """A list file of the images in `folder`, by their paths through it."""
+    images = sorted(str(p) for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    path.write_text("".join(f"{i}\n" for i in images))
+    return path
 
 
 def viewed_list(train_list: Path, split_dir: Path, view: Path, out: Path) -> Path:
@@ -117,23 +128,23 @@ def viewed_list(train_list: Path, split_dir: Path, view: Path, out: Path) -> Pat
 def dataset_yaml(data: Path, train_list: Path | None, out: Path) -> Path:
     """An ultralytics data file over the released layout (labels sit beside the images), read
     through links in `out` ([`dataset_view`]) so that nothing is written beside the data."""
-    # Absolute: ultralytics resolves a relative entry against `path`, the data root.
+    # Absolute: ultralytics resolves a relative entry against `path`, the data root. Every
+    # entry is a list file: ultralytics resolves a folder entry, links and all, and would write
+    # its cache beside the shared data again; a list's lines it takes as they are.
     out = Path(os.path.abspath(out))
     split_dir = dataset_view(data / "dataset", out)
     if train_list:
         train_list = viewed_list(train_list, data / "dataset", split_dir, out)
-    train = str(train_list) if train_list else str(split_dir / "train")
+    train = train_list or folder_list(split_dir / "train", out / "train-list.txt")
     val = next((split_dir / d for d in ("val", "test") if (split_dir / d).is_dir()), None)
-    if val is None:
+    if val is not None:
+        val = folder_list(val, out / "val-list.txt")
+    else:
         # An augmented root may hold only train. ultralytics wants a val entry and validates
         # once at the end even with val=False: 32 training images keep that to seconds (our
         # figures come from `cargo xtask eval detect`, not from this).
-        if train_list:
-            images = train_list.read_text().split()[:32]
-        else:
-            images = sorted(str(p) for p in (split_dir / "train").glob("*.jpg"))[:32]
         val = out / "val-list.txt"
-        val.write_text("".join(f"{i}\n" for i in images))
+        val.write_text("".join(f"{i}\n" for i in Path(train).read_text().split()[:32]))
     text = f"path: {data}\ntrain: {train}\nval: {val}\nnames:\n" + "".join(
         f"  {k}: {v}\n" for k, v in NAMES.items()
     )

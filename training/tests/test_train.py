@@ -15,13 +15,18 @@ def entries(yaml: Path) -> dict:
 
 def test_released_layout_validates_on_test_through_links_in_the_run(tmp_path):
     for split in ("train", "test"):
-        (tmp_path / "data" / "dataset" / split).mkdir(parents=True)
+        folder = tmp_path / "data" / "dataset" / split
+        folder.mkdir(parents=True)
+        for name in ("b.jpg", "a.jpg", "a.txt", "a.xml"):
+            (folder / name).write_text("")
     yaml = entries(dataset_yaml(tmp_path / "data", None, tmp_path / "run"))
-    # ultralytics writes its label cache beside the labels' folder: in the run, not the data.
-    val = Path(yaml["val"])
-    assert val == tmp_path / "run" / "dataset" / "test"
-    assert val.is_symlink() and val.resolve() == (tmp_path / "data" / "dataset" / "test").resolve()
-    assert Path(yaml["train"]) == tmp_path / "run" / "dataset" / "train"
+    # ultralytics writes its label cache beside the labels' folder, and resolves a folder
+    # entry (links too): both splits are lists of images through links in the run.
+    view = tmp_path / "run" / "dataset"
+    for split, key in (("test", "val"), ("train", "train")):
+        assert Path(yaml[key]).read_text().split() == [str(view / split / n) for n in ("a.jpg", "b.jpg")]
+        assert (view / split).is_symlink()
+        assert (view / split).resolve() == (tmp_path / "data" / "dataset" / split).resolve()
 
 
 def test_train_only_root_gets_a_short_absolute_val_list(tmp_path, monkeypatch):
