@@ -111,8 +111,9 @@ pub struct MonoTracker {
     /// (`matches.rs`).
     pub(crate) last_inliers: Vec<(usize, usize)>,
     pub(crate) last_triangulated: Vec<crate::matches::AcceptedMatch>,
-    /// Whether features are followed by optical flow (`flow.rs`): as configured, or since
-    /// descriptor matches that no motion explains ([`SlamConfig::flow_fallback_attempts`]).
+    /// Whether features are followed by optical flow (`flow.rs`): as configured, since
+    /// descriptor matches that no motion explains ([`SlamConfig::flow_fallback_attempts`]), or
+    /// for a while after a lost frame ([`SlamConfig::flow_recovery_frames`]).
     pub(crate) flow_on: bool,
     /// The frame (index from 0) from which flow was first on.
     pub(crate) flow_since_frame: Option<usize>,

@@ -365,7 +365,6 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
             "states": states,
             "optical_flow_from_frame": tracker.optical_flow_since(),
             "optical_flow_off_at": tracker.optical_flow_off_at(),
-        "optical_flow_off_at": tracker.optical_flow_off_at(),
             "new_maps_at": tracker.new_maps_at(),
             "failure": reason,
         });
