@@ -26,9 +26,10 @@
 //! - `local_mapping`: keyframes, new points, local bundle adjustment.
 //! - `revisits`: a map bounded by the places seen (keyframes revisiting a covered place are
 //!   culled with the points only they hold).
-//! - [`loop_closure`]: loop detection, verification and the Sim(3) pose graph, whose
-//!   correction is optimised on a thread of its own and applied a fixed number of keyframes
-//!   later (`loop_correction.rs`).
+//! - [`loop_closure`]: loop detection, verification and the Sim(3) pose graph. Verification
+//!   runs on a thread of its own, its verdict taken at the next keyframe
+//!   (`loop_verification.rs`); the correction is optimised on another and applied a fixed
+//!   number of keyframes later (`loop_correction.rs`).
 //! - [`matches`](mod@matches): the latest frame's accepted matches as pixels, for scoring against a truth.
 //! - `map`: points, keyframes, triangulation; `convert`: nalgebra to OpenCV and back.
 //! - [`config`]: the tracker settings, [`SlamConfig`].
@@ -59,6 +60,7 @@ pub mod kitti;
 mod local_mapping;
 pub mod loop_closure;
 mod loop_correction;
+mod loop_verification;
 mod map;
 pub mod matches;
 pub mod ply;

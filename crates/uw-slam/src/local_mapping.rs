@@ -35,6 +35,8 @@ impl MonoTracker {
         followed: Option<&[(usize, usize)]>,
         detections: &[Detection],
     ) -> Result<(), SlamError> {
+        // Before this keyframe culls: the ends of a loop edge just verified are spared.
+        self.settle_loop_verification()?;
         let mut point_of = vec![None; features.len()];
         for &(p, k) in inliers {
             point_of[k] = Some(p);

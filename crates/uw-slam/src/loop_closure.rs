@@ -5,10 +5,11 @@
 //! older ([`crate::vocabulary`]); the best few above both an absolute score and a fraction of
 //! the score to the previous keyframe are verified geometrically once the same place has been
 //! among them for `consistent_keyframes` keyframes in a row (ORB-SLAM's consistent groups).
-//! Verification matches the current keyframe's map points to those of the candidate and its
-//! neighbours by descriptor, places the current keyframe in the old map by PnP RANSAC on the
-//! old points and, optionally (`correct_scale`), takes the scale between the maps as the median
-//! ratio of old to current point depths in the current camera. Measured on the 62 s lawn-mower
+//! Verification (on a thread of its own, its verdict taken at the next keyframe:
+//! `loop_verification.rs`) matches the current keyframe's map points to those of the
+//! candidate and its neighbours by descriptor, places the current keyframe in the old map by
+//! PnP RANSAC on the old points and, optionally (`correct_scale`), takes the scale between the
+//! maps as the median ratio of old to current point depths in the current camera. Measured on the 62 s lawn-mower
 //! revisit (`cargo xtask eval slam --sim 5 --area 10,6 --duration 62`, semantic gating on),
 //! before the consistency gate: keyframe APE 0.027 m
 //! without loop closure, 0.020 m with pose-only correction, 0.050 m when the scale is corrected
@@ -21,7 +22,7 @@
 //! (`loop_correction.rs`); points follow their reference keyframe, and matched duplicates are
 //! fused into the old points.
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::BTreeMap;
 
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
@@ -32,8 +33,6 @@ use serde::{Deserialize, Serialize};
 use uw_core::Timestamp;
 
 use crate::SlamError;
-use crate::features::{Descriptor, MATCH_RATIO, best_match};
-use crate::loop_correction::VerifiedLoop;
 use crate::tracker::MonoTracker;
 use crate::vocabulary::Vocabulary;
 
@@ -433,6 +432,7 @@ impl MonoTracker {
     /// Looks for an older keyframe showing the place the newest one sees, and closes the loop
     /// when one is verified (see [`crate::loop_closure`]).
     pub(crate) fn close_loop(&mut self) -> Result<(), SlamError> {
+        self.settle_loop_verification()?;
         let config = self.config.loop_closure.clone();
         let n = self.map.keyframes.len();
         if !config.enabled || self.vocabulary.is_none() || n < config.min_keyframe_gap + 2 {
@@ -467,34 +467,19 @@ impl MonoTracker {
         scored.truncate(config.candidates);
         let places: Vec<usize> = scored.iter().map(|&(c, _)| c).collect();
         let streaks = self.candidate_streaks.update(current, &places);
-        let consistent = scored
+        let consistent: Vec<(usize, f32)> = scored
             .iter()
             .zip(streaks)
             .filter(|&(_, streak)| streak >= config.consistent_keyframes)
-            .map(|(&c, _)| c);
-        for (candidate, score) in consistent {
-            self.loop_verifications += 1;
-            if let Some((similarity, pairs)) = self.verify_loop(current, candidate)? {
-                let limit = self.correction_limit(current, candidate);
-                let centre = self.centre(current);
-                let raw = (similarity.transform_point(&centre) - centre).norm();
-                if raw > limit {
-                    self.refuse_loop(current);
-                } else {
-                    let fix = VerifiedLoop {
-                        current,
-                        candidate,
-                        score,
-                        map_old_from_map_current: similarity,
-                        pairs,
-                        limit,
-                    };
-                    self.start_loop_correction(fix);
-                }
-                break;
-            }
+            .map(|(&c, _)| c)
+            .collect();
+        if consistent.is_empty() {
+            return Ok(());
         }
-        Ok(())
+        match self.loop_query(current, &consistent) {
+            Some(query) => self.start_loop_verification(query),
+            None => Ok(()),
+        }
     }
 
     /// Counts a refused loop and pauses the search, the longer the more refusals in a row.
@@ -510,7 +495,7 @@ impl MonoTracker {
     }
 
     /// Keyframe `k`'s centre in the map.
-    fn centre(&self, k: usize) -> Point3<f64> {
+    pub(crate) fn centre(&self, k: usize) -> Point3<f64> {
         Point3::from(
             self.map.keyframes[k]
                 .camera_from_map
@@ -525,7 +510,7 @@ impl MonoTracker {
     /// old place (the last closure's keyframe, or the candidate when that is later). The
     /// verified correction is held to it, and so is the pose graph's: a graph whose loops
     /// disagree can move the keyframe far beyond what its own loop measured.
-    fn correction_limit(&self, current: usize, candidate: usize) -> f64 {
+    pub(crate) fn correction_limit(&self, current: usize, candidate: usize) -> f64 {
         let since = self
             .loop_closures
             .last()
@@ -534,119 +519,6 @@ impl MonoTracker {
             .map(|k| (self.centre(k + 1) - self.centre(k)).norm())
             .sum();
         self.config.loop_closure.max_correction_per_path * path
-    }
-
-    /// Matches the current keyframe's map points to those of the candidate and its two
-    /// neighbours each side by descriptor, then places the current keyframe in the old map by
-    /// PnP RANSAC on the old points (pixel-accurate, unlike a fit to noisy triangulated
-    /// points). With `correct_scale`, the scale between the maps is the median ratio of the
-    /// depths, in the current camera, of each matched old point and the current point of the
-    /// same feature; otherwise 1. Returns
-    /// `map_old_from_map_current` and the inlier `(current point, old point)` pairs.
-    fn verify_loop(&self, current: usize, candidate: usize) -> Result<Option<LoopFix>, SlamError> {
-        let config = &self.config.loop_closure;
-        let kf = &self.map.keyframes[current];
-        let ours: Vec<(usize, usize)> = kf
-            .point_of
-            .iter()
-            .enumerate()
-            .filter_map(|(k, p)| p.filter(|&p| self.map.points[p].alive).map(|p| (k, p)))
-            .collect();
-        let shared: HashSet<usize> = ours.iter().map(|&(_, p)| p).collect();
-        let Some(vocabulary) = &self.vocabulary else {
-            return Ok(None);
-        };
-        // Features of the old place with their points, once per point, grouped by vocabulary
-        // node: a current feature is compared only with those of its own node (DBoW2's direct
-        // index), a tenth of the all-pairs work.
-        let level = vocabulary.grouping_level();
-        let mut theirs: Vec<(Descriptor, usize)> = Vec::new();
-        let mut by_node: HashMap<u32, Vec<usize>> = HashMap::new();
-        let mut seen = HashSet::new();
-        let last_old =
-            (candidate + CANDIDATE_NEIGHBOURS).min(current.saturating_sub(config.min_keyframe_gap));
-        for old in candidate.saturating_sub(CANDIDATE_NEIGHBOURS)..=last_old {
-            let old_kf = &self.map.keyframes[old];
-            for (k, p) in old_kf.point_of.iter().enumerate() {
-                if let Some(p) = *p
-                    && self.map.points[p].alive
-                    && !shared.contains(&p)
-                    && seen.insert(p)
-                {
-                    let descriptor = old_kf.features.descriptors[k];
-                    by_node
-                        .entry(vocabulary.node(&descriptor, level))
-                        .or_default()
-                        .push(theirs.len());
-                    theirs.push((descriptor, p));
-                }
-            }
-        }
-        let their_descriptors: Vec<Descriptor> = theirs.iter().map(|t| t.0).collect();
-        // Best current feature per old point (the closest descriptor wins).
-        let mut best_for_old: HashMap<usize, (usize, u32)> = HashMap::new();
-        for (i, &(k, _)) in ours.iter().enumerate() {
-            let descriptor = &kf.features.descriptors[k];
-            let Some(group) = by_node.get(&vocabulary.node(descriptor, level)) else {
-                continue;
-            };
-            if let Some((j, d)) = best_match(
-                descriptor,
-                &their_descriptors,
-                group.iter().copied(),
-                self.config.max_descriptor_distance,
-                MATCH_RATIO,
-            ) && best_for_old.get(&j).is_none_or(|&(_, old)| d < old)
-            {
-                best_for_old.insert(j, (i, d));
-            }
-        }
-        let mut matches: Vec<(usize, usize)> =
-            best_for_old.iter().map(|(&j, &(i, _))| (i, j)).collect();
-        // Hash order is not the run's: sort, so that the same run closes the same loops.
-        matches.sort_unstable();
-        if matches.len() < config.min_inliers {
-            return Ok(None);
-        }
-        // (old point, current feature) for PnP; the current point of each feature.
-        let pairs: Vec<(usize, usize)> = matches
-            .iter()
-            .map(|&(i, j)| (theirs[j].1, ours[i].0))
-            .collect();
-        let current_point: HashMap<usize, usize> = ours.iter().copied().collect();
-        let Some((camera_from_map_old, _)) = self.solve_pose(&kf.features, &pairs, None)? else {
-            return Ok(None);
-        };
-        let inliers = self.inliers_of(&kf.features, &camera_from_map_old, &pairs);
-        if inliers.len() < config.min_inliers {
-            return Ok(None);
-        }
-        let mut ratios: Vec<f64> = inliers
-            .iter()
-            .filter_map(|&(old, k)| {
-                let depth_old = (camera_from_map_old * self.map.points[old].position).z;
-                let depth_ours =
-                    (kf.camera_from_map * self.map.points[*current_point.get(&k)?].position).z;
-                (depth_old > 0.0 && depth_ours > 0.0).then(|| depth_old / depth_ours)
-            })
-            .collect();
-        if ratios.is_empty() || ratios.len() < config.min_inliers {
-            return Ok(None);
-        }
-        ratios.sort_by(f64::total_cmp);
-        let scale = if config.correct_scale {
-            ratios[ratios.len() / 2]
-        } else {
-            1.0
-        };
-        let similarity = Similarity3::from_isometry(camera_from_map_old.inverse(), 1.0)
-            * Similarity3::from_scaling(scale)
-            * Similarity3::from_isometry(kf.camera_from_map, 1.0);
-        let fused = inliers
-            .iter()
-            .filter_map(|&(old, k)| Some((*current_point.get(&k)?, old)))
-            .collect();
-        Ok(Some((similarity, fused)))
     }
 }
 
@@ -792,7 +664,10 @@ mod tests {
         let mut t = revisit(&scene, &scene, drift)?;
         let current = t.map.keyframes.len() - 1;
         // Verification: the similarity takes the drifted points onto the old ones.
-        let (similarity, pairs) = t.verify_loop(current, 0)?.ok_or("loop not verified")?;
+        let query = t.loop_query(current, &[(0, 1.0)]).ok_or("no vocabulary")?;
+        let found = query.verdict()?.found.ok_or("loop not verified")?;
+        assert_eq!(found.candidate, 0);
+        let (similarity, pairs) = found.fix;
         assert_eq!(pairs.len(), scene.points.len());
         let p = Point3::new(0.5, -0.2, 6.0);
         assert!((similarity * (p + drift) - p).norm() < 1e-3);
@@ -892,6 +767,8 @@ mod tests {
         t.close_loop()?;
         assert!(t.loop_closures().is_empty());
         assert_eq!(poses(&t), before, "applied before it was due");
+        // Verified on its own thread: the verdict is taken at the next keyframe.
+        assert_eq!(t.loop_verifications(), 0);
         let mut added = Vec::new();
         for step in 1..=2 {
             let pose = before[current] * Isometry3::translation(0.05 * step as f64, 0.0, 0.0);
@@ -904,6 +781,7 @@ mod tests {
                 (current + step + 1) as f64,
             )?;
             t.close_loop()?;
+            assert_eq!(t.loop_verifications(), 1);
             assert_eq!(
                 t.loop_closures().len(),
                 usize::from(step == 2),
@@ -1044,7 +922,8 @@ mod tests {
         let (start, elsewhere) = (Scene::new(300, 11), Scene::new(300, 12));
         let mut t = revisit(&start, &elsewhere, Vector3::new(0.3, 0.0, 0.1))?;
         let current = t.map.keyframes.len() - 1;
-        assert!(t.verify_loop(current, 0)?.is_none());
+        let query = t.loop_query(current, &[(0, 1.0)]).ok_or("no vocabulary")?;
+        assert!(query.verdict()?.found.is_none());
         t.close_loop()?;
         assert!(t.loop_closures().is_empty());
         Ok(())

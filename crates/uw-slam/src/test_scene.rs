@@ -98,7 +98,8 @@ pub(crate) fn camera_at(position: Vector3<f64>) -> Isometry3<f64> {
 }
 
 /// Puts the scene's points into the tracker's map at their true positions and a keyframe at
-/// `camera_from_map` seeing them; returns the map index of each scene point.
+/// `camera_from_map` seeing them; returns the map index of each scene point. A loop
+/// verification in progress is settled first, as a new keyframe does.
 pub(crate) fn add_keyframe(
     tracker: &mut MonoTracker,
     scene: &Scene,
@@ -106,6 +107,7 @@ pub(crate) fn add_keyframe(
     camera_from_map: Isometry3<f64>,
     stamp_s: f64,
 ) -> TestResult {
+    tracker.settle_loop_verification()?;
     point_index.resize(scene.points.len(), None);
     let (features, seen) = scene.seen_from(&camera_from_map);
     let mut point_of = Vec::with_capacity(seen.len());

@@ -13,6 +13,7 @@
 //! camera, with the monocular scale of the initialisation. uw-pipeline ties it to the world.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 use nalgebra::{Isometry3, Matrix6, Point2, UnitVector3};
 use opencv::core::{self, Mat, MatTraitConst, MatTraitConstManual};
@@ -70,12 +71,15 @@ pub struct MonoTracker {
     pub(crate) frame_index: usize,
     pub(crate) frames_since_keyframe: usize,
     pub(crate) last_stamp: Option<Timestamp>,
-    pub(crate) vocabulary: Option<Vocabulary>,
+    /// Shared with loop verification's thread (`loop_verification.rs`).
+    pub(crate) vocabulary: Option<Arc<Vocabulary>>,
     /// Every accepted loop edge, kept for later pose-graph optimisations.
     pub(crate) loop_edges: Vec<GraphEdge>,
     pub(crate) loop_closures: Vec<LoopClosure>,
     /// A verified loop whose pose graph is being optimised (`loop_correction.rs`).
     pub(crate) pending_correction: Option<crate::loop_correction::PendingCorrection>,
+    /// A keyframe's loop candidates being verified (`loop_verification.rs`).
+    pub(crate) pending_verification: Option<crate::loop_verification::PendingVerification>,
     /// Verified loops refused (see [`Self::refused_loops`]).
     pub(crate) refused_loops: usize,
     /// After refusals, the keyframe from which loops are looked for again, and the wait that
@@ -154,8 +158,8 @@ impl MonoTracker {
     pub fn new(intrinsics: CameraIntrinsics, config: SlamConfig) -> Result<Self, SlamError> {
         let vocabulary = match (&config.loop_closure.vocabulary, config.loop_closure.enabled) {
             (_, false) => None,
-            (None, true) => Some(Vocabulary::embedded()?),
-            (Some(path), true) => Some(Vocabulary::load(path)?),
+            (None, true) => Some(Arc::new(Vocabulary::embedded()?)),
+            (Some(path), true) => Some(Arc::new(Vocabulary::load(path)?)),
         };
         Ok(Self {
             extractor: Extractor::new(config.features.clone())?,
@@ -164,6 +168,7 @@ impl MonoTracker {
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
             pending_correction: None,
+            pending_verification: None,
             refused_loops: 0,
             loops_paused_until: None,
             refusal_wait: 0,
@@ -721,6 +726,8 @@ impl Tracker for MonoTracker {
     }
 
     fn finish(&mut self) {
+        // A verification error at the end has no frame to report it on: the loop is dropped.
+        let _ = self.settle_loop_verification();
         self.finish_loop_correction();
     }
 

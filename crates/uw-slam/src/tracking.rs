@@ -11,11 +11,11 @@
 
 use std::collections::HashSet;
 
-use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3};
 use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Point3f, TermCriteria, Vector};
 use opencv::prelude::*;
-use uw_core::Detection;
+use uw_core::{CameraIntrinsics, Detection};
 
 use crate::SlamError;
 use crate::convert::{camera_matrix, cv_from_isometry, isometry_from_cv};
@@ -135,107 +135,29 @@ impl MonoTracker {
             .collect()
     }
 
-    /// OpenCV's point lists for `(map point, feature)` pairs.
-    pub(crate) fn correspondences(
-        &self,
-        features: &Features,
-        pairs: &[(usize, usize)],
-    ) -> (Vector<Point3f>, Vector<Point2f>) {
-        let object = pairs
-            .iter()
-            .map(|&(p, _)| {
-                let q = self.map.points[p].position;
-                Point3f::new(q.x as f32, q.y as f32, q.z as f32)
-            })
-            .collect();
-        let image = pairs
-            .iter()
-            .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
-            .collect();
-        (object, image)
-    }
-
-    /// PnP on `(map point, feature)` pairs; RANSAC seeded by `guess` when given, then LM on the
-    /// inliers. Returns the pose and the inlier pairs.
+    /// PnP on `(map point, feature)` pairs of this map ([`solve_pose`]).
     pub(crate) fn solve_pose(
         &self,
         features: &Features,
         pairs: &[(usize, usize)],
         guess: Option<&Isometry3<f64>>,
     ) -> Result<Option<PoseFix>, SlamError> {
-        if pairs.len() < MIN_PNP_PAIRS {
-            return Ok(None);
-        }
-        let (object, image) = self.correspondences(features, pairs);
-        let k = camera_matrix(&self.intrinsics)?;
-        let (mut rvec, mut tvec) = match guess {
-            Some(g) => cv_from_isometry(g)?,
-            None => (Mat::default(), Mat::default()),
-        };
-        let mut inliers = Mat::default();
-        let found = degenerate_as_none(calib3d::solve_pnp_ransac(
-            &object,
-            &image,
-            &k,
-            &core::no_array(),
-            &mut rvec,
-            &mut tvec,
-            guess.is_some(),
-            PNP_ITERATIONS,
-            PNP_INLIER_PX as f32,
-            PNP_CONFIDENCE,
-            &mut inliers,
-            calib3d::SOLVEPNP_ITERATIVE,
-        ))?;
-        if found != Some(true) || inliers.rows() < MIN_PNP_PAIRS as i32 {
-            return Ok(None);
-        }
-        let inlier_pairs: Vec<(usize, usize)> = (0..inliers.rows())
-            .filter_map(|r| {
-                inliers
-                    .at::<i32>(r)
-                    .ok()
-                    .and_then(|&i| pairs.get(i as usize).copied())
-            })
-            .collect();
-        let (object_in, image_in) = self.correspondences(features, &inlier_pairs);
-        let criteria = TermCriteria::new(
-            core::TermCriteria_COUNT + core::TermCriteria_EPS,
-            PNP_REFINE_ITERATIONS,
-            PNP_REFINE_EPS,
-        )?;
-        let refined = degenerate_as_none(calib3d::solve_pnp_refine_lm(
-            &object_in,
-            &image_in,
-            &k,
-            &core::no_array(),
-            &mut rvec,
-            &mut tvec,
-            criteria,
-        ))?;
-        if refined.is_none() {
-            return Ok(None);
-        }
-        Ok(Some((isometry_from_cv(&rvec, &tvec)?, inlier_pairs)))
+        solve_pose(&self.intrinsics, features, pairs, guess, |p| {
+            self.map.points[p].position
+        })
     }
 
-    /// Pairs whose reprojection under `pose` is within [`PNP_INLIER_PX`].
+    /// The `(map point, feature)` pairs of this map within [`PNP_INLIER_PX`] of their
+    /// projection from `pose` ([`inliers_of`]).
     pub(crate) fn inliers_of(
         &self,
         features: &Features,
         pose: &Isometry3<f64>,
         pairs: &[(usize, usize)],
     ) -> Vec<(usize, usize)> {
-        pairs
-            .iter()
-            .copied()
-            .filter(|&(p, k)| {
-                project(&self.intrinsics, pose, &self.map.points[p].position).is_some_and(|q| {
-                    let (x, y) = features.points[k];
-                    (q.x - f64::from(x)).hypot(q.y - f64::from(y)) <= PNP_INLIER_PX
-                })
-            })
-            .collect()
+        inliers_of(&self.intrinsics, features, pose, pairs, |p| {
+            self.map.points[p].position
+        })
     }
 
     pub(crate) fn track_frame(
@@ -435,6 +357,113 @@ impl MonoTracker {
             }
         }
     }
+}
+
+/// OpenCV's point lists for `(map point, feature)` pairs, the points placed by `position_of`.
+fn correspondences(
+    features: &Features,
+    pairs: &[(usize, usize)],
+    position_of: &impl Fn(usize) -> Point3<f64>,
+) -> (Vector<Point3f>, Vector<Point2f>) {
+    let object = pairs
+        .iter()
+        .map(|&(p, _)| {
+            let q = position_of(p);
+            Point3f::new(q.x as f32, q.y as f32, q.z as f32)
+        })
+        .collect();
+    let image = pairs
+        .iter()
+        .map(|&(_, k)| Point2f::new(features.points[k].0, features.points[k].1))
+        .collect();
+    (object, image)
+}
+
+/// PnP on `(map point, feature)` pairs, the points placed by `position_of` (a map's, or a
+/// snapshot's on another thread); RANSAC seeded by `guess` when given, then LM on the
+/// inliers. Returns the pose and the inlier pairs.
+pub(crate) fn solve_pose(
+    intrinsics: &CameraIntrinsics,
+    features: &Features,
+    pairs: &[(usize, usize)],
+    guess: Option<&Isometry3<f64>>,
+    position_of: impl Fn(usize) -> Point3<f64>,
+) -> Result<Option<PoseFix>, SlamError> {
+    if pairs.len() < MIN_PNP_PAIRS {
+        return Ok(None);
+    }
+    let (object, image) = correspondences(features, pairs, &position_of);
+    let k = camera_matrix(intrinsics)?;
+    let (mut rvec, mut tvec) = match guess {
+        Some(g) => cv_from_isometry(g)?,
+        None => (Mat::default(), Mat::default()),
+    };
+    let mut inliers = Mat::default();
+    let found = degenerate_as_none(calib3d::solve_pnp_ransac(
+        &object,
+        &image,
+        &k,
+        &core::no_array(),
+        &mut rvec,
+        &mut tvec,
+        guess.is_some(),
+        PNP_ITERATIONS,
+        PNP_INLIER_PX as f32,
+        PNP_CONFIDENCE,
+        &mut inliers,
+        calib3d::SOLVEPNP_ITERATIVE,
+    ))?;
+    if found != Some(true) || inliers.rows() < MIN_PNP_PAIRS as i32 {
+        return Ok(None);
+    }
+    let inlier_pairs: Vec<(usize, usize)> = (0..inliers.rows())
+        .filter_map(|r| {
+            inliers
+                .at::<i32>(r)
+                .ok()
+                .and_then(|&i| pairs.get(i as usize).copied())
+        })
+        .collect();
+    let (object_in, image_in) = correspondences(features, &inlier_pairs, &position_of);
+    let criteria = TermCriteria::new(
+        core::TermCriteria_COUNT + core::TermCriteria_EPS,
+        PNP_REFINE_ITERATIONS,
+        PNP_REFINE_EPS,
+    )?;
+    let refined = degenerate_as_none(calib3d::solve_pnp_refine_lm(
+        &object_in,
+        &image_in,
+        &k,
+        &core::no_array(),
+        &mut rvec,
+        &mut tvec,
+        criteria,
+    ))?;
+    if refined.is_none() {
+        return Ok(None);
+    }
+    Ok(Some((isometry_from_cv(&rvec, &tvec)?, inlier_pairs)))
+}
+
+/// The `(map point, feature)` pairs within [`PNP_INLIER_PX`] of their projection from `pose`,
+/// the points placed by `position_of`.
+pub(crate) fn inliers_of(
+    intrinsics: &CameraIntrinsics,
+    features: &Features,
+    pose: &Isometry3<f64>,
+    pairs: &[(usize, usize)],
+    position_of: impl Fn(usize) -> Point3<f64>,
+) -> Vec<(usize, usize)> {
+    pairs
+        .iter()
+        .copied()
+        .filter(|&(p, k)| {
+            project(intrinsics, pose, &position_of(p)).is_some_and(|q| {
+                let (x, y) = features.points[k];
+                (q.x - f64::from(x)).hypot(q.y - f64::from(y)) <= PNP_INLIER_PX
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]
