@@ -3,9 +3,9 @@
 //! RANSAC while tracking goes on.
 //!
 //! A verification costs a descriptor search and a PnP RANSAC, about 27 ms where the candidate's
-//! points match well but not well enough, and after a loss the old map's places stay
-//! candidates keyframe after keyframe: on the tracking thread those were the slowest frames of
-//! a long survey (issue #22). The keyframe snapshots what verification reads (its features and
+//! points match well but not well enough (a soak with training beside it), and after a loss
+//! the old map's places stay candidates keyframe after keyframe: on the tracking thread those
+//! were the slowest frames of a long survey (issue #22, `docs/results.md`). The keyframe snapshots what verification reads (its features and
 //! points, each candidate's neighbourhood, the correction's limit); the thread verifies the
 //! snapshot, and its verdict is taken before anything could have read what it changes: at the
 //! next keyframe's start (before its culling, which spares the ends of loop edges), at a new
