@@ -98,7 +98,9 @@ pub struct SlamResult {
     pub data: String,
 }
 
-pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
+/// The tracker's configuration: `--config`'s file (else the defaults), then the flags given.
+/// A flag not given leaves the file's value (loop closure off in the file stays off).
+fn slam_config(args: &SlamArgs) -> Result<SlamConfig> {
     let mut config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -114,8 +116,17 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
     if args.clahe {
         config.contrast.clahe = true;
     }
-    config.loop_closure.enabled = !args.no_loop_closure;
-    config.loop_closure.vocabulary.clone_from(&args.vocabulary);
+    if args.no_loop_closure {
+        config.loop_closure.enabled = false;
+    }
+    if let Some(vocabulary) = &args.vocabulary {
+        config.loop_closure.vocabulary = Some(vocabulary.clone());
+    }
+    Ok(config)
+}
+
+pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
+    let config = slam_config(args)?;
     if args.stereo.is_some() && args.sim.is_none() && args.euroc.is_none() {
         bail!("--stereo needs --sim or --euroc (a rectified pair)");
     }
@@ -481,4 +492,54 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         "states": states,
     });
     Ok(SlamResult { json, data })
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: SlamArgs,
+    }
+
+    fn config_of(arguments: &[&str]) -> Result<SlamConfig> {
+        let cli =
+            Cli::try_parse_from(std::iter::once("eval-slam").chain(arguments.iter().copied()))?;
+        slam_config(&cli.args)
+    }
+
+    /// A flag not given keeps the file's value: `enabled = false` in `--config` was turned on
+    /// again (and the file's vocabulary dropped) by the absent `--no-loop-closure`.
+    #[test]
+    fn the_config_file_keeps_what_no_flag_overrides() -> Result<()> {
+        let path = std::env::temp_dir().join(format!("uw-eval-slam-{}.toml", std::process::id()));
+        std::fs::write(
+            &path,
+            "[loop_closure]\nenabled = false\nvocabulary = \"v.bin\"\n",
+        )?;
+        let file = path.to_string_lossy().into_owned();
+        let from_file = config_of(&["--sim", "1", "--config", &file])?;
+        assert!(!from_file.loop_closure.enabled);
+        assert_eq!(
+            from_file.loop_closure.vocabulary,
+            Some(PathBuf::from("v.bin"))
+        );
+        let flagged = config_of(&["--sim", "1", "--config", &file, "--vocabulary", "w.bin"])?;
+        assert_eq!(
+            flagged.loop_closure.vocabulary,
+            Some(PathBuf::from("w.bin"))
+        );
+        std::fs::remove_file(&path)?;
+        assert!(config_of(&["--sim", "1"])?.loop_closure.enabled);
+        assert!(
+            !config_of(&["--sim", "1", "--no-loop-closure"])?
+                .loop_closure
+                .enabled
+        );
+        Ok(())
+    }
 }
