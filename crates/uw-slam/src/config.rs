@@ -70,6 +70,11 @@ pub struct SlamConfig {
     /// Older keyframes observing the window's points that join the bundle adjustment, fixed
     /// (the nearest ones first).
     pub ba_fixed_neighbours: usize,
+    /// Adjust each keyframe's window on a thread of its own, finished at the next frame
+    /// (`local_bundle.rs`): the map and every later frame are the same to the bit, and the
+    /// keyframe frame reports tracking's pose rather than the adjusted one (as ORB-SLAM3's
+    /// do). Off: adjusted at the keyframe, on the tracking thread.
+    pub local_mapping_thread: bool,
     /// Classes whose boxes get no features (moving things: bio by default).
     pub dynamic_classes: Vec<ClassId>,
     /// A dynamic box covering more than this fraction of the image does not mask features:
@@ -151,6 +156,7 @@ impl Default for SlamConfig {
             bounded_map: true,
             max_live_keyframes: Some(MAX_LIVE_KEYFRAMES),
             ba_fixed_neighbours: 4,
+            local_mapping_thread: true,
             dynamic_classes: vec![ClassId::BIO],
             max_mask_fraction: 0.25,
             loop_closure: LoopConfig::default(),

@@ -467,6 +467,7 @@ impl MonoTracker {
             first_kf.point_of[i] = Some(index);
             second_kf.point_of[j] = Some(index);
         }
+        self.settle_local_mapping()?;
         self.settle_loop_verification()?;
         self.map_origin_keyframe = self.map.keyframes.len();
         self.map.keyframes.push(first_kf);
@@ -569,6 +570,7 @@ impl MonoTracker {
             keyframe.point_of[i] = Some(index);
         }
         self.map.points.iter_mut().for_each(|p| p.observations = 1);
+        self.settle_local_mapping()?;
         self.settle_loop_verification()?;
         self.map.keyframes.push(keyframe);
         self.camera_from_map = Isometry3::identity();

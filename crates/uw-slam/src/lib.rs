@@ -23,7 +23,8 @@
 //!   stereo pair.
 //! - `tracking`: a frame posed against the local map (motion model, guided search, PnP), and
 //!   relocalisation.
-//! - `local_mapping`: keyframes, new points, local bundle adjustment.
+//! - `local_mapping`: keyframes, new points, culling; `local_bundle`: the local bundle
+//!   adjustment, on a thread of its own, finished at the next frame.
 //! - `revisits`: a map bounded by the places seen (keyframes revisiting a covered place are
 //!   culled with the points only they hold).
 //! - [`loop_closure`]: loop detection, verification and the Sim(3) pose graph. Verification
@@ -57,6 +58,7 @@ pub mod features;
 mod flow;
 mod initialisation;
 pub mod kitti;
+mod local_bundle;
 mod local_mapping;
 pub mod loop_closure;
 mod loop_correction;

@@ -1,7 +1,9 @@
 //! Local mapping (ORB-SLAM3's LocalMapping): a new keyframe triangulates its unmatched
 //! features against the previous keyframe's, then the last `ba_window` keyframes and their
-//! points are bundle-adjusted (with older keyframes that see those points held fixed), and the
-//! observations that end far off are dropped. Loop detection follows ([`crate::loop_closure`]).
+//! points are bundle-adjusted (with older keyframes that see those points held fixed, on a
+//! thread of its own: `local_bundle.rs`), the observations that end far off are dropped, and
+//! the keyframe leaving the window is culled or slimmed. Loop detection follows
+//! ([`crate::loop_closure`]).
 
 use std::collections::HashMap;
 
@@ -9,21 +11,15 @@ use nalgebra::Isometry3;
 use uw_core::{Detection, Timestamp};
 
 use crate::SlamError;
-use crate::bundle::{BundleConfig, Observation};
 use crate::features::{Descriptor, Features, MATCH_RATIO, match_mutual};
-use crate::map::{Keyframe, project};
+use crate::map::Keyframe;
 use crate::tracker::MonoTracker;
 
-/// A young map, with no older keyframes to hold it, fixes this many window keyframes (gauge
-/// and scale); otherwise the oldest alone is fixed.
-const YOUNG_MAP_FIXED_KEYFRAMES: usize = 2;
 /// Keyframe culling ([`MonoTracker::is_redundant`]): ORB-SLAM's 90 % and 3 observers, among
 /// the live keyframes from this many before the keyframe to the newest.
 const CULL_REDUNDANT_FRACTION: f64 = 0.9;
 const CULL_MIN_OTHER_OBSERVERS: usize = 3;
 const CULL_NEIGHBOURS: usize = 16;
-/// Observations reprojecting farther than this many Huber widths after adjustment are dropped.
-const OUTLIER_HUBER_WIDTHS: f64 = 2.0;
 
 impl MonoTracker {
     pub(crate) fn make_keyframe(
@@ -35,6 +31,7 @@ impl MonoTracker {
         followed: Option<&[(usize, usize)]>,
         detections: &[Detection],
     ) -> Result<(), SlamError> {
+        self.settle_local_mapping()?;
         // Before this keyframe culls: the ends of a loop edge just verified are spared.
         self.settle_loop_verification()?;
         let mut point_of = vec![None; features.len()];
@@ -98,9 +95,9 @@ impl MonoTracker {
             culled: false,
         });
         self.frames_since_keyframe = 0;
-        self.local_bundle_adjustment();
-        self.retire_keyframe_leaving_window();
-        self.close_loop()
+        // The rest of the keyframe's upkeep (adjustment, culling, loop search) is finished by
+        // `settle_local_mapping` before anything reads the map again (`local_bundle.rs`).
+        self.start_local_mapping()
     }
 
     /// What happens to the keyframe that has just left the bundle-adjustment window: it is
@@ -225,121 +222,6 @@ impl MonoTracker {
             .filter(|&&c| c >= CULL_MIN_OTHER_OBSERVERS)
             .count();
         counted > 0 && redundant as f64 >= CULL_REDUNDANT_FRACTION * counted as f64
-    }
-
-    /// Bundle adjustment of the last `ba_window` keyframes and their points, with up to
-    /// `ba_fixed_neighbours` older keyframes that see those points held fixed. Observations
-    /// that end far off are dropped.
-    pub(crate) fn local_bundle_adjustment(&mut self) {
-        let n = self.map.keyframes.len();
-        let window = self.config.ba_window.min(n);
-        if window < 3 {
-            return;
-        }
-        let first = n - window;
-        // The window's points by slot, as a dense index over every point: the search for
-        // older keyframes below looks up each of their points, and at the keyframe cap that is
-        // up to a million lookups a keyframe (a hash map's took tens of milliseconds).
-        let mut slot_of: Vec<Option<u32>> = vec![None; self.map.points.len()];
-        let mut window_points: Vec<usize> = Vec::new();
-        let mut points = Vec::new();
-        let mut obs = Vec::new();
-        for (w, kf) in self.map.keyframes[first..].iter().enumerate() {
-            for (f, p) in kf.point_of.iter().enumerate() {
-                let Some(p) = *p else { continue };
-                let slot = match slot_of[p] {
-                    Some(slot) => slot as usize,
-                    None => {
-                        slot_of[p] = Some(points.len() as u32);
-                        window_points.push(p);
-                        points.push(self.map.points[p].position);
-                        points.len() - 1
-                    }
-                };
-                let (x, y) = kf.features.points[f];
-                obs.push(Observation {
-                    pose: w,
-                    point: slot,
-                    pixel: (f64::from(x), f64::from(y)),
-                });
-            }
-        }
-        let mut poses: Vec<Isometry3<f64>> = self.map.keyframes[first..]
-            .iter()
-            .map(|k| k.camera_from_map)
-            .collect();
-        // Older keyframes that see the window's points join, fixed, as in ORB-SLAM's local BA:
-        // their observations tie the window to the map behind it, which holds the scale (4 of
-        // them: KITTI 07 0.31 -> 0.23 m APE, calm preset seed 3 0.061 -> 0.017 m). Then the
-        // oldest window keyframe alone is fixed; a young map, with no older keyframes, fixes
-        // two (gauge and scale).
-        let mut outside = 0;
-        for older in (0..first).rev() {
-            if outside >= self.config.ba_fixed_neighbours {
-                break;
-            }
-            let kf = &self.map.keyframes[older];
-            let pose = window + outside;
-            let seen = kf.point_of.iter().enumerate().filter_map(|(f, p)| {
-                let slot = slot_of[(*p)?]? as usize;
-                let (x, y) = kf.features.points[f];
-                Some(Observation {
-                    pose,
-                    point: slot,
-                    pixel: (f64::from(x), f64::from(y)),
-                })
-            });
-            let before = obs.len();
-            obs.extend(seen);
-            if obs.len() > before {
-                poses.push(kf.camera_from_map);
-                outside += 1;
-            }
-        }
-        let fixed_in_window = if outside > 0 {
-            1
-        } else {
-            YOUNG_MAP_FIXED_KEYFRAMES
-        };
-        // A map started after a loss shares no point with the old one: its first two
-        // keyframes hold its gauge and scale as a young map's do.
-        let origin = self.map_origin_keyframe..self.map_origin_keyframe + YOUNG_MAP_FIXED_KEYFRAMES;
-        let fixed: Vec<bool> = (0..window + outside)
-            .map(|w| w < fixed_in_window || w >= window || origin.contains(&(first + w)))
-            .collect();
-        crate::bundle::adjust(
-            &self.intrinsics,
-            &mut poses,
-            &fixed,
-            &mut points,
-            &obs,
-            &BundleConfig::default(),
-        );
-        for (kf, pose) in self.map.keyframes[first..].iter_mut().zip(&poses) {
-            kf.camera_from_map = *pose;
-        }
-        for (&p, position) in window_points.iter().zip(&points) {
-            self.map.points[p].position = *position;
-        }
-        let limit = OUTLIER_HUBER_WIDTHS * BundleConfig::default().huber_px;
-        for kf in &mut self.map.keyframes[first..] {
-            for (f, p) in kf.point_of.iter_mut().enumerate() {
-                let Some(index) = *p else { continue };
-                let (x, y) = kf.features.points[f];
-                let good = project(
-                    &self.intrinsics,
-                    &kf.camera_from_map,
-                    &self.map.points[index].position,
-                )
-                .is_some_and(|q| (q.x - f64::from(x)).hypot(q.y - f64::from(y)) <= limit);
-                if !good {
-                    *p = None;
-                }
-            }
-        }
-        if let Some(last) = self.map.keyframes.last() {
-            self.camera_from_map = last.camera_from_map;
-        }
     }
 }
 
@@ -469,6 +351,7 @@ mod tests {
         features.angles.extend(new.angles);
         features.descriptors.extend(new.descriptors);
         t.make_keyframe(stamp(2.0)?, &features, third, &inliers, None, &[])?;
+        t.settle_local_mapping()?;
         assert_eq!(t.map.keyframes.len(), 3);
         let added = &t.map.points[before..];
         assert!(

@@ -98,8 +98,9 @@ pub(crate) fn camera_at(position: Vector3<f64>) -> Isometry3<f64> {
 }
 
 /// Puts the scene's points into the tracker's map at their true positions and a keyframe at
-/// `camera_from_map` seeing them; returns the map index of each scene point. A loop
-/// verification in progress is settled first, as a new keyframe does.
+/// `camera_from_map` seeing them; returns the map index of each scene point. The last
+/// keyframe's upkeep and a loop verification in progress are settled first, as a new keyframe
+/// does.
 pub(crate) fn add_keyframe(
     tracker: &mut MonoTracker,
     scene: &Scene,
@@ -107,6 +108,7 @@ pub(crate) fn add_keyframe(
     camera_from_map: Isometry3<f64>,
     stamp_s: f64,
 ) -> TestResult {
+    tracker.settle_local_mapping()?;
     tracker.settle_loop_verification()?;
     point_index.resize(scene.points.len(), None);
     let (features, seen) = scene.seen_from(&camera_from_map);

@@ -78,6 +78,9 @@ pub struct MonoTracker {
     pub(crate) loop_closures: Vec<LoopClosure>,
     /// A verified loop whose pose graph is being optimised (`loop_correction.rs`).
     pub(crate) pending_correction: Option<crate::loop_correction::PendingCorrection>,
+    /// The newest keyframe's bundle adjustment and upkeep, finished at the next frame
+    /// (`local_bundle.rs`).
+    pub(crate) pending_local_mapping: Option<crate::local_bundle::PendingLocalMapping>,
     /// A keyframe's loop candidates being verified (`loop_verification.rs`).
     pub(crate) pending_verification: Option<crate::loop_verification::PendingVerification>,
     /// Verified loops refused (see [`Self::refused_loops`]).
@@ -168,6 +171,7 @@ impl MonoTracker {
             loop_edges: Vec::new(),
             loop_closures: Vec::new(),
             pending_correction: None,
+            pending_local_mapping: None,
             pending_verification: None,
             refused_loops: 0,
             loops_paused_until: None,
@@ -424,8 +428,15 @@ impl MonoTracker {
         let (grey, mut mask) = self.grey_and_mask(frame, detections)?;
         self.mask_overlays(&grey, &mut mask)?;
         let interval_s = self.last_stamp.map(|last| frame.stamp - last);
+        // The last keyframe's upkeep finishes here, before anything reads the map: before
+        // optical flow projects map points, else after extraction, which it overlaps.
+        if self.flow_on {
+            self.settle_local_mapping()?;
+        }
+        let (mut features, links) =
+            self.features_of(&grey, &mask, &self.predicted_motion(interval_s))?;
+        self.settle_local_mapping()?;
         let motion = self.predicted_motion(interval_s);
-        let (mut features, links) = self.features_of(&grey, &mask, &motion)?;
         self.last_stamp = Some(frame.stamp);
         self.frame_index += 1;
         self.last_inliers.clear();
@@ -610,7 +621,7 @@ impl MonoTracker {
 
     /// Starts the flow chains at the newest keyframe's features that have no map point (this
     /// frame is that keyframe).
-    fn chain_from_newest_keyframe(&mut self) {
+    pub(crate) fn chain_from_newest_keyframe(&mut self) {
         self.keyframe_chains = self.map.keyframes.last().map_or_else(Vec::new, |kf| {
             (0..kf.point_of.len())
                 .filter(|&k| kf.point_of[k].is_none())
@@ -620,7 +631,7 @@ impl MonoTracker {
     }
 
     /// The newest keyframe's `(map point, feature)` pairs.
-    fn newest_keyframe_points(&self) -> Vec<(usize, usize)> {
+    pub(crate) fn newest_keyframe_points(&self) -> Vec<(usize, usize)> {
         self.map.keyframes.last().map_or_else(Vec::new, |k| {
             k.point_of
                 .iter()
@@ -631,7 +642,7 @@ impl MonoTracker {
     }
 
     /// The `(map point, feature)` pairs this frame tracked, for optical flow into the next.
-    fn remember_tracks(&mut self, inliers: &[(usize, usize)]) {
+    pub(crate) fn remember_tracks(&mut self, inliers: &[(usize, usize)]) {
         self.previous_tracks = inliers.to_vec();
     }
 
@@ -683,12 +694,8 @@ impl MonoTracker {
             || (inliers.len() as f64) < self.config.keyframe_tracked_ratio * reference as f64;
         if is_keyframe {
             let chains = self.flow_on.then_some(chains);
+            // Flow's tracks and chains from it are set when its upkeep finishes.
             self.make_keyframe(stamp, features, pose, &inliers, chains, detections)?;
-            // Flow follows the points this keyframe has just triangulated too, not only those
-            // it tracked: else the next frame finds the new points only by descriptor, which
-            // repetitive texture defeats, and counts them as lost.
-            self.remember_tracks(&self.newest_keyframe_points());
-            self.chain_from_newest_keyframe();
         } else {
             self.keyframe_chains = chains.to_vec();
         }
@@ -726,7 +733,8 @@ impl Tracker for MonoTracker {
     }
 
     fn finish(&mut self) {
-        // A verification error at the end has no frame to report it on: the loop is dropped.
+        // An error at the end has no frame to report it on: the keyframe's loop is dropped.
+        let _ = self.settle_local_mapping();
         let _ = self.settle_loop_verification();
         self.finish_loop_correction();
     }

@@ -1,7 +1,7 @@
 //! uw-slam on rendered uw-sim missions: tracking rate and accuracy on the calm preset, and
 //! recovery by relocalisation after the camera goes blank for a second.
 
-use uw_core::TrackingState;
+use uw_core::{Tracker, TrackingState};
 use uw_sim::{Preset, SimConfig, Simulation};
 use uw_slam::{MonoTracker, SlamConfig};
 use uw_traj::Alignment;
@@ -130,5 +130,55 @@ fn gravity_resolves_a_planar_start() -> TestResult {
     // Without gravity this start still goes wrong (the limitation the hint removes); if that
     // is fixed, this bound is what to update.
     assert!(ape[1] > 0.05, "APE {:.2} % without gravity", 100.0 * ape[1]);
+    Ok(())
+}
+
+/// Local bundle adjustment on its own thread, finished at the next frame, leaves the map and
+/// every frame but the keyframes' own to the bit as adjusting at the keyframe does: a result
+/// applied a frame late, or read before it lands, fails here.
+#[test]
+fn local_mapping_on_a_thread_changes_only_the_keyframe_frames_poses() -> TestResult {
+    let mut config = SimConfig::preset(Preset::Current, 1);
+    config.duration_s = 20.0;
+    let sim = Simulation::new(config)?;
+    let mut runs = Vec::new();
+    for on_thread in [true, false] {
+        let config = SlamConfig {
+            local_mapping_thread: on_thread,
+            ..SlamConfig::default()
+        };
+        let mut tracker = MonoTracker::new(*sim.intrinsics(), config)?;
+        let run = common::track(&sim, &mut tracker, common::Feed::default())?;
+        runs.push((run, tracker.keyframe_poses(), tracker.map_points()));
+    }
+    let [
+        (threaded, threaded_keyframes, threaded_map),
+        (inline, inline_keyframes, inline_map),
+    ] = <[_; 2]>::try_from(runs).map_err(|_| "two runs")?;
+    assert_eq!(threaded.states, inline.states);
+    assert_eq!(threaded_keyframes, inline_keyframes);
+    assert!(threaded_map == inline_map, "the maps differ");
+    let keyframe_stamps: Vec<_> = inline_keyframes.iter().map(|k| k.stamp).collect();
+    let (mut same, mut moved) = (0, 0);
+    for (a, b) in threaded.estimate.poses.iter().zip(&inline.estimate.poses) {
+        assert_eq!(a.stamp, b.stamp);
+        if keyframe_stamps.contains(&a.stamp) {
+            moved += usize::from(a.world_from_body != b.world_from_body);
+        } else {
+            assert_eq!(
+                a.world_from_body, b.world_from_body,
+                "frame at {:?}",
+                a.stamp
+            );
+            same += 1;
+        }
+    }
+    eprintln!(
+        "current seed 1, 20 s: {} keyframes, {moved} keyframe frames report tracking's pose, \
+         {same} other frames identical",
+        keyframe_stamps.len()
+    );
+    // The thread ran: the keyframe frames report tracking's pose, not the adjusted one.
+    assert!(moved > keyframe_stamps.len() / 2, "{moved} moved");
     Ok(())
 }

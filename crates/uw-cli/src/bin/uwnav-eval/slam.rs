@@ -355,8 +355,9 @@ pub fn evaluate(args: &SlamArgs, out: &Path) -> Result<SlamResult> {
         }
     }
     bar.finish_and_clear();
-    // A loop correction still being optimised goes into the keyframes and the map.
-    tracker.finish_loop_correction();
+    // The last keyframe's adjustment, a loop verification and a correction still running go
+    // into the keyframes and the map.
+    tracker.finish();
     estimate.poses.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
     // A frame posed late was reported initialising, or lost where it started a new map:
     // counted from the final states.
