@@ -189,6 +189,23 @@ def parse_paste(pairs: list[str]) -> dict[int, float]:
     return out
 
 
+def parse_cls_weight(pairs: list[str]) -> dict[int, float]:
+    """`CLASS=W` pairs (a class id or name, a finite weight above 0)."""
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        cls = class_of(key)
+        try:
+            weight = float(value)
+        except ValueError:
+            weight = float("nan")
+        if not sep or cls not in NAMES or not 0 < weight < float("inf"):
+            raise SystemExit(f"--cls-weight {pair!r}: expected CLASS=W, CLASS one of "
+                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, W above 0")
+        out[cls] = weight
+    return out
+
+
 def oversampled_list(train_list: Path, factors: dict[int, int], out: Path) -> Path:
     """The image list with each image repeated by the largest factor of the classes it shows
     (darknet labels beside the images; an image without a label file shows none): class-
@@ -311,6 +328,14 @@ def main() -> None:
         "training images (box copy-paste, training/box_paste.py), e.g. bio=0.5 (repeatable; "
         "needs --train-list; a resumed run keeps its own)",
     )
+    p.add_argument(
+        "--cls-weight",
+        action="append",
+        default=[],
+        metavar="CLASS=W",
+        help="weight of CLASS's positive term in the classification loss, e.g. bio=3 "
+        "(repeatable; any network; a resumed run keeps its own)",
+    )
     p.add_argument("--out", type=Path, help="where the ONNX, .pt and .json go (not with --save-checkpoint)")
     p.add_argument(
         "--resume",
@@ -346,6 +371,7 @@ def main() -> None:
     begun_file = json.loads(start_file.read_text()) if a.resume and start_file.is_file() else {}
     oversample = {int(k): v for k, v in begun_file.get("oversample", {}).items()} if a.resume else parse_oversample(a.oversample)
     paste = {int(k): v for k, v in begun_file.get("paste", {}).items()} if a.resume else parse_paste(a.paste)
+    cls_weight = {int(k): v for k, v in begun_file.get("cls_weight", {}).items()} if a.resume else parse_cls_weight(a.cls_weight)
     if (oversample or paste) and not a.train_list:
         raise SystemExit("--oversample and --paste need --train-list (cargo xtask train passes it)")
     train_list = oversampled_list(a.train_list, oversample, run) if oversample else a.train_list
@@ -370,11 +396,12 @@ def main() -> None:
     from ultralytics.models.yolo.detect import DetectionTrainer
 
     trainer_class = None
-    if weights or occlusion != 1.0:
+    if weights or occlusion != 1.0 or cls_weight:
         from uw_loss import use_uw_loss
 
         class_weights = [float(w) for w in (weights or "1,1,1").split(",")]
-        trainer_class = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None)
+        cls_positive = [cls_weight.get(c, 1.0) for c in sorted(NAMES)]
+        trainer_class = use_uw_loss(DetectionTrainer, class_weights, occlusion, str(a.boxes) if a.boxes else None, cls_positive)
     for cls, prob in paste.items():
         from box_paste import use_box_paste
 
@@ -384,7 +411,7 @@ def main() -> None:
     # What a fresh start was given, so the metadata of a resumed run says how it began, and
     # the wall-clock time of every leg, so it says what the whole run cost.
     if not a.resume:
-        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion, "oversample": oversample, "paste": paste}))
+        start_file.write_text(json.dumps({"hyp": hyp, "class_weights": weights, "occlusion": occlusion, "oversample": oversample, "paste": paste, "cls_weight": cls_weight}))
         legs_file.write_text("[]")
     begun = begun_file or (json.loads(start_file.read_text()) if start_file.is_file() else {"hyp": hyp})
     start = time.time()
@@ -448,6 +475,7 @@ def main() -> None:
         "hyperparameters": begun["hyp"] or "ultralytics defaults",
         "oversample": {NAMES[c]: f for c, f in oversample.items()} or None,
         "box_paste": {NAMES[c]: p for c, p in paste.items()} or None,
+        "cls_loss_positive_weights": {NAMES[c]: w for c, w in cls_weight.items()} or None,
     }
     (a.out / f"{name}.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))

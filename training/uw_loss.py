@@ -1,4 +1,5 @@
-"""The improved network's box loss: CIoU (and DFL) weighted per class and per occlusion.
+"""The improved network's box loss: CIoU (and DFL) weighted per class and per occlusion; and,
+for any network, the classification loss's positive term weighted per class (`--cls-weight`).
 
 Each positive anchor's box-loss weight is multiplied by
   w_class(c) * (1 + (w_occ - 1) * occluded)
@@ -13,7 +14,7 @@ in the class column, which every transform keeps aligned with its box: an occlud
 is tagged with +OCCLUDED_TAG (`tag_occluded`) and the loss splits it off again before
 assignment. Classes stay integral everywhere else: `get_class_counts` floors them.
 
-`use_uw_loss(trainer_class, class_weights, occlusion_weight, boxes)` returns a DetectionTrainer
+`use_uw_loss(trainer_class, class_weights, occlusion_weight, boxes, cls_positive_weights)` returns a DetectionTrainer
 subclass that tags its training labels and whose models build this loss.
 """
 
@@ -97,10 +98,16 @@ class _OcclusionAwareAssigner(nn.Module):
 
 
 class UWDetectionLoss(v8DetectionLoss):
-    def __init__(self, model, class_weights, occlusion_weight: float):
+    def __init__(self, model, class_weights, occlusion_weight: float, cls_positive_weights=(1.0, 1.0, 1.0)):
         super().__init__(model)
         self.bbox_loss = WeightedBboxLoss(self.reg_max, torch.tensor(class_weights), occlusion_weight).to(self.device)
         self.assigner = _OcclusionAwareAssigner(self.assigner, self.bbox_loss)
+        if any(w != 1.0 for w in cls_positive_weights):
+            # The classification BCE with each class's positive term weighted (its last axis is
+            # the class): an anchor of a rare class scored low costs more, which aims at its
+            # recall; its negatives, and other classes' images, cost what they did.
+            pos_weight = torch.tensor(cls_positive_weights, dtype=torch.float32, device=self.device)
+            self.bce = nn.BCEWithLogitsLoss(reduction="none", pos_weight=pos_weight)
 
     def get_assigned_targets_and_loss(self, preds, batch, **assign_kwargs):
         cls, occluded = split_occlusion(batch["cls"].view(-1, 1))
@@ -117,18 +124,20 @@ class UWDetectionModel(DetectionModel):
 
     box_class_weights = (1.0, 1.0, 1.0)
     occlusion_weight = 1.0
+    cls_positive_weights = (1.0, 1.0, 1.0)
 
     def init_criterion(self):
-        return UWDetectionLoss(self, self.box_class_weights, self.occlusion_weight)
+        return UWDetectionLoss(self, self.box_class_weights, self.occlusion_weight, self.cls_positive_weights)
 
 
-def use_uw_loss(trainer_class, class_weights, occlusion_weight: float = 1.0, boxes: str | None = None):
+def use_uw_loss(trainer_class, class_weights, occlusion_weight: float = 1.0, boxes: str | None = None, cls_positive_weights=(1.0, 1.0, 1.0)):
     class UWTrainer(trainer_class):
         def get_model(self, cfg=None, weights=None, verbose=True):
             model = super().get_model(cfg, weights, verbose)
             model.__class__ = UWDetectionModel
             model.box_class_weights = tuple(class_weights)
             model.occlusion_weight = occlusion_weight
+            model.cls_positive_weights = tuple(cls_positive_weights)
             return model
 
         def build_dataset(self, img_path, mode="train", batch=None):

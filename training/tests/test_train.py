@@ -165,3 +165,13 @@ def test_a_malformed_oversample_names_itself():
     for bad in ["bio", "fish=2", "bio=0", "1=1.5", "=2"]:
         with pytest.raises(SystemExit, match="--oversample"):
             parse_oversample([bad])
+
+
+def test_class_weights_of_the_classification_loss_are_parsed_and_malformed_ones_named():
+    import pytest
+    from train import parse_cls_weight
+
+    assert parse_cls_weight(["bio=3", "2=1.5"]) == {1: 3.0, 2: 1.5}
+    for bad in ["bio", "bio=0", "bio=-1", "bio=nan", "bio=inf", "fish=2", "bio=x"]:
+        with pytest.raises(SystemExit, match="--cls-weight"):
+            parse_cls_weight([bad])

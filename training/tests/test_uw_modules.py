@@ -164,3 +164,31 @@ def test_uw_loss_reads_occlusion_through_the_assigner():
     box_occluded = criterion(preds, {**batch, "cls": torch.tensor([[1.5], [2.5]])})[1]["box_loss"]
     assert box_plain > 0
     assert torch.allclose(box_occluded, 3 * box_plain, rtol=1e-4)  # same assignment, three times the box loss
+
+
+def test_a_class_positive_weight_raises_only_that_class_s_classification_loss():
+    from uw_loss import UWDetectionModel
+    from ultralytics.cfg import get_cfg
+
+    torch.manual_seed(0)
+    model = build("yolov8n")
+    model.__class__ = UWDetectionModel
+    model.args = get_cfg()
+    model.train()
+    preds = model(torch.rand(2, 3, 128, 128))
+    batch = {
+        "batch_idx": torch.tensor([0.0, 1.0]),
+        "bboxes": torch.tensor([[0.5, 0.5, 0.4, 0.4], [0.3, 0.6, 0.3, 0.5]]),
+    }
+    plain = model.init_criterion()
+    model.cls_positive_weights = (1.0, 3.0, 1.0)
+    weighted = model.init_criterion()
+    for cls, raised in ((torch.tensor([[1.0], [1.0]]), True), (torch.tensor([[2.0], [0.0]]), False)):
+        before = plain(preds, {**batch, "cls": cls})[1]
+        after = weighted(preds, {**batch, "cls": cls})[1]
+        for key in ("box_loss", "dfl_loss"):
+            assert torch.allclose(after[key], before[key])
+        if raised:
+            assert after["cls_loss"] > 1.05 * before["cls_loss"]  # bio's positives count three times
+        else:
+            assert torch.allclose(after["cls_loss"], before["cls_loss"])  # no bio box: as before
