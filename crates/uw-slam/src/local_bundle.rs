@@ -21,7 +21,7 @@ use crate::tracker::MonoTracker;
 
 /// A young map, with no older keyframes to hold it, fixes this many window keyframes (gauge
 /// and scale); otherwise the oldest alone is fixed.
-pub(crate) const YOUNG_MAP_FIXED_KEYFRAMES: usize = 2;
+const YOUNG_MAP_FIXED_KEYFRAMES: usize = 2;
 /// Observations reprojecting farther than this many Huber widths after adjustment are dropped.
 const OUTLIER_HUBER_WIDTHS: f64 = 2.0;
 
