@@ -159,51 +159,45 @@ def class_of(key: str) -> int | None:
     return ids.get(key, int(key) if key.isdigit() else None)
 
 
-def parse_oversample(pairs: list[str]) -> dict[int, int]:
-    """`CLASS=FACTOR` pairs (a class id or name, a whole factor of at least 1)."""
+def parse_class_pairs(pairs: list[str], flag: str, name: str, value_of, rule: str) -> dict:
+    """`CLASS=VALUE` pairs of `flag` (a class id or name; `value_of` gives the value, or None
+    where it breaks `rule`)."""
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         cls = class_of(key)
-        if not sep or cls not in NAMES or not value.isdigit() or int(value) < 1:
-            raise SystemExit(f"--oversample {pair!r}: expected CLASS=FACTOR, CLASS one of "
-                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, FACTOR 1 or more")
-        out[cls] = int(value)
+        parsed = value_of(value) if sep else None
+        if cls not in NAMES or parsed is None:
+            raise SystemExit(f"{flag} {pair!r}: expected CLASS={name}, CLASS one of "
+                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, {name} {rule}")
+        out[cls] = parsed
     return out
+
+
+def float_within(value: str, low: float, high: float, high_included: bool) -> float | None:
+    """`value` as a float in (low, high] or (low, high); None otherwise (NaN included)."""
+    try:
+        x = float(value)
+    except ValueError:
+        return None
+    return x if low < x and (x <= high if high_included else x < high) else None
+
+
+def parse_oversample(pairs: list[str]) -> dict[int, int]:
+    """`CLASS=FACTOR` pairs (a class id or name, a whole factor of at least 1)."""
+    return parse_class_pairs(pairs, "--oversample", "FACTOR",
+                             lambda v: int(v) if v.isdigit() and int(v) >= 1 else None, "1 or more")
 
 
 def parse_paste(pairs: list[str]) -> dict[int, float]:
     """`CLASS=P` pairs (a class id or name, a probability in (0, 1])."""
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        cls = class_of(key)
-        try:
-            prob = float(value)
-        except ValueError:
-            prob = float("nan")
-        if not sep or cls not in NAMES or not 0 < prob <= 1:
-            raise SystemExit(f"--paste {pair!r}: expected CLASS=P, CLASS one of "
-                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, P in (0, 1]")
-        out[cls] = prob
-    return out
+    return parse_class_pairs(pairs, "--paste", "P", lambda v: float_within(v, 0.0, 1.0, True), "in (0, 1]")
 
 
 def parse_cls_weight(pairs: list[str]) -> dict[int, float]:
     """`CLASS=W` pairs (a class id or name, a finite weight above 0)."""
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        cls = class_of(key)
-        try:
-            weight = float(value)
-        except ValueError:
-            weight = float("nan")
-        if not sep or cls not in NAMES or not 0 < weight < float("inf"):
-            raise SystemExit(f"--cls-weight {pair!r}: expected CLASS=W, CLASS one of "
-                             f"{', '.join(f'{k} ({v})' for k, v in NAMES.items())}, W above 0")
-        out[cls] = weight
-    return out
+    return parse_class_pairs(pairs, "--cls-weight", "W",
+                             lambda v: float_within(v, 0.0, float("inf"), False), "above 0")
 
 
 def oversampled_list(train_list: Path, factors: dict[int, int], out: Path) -> Path:

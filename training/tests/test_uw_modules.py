@@ -143,15 +143,15 @@ def test_occlusion_flags_ride_in_the_class_column():
     assert occ.flatten().tolist() == [1.0, 0.0, 1.0]
 
 
-def test_uw_loss_reads_occlusion_through_the_assigner():
+def weighted_loss_inputs(arch: str):
+    """A network of `arch` with the weighted loss, its training outputs on two random images,
+    and a batch of one box in each (their classes to be added)."""
     from uw_loss import UWDetectionModel
-
-    torch.manual_seed(0)
-    model = build("uw-yolov8n")
-    model.__class__ = UWDetectionModel
-    model.box_class_weights, model.occlusion_weight = (1.0, 1.0, 1.0), 3.0
     from ultralytics.cfg import get_cfg
 
+    torch.manual_seed(0)
+    model = build(arch)
+    model.__class__ = UWDetectionModel
     model.args = get_cfg()
     model.train()
     preds = model(torch.rand(2, 3, 128, 128))
@@ -159,6 +159,12 @@ def test_uw_loss_reads_occlusion_through_the_assigner():
         "batch_idx": torch.tensor([0.0, 1.0]),
         "bboxes": torch.tensor([[0.5, 0.5, 0.4, 0.4], [0.3, 0.6, 0.3, 0.5]]),
     }
+    return model, preds, batch
+
+
+def test_uw_loss_reads_occlusion_through_the_assigner():
+    model, preds, batch = weighted_loss_inputs("uw-yolov8n")
+    model.box_class_weights, model.occlusion_weight = (1.0, 1.0, 1.0), 3.0
     criterion = model.init_criterion()
     box_plain = criterion(preds, {**batch, "cls": torch.tensor([[1.0], [2.0]])})[1]["box_loss"]
     box_occluded = criterion(preds, {**batch, "cls": torch.tensor([[1.5], [2.5]])})[1]["box_loss"]
@@ -167,19 +173,7 @@ def test_uw_loss_reads_occlusion_through_the_assigner():
 
 
 def test_a_class_positive_weight_raises_only_that_class_s_classification_loss():
-    from uw_loss import UWDetectionModel
-    from ultralytics.cfg import get_cfg
-
-    torch.manual_seed(0)
-    model = build("yolov8n")
-    model.__class__ = UWDetectionModel
-    model.args = get_cfg()
-    model.train()
-    preds = model(torch.rand(2, 3, 128, 128))
-    batch = {
-        "batch_idx": torch.tensor([0.0, 1.0]),
-        "bboxes": torch.tensor([[0.5, 0.5, 0.4, 0.4], [0.3, 0.6, 0.3, 0.5]]),
-    }
+    model, preds, batch = weighted_loss_inputs("yolov8n")
     plain = model.init_criterion()
     model.cls_positive_weights = (1.0, 3.0, 1.0)
     weighted = model.init_criterion()
