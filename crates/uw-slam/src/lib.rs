@@ -47,7 +47,9 @@
 //! undistortion), `nalgebra` (poses), `faer` (the pose graph's sparse Cholesky with a
 //! fill-reducing ordering, which nalgebra-sparse lacks),
 //! `rand` (seeded RANSAC samples, vocabulary training), `serde` (configuration),
-//! `serde_json` (uw-sim's `sim.json` camera), `thiserror`.
+//! `serde_json` (uw-sim's `sim.json` camera), `thiserror`. For tests only: `proptest`
+//! (invariants of the map's bookkeeping), `uw-sim` and `uw-traj` (missions with ground truth
+//! and their scores), `criterion` (the tracking bench).
 
 pub mod bundle;
 pub mod config;

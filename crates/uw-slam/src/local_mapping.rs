@@ -299,8 +299,8 @@ mod tests {
                 add_keyframe(&mut t, &scene, &mut Vec::new(), pose, k as f64)?;
                 if k == 3 {
                     let last = t.map.points.len();
-                    for p in &mut t.map.points[last - 100..] {
-                        p.last_seen = 1000;
+                    for p in last - 100..last {
+                        t.map.saw(p, 1000);
                     }
                 }
                 t.retire_keyframe_leaving_window();

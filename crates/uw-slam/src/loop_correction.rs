@@ -245,12 +245,12 @@ impl MonoTracker {
         }
         // The old place joins the local map, so tracking continues against it.
         let candidate = fix.candidate;
-        for old in candidate.saturating_sub(CANDIDATE_NEIGHBOURS)
-            ..=(candidate + CANDIDATE_NEIGHBOURS).min(current)
-        {
-            for p in self.map.keyframes[old].point_of.iter().flatten() {
-                self.map.points[*p].last_seen = self.frame_index;
-            }
+        let joined: Vec<usize> = (candidate.saturating_sub(CANDIDATE_NEIGHBOURS)
+            ..=(candidate + CANDIDATE_NEIGHBOURS).min(current))
+            .flat_map(|old| self.map.keyframes[old].point_of.iter().flatten().copied())
+            .collect();
+        for p in joined {
+            self.map.saw(p, self.frame_index);
         }
         // The newest frame moves with the newest keyframe.
         let newest = corrections[corrections.len() - 1];

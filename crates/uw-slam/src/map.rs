@@ -2,6 +2,8 @@
 //! and reference keyframe; keyframes with their features and the point each one sees; and
 //! two-view triangulation with the checks every new point passes.
 
+use std::collections::BTreeSet;
+
 use nalgebra::{Isometry3, Point2, Point3};
 use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Vector};
@@ -58,9 +60,45 @@ pub(crate) struct Map {
     /// Slots of removed points that no keyframe refers to any more (`revisits.rs`), reused by
     /// new points.
     pub(crate) free_slots: Vec<usize>,
+    /// Every point whose `last_seen` was set since it last went stale, in index order: a
+    /// superset of the local map ([`Map::local_points`]), so that a search of the local map
+    /// costs the local map and not every slot of a long mission's map.
+    recently_seen: BTreeSet<usize>,
 }
 
 impl Map {
+    /// Point `p` seen at frame `frame_index`.
+    pub(crate) fn saw(&mut self, p: usize, frame_index: usize) {
+        self.points[p].last_seen = frame_index;
+        self.recently_seen.insert(p);
+    }
+
+    /// The local map at frame `frame_index`, in index order: live points seen within the last
+    /// `local_map_frames` frames.
+    pub(crate) fn local_points(
+        &self,
+        frame_index: usize,
+        local_map_frames: usize,
+    ) -> impl Iterator<Item = usize> + '_ {
+        self.recently_seen
+            .iter()
+            .copied()
+            .filter(move |&p| self.is_local(p, frame_index, local_map_frames))
+    }
+
+    /// Drops from [`Map::local_points`]'s candidates the points that are dead or stale at
+    /// `frame_index`; frames only move on, so they come back only when seen again.
+    pub(crate) fn forget_stale(&mut self, frame_index: usize, local_map_frames: usize) {
+        let mut seen = std::mem::take(&mut self.recently_seen);
+        seen.retain(|&p| self.is_local(p, frame_index, local_map_frames));
+        self.recently_seen = seen;
+    }
+
+    fn is_local(&self, p: usize, frame_index: usize, local_map_frames: usize) -> bool {
+        let point = &self.points[p];
+        point.alive && frame_index.saturating_sub(point.last_seen) <= local_map_frames
+    }
+
     pub(crate) fn alive_points(&self) -> usize {
         self.points.iter().filter(|p| p.alive).count()
     }
@@ -139,7 +177,7 @@ impl MonoTracker {
             point.class_votes[c] += 1;
             point.priority = d.cleaning_priority;
         }
-        match self.map.free_slots.pop() {
+        let slot = match self.map.free_slots.pop() {
             Some(slot) => {
                 self.map.points[slot] = point;
                 slot
@@ -148,7 +186,9 @@ impl MonoTracker {
                 self.map.points.push(point);
                 self.map.points.len() - 1
             }
-        }
+        };
+        self.map.saw(slot, self.frame_index);
+        slot
     }
 
     /// Triangulates matches `(i in a, j in b)` between two posed views; returns those passing
@@ -231,10 +271,73 @@ impl MonoTracker {
 #[cfg(test)]
 mod tests {
     use nalgebra::Vector3;
+    use proptest::prelude::*;
     use uw_core::{BoundingBox, ClassId};
 
     use super::*;
     use crate::test_scene::{Scene, TestResult, camera_at, tracker};
+
+    /// One step of a map's life for [`local_points_are_those_a_full_scan_finds`].
+    #[derive(Debug, Clone)]
+    enum Step {
+        Saw(usize),
+        Died(usize),
+        NextFrame,
+    }
+
+    fn step() -> impl Strategy<Value = Step> {
+        prop_oneof![
+            (0..POINTS).prop_map(Step::Saw),
+            (0..POINTS).prop_map(Step::Died),
+            Just(Step::NextFrame),
+        ]
+    }
+
+    const POINTS: usize = 40;
+    const LOCAL_MAP_FRAMES: usize = 3;
+
+    proptest! {
+        /// The kept candidates give the local map a scan of every slot would give, in the
+        /// same order, whatever is seen, dies or goes stale.
+        #[test]
+        fn local_points_are_those_a_full_scan_finds(
+            steps in proptest::collection::vec(step(), 0..200),
+        ) {
+            let mut map = Map::default();
+            // Each point made at frame 0, as `MonoTracker::add_point` makes them.
+            for p in 0..POINTS {
+                map.points.push(MapPoint {
+                    position: Point3::origin(),
+                    descriptor: [0; 4],
+                    observations: 2,
+                    last_seen: 0,
+                    class_votes: Vec::new(),
+                    priority: 0.0,
+                    reference_keyframe: 0,
+                    alive: true,
+                });
+                map.saw(p, 0);
+            }
+            let mut frame = 0;
+            for s in steps {
+                match s {
+                    Step::Saw(p) => map.saw(p, frame),
+                    Step::Died(p) => map.points[p].alive = false,
+                    Step::NextFrame => {
+                        frame += 1;
+                        map.forget_stale(frame, LOCAL_MAP_FRAMES);
+                    }
+                }
+                let scanned: Vec<usize> = (0..POINTS)
+                    .filter(|&p| {
+                        map.points[p].alive && frame - map.points[p].last_seen <= LOCAL_MAP_FRAMES
+                    })
+                    .collect();
+                let kept: Vec<usize> = map.local_points(frame, LOCAL_MAP_FRAMES).collect();
+                prop_assert_eq!(kept, scanned);
+            }
+        }
+    }
 
     /// Pairs of feature indices in `a` and `b` that see the same scene point.
     fn common(a: &[usize], b: &[usize]) -> Vec<(usize, usize)> {

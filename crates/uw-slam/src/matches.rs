@@ -70,13 +70,9 @@ impl MonoTracker {
     /// searched against (live, seen within `local_map_frames`): what a frame-to-map match
     /// could have found.
     pub fn local_map_observations(&self) -> Vec<Observation> {
-        let points: Vec<usize> = (0..self.map.points.len())
-            .filter(|&p| {
-                let point = &self.map.points[p];
-                point.alive
-                    && self.frame_index.saturating_sub(point.last_seen)
-                        <= self.config.local_map_frames
-            })
+        let points: Vec<usize> = self
+            .map
+            .local_points(self.frame_index, self.config.local_map_frames)
             .collect();
         self.reference_observations(&points)
             .into_iter()

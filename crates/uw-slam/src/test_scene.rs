@@ -125,7 +125,9 @@ pub(crate) fn add_keyframe(
                 reference_keyframe: tracker.map.keyframes.len(),
                 alive: true,
             });
-            tracker.map.points.len() - 1
+            let index = tracker.map.points.len() - 1;
+            tracker.map.saw(index, tracker.frame_index);
+            index
         });
         point_of.push(Some(index));
     }

@@ -439,6 +439,8 @@ impl MonoTracker {
         let motion = self.predicted_motion(interval_s);
         self.last_stamp = Some(frame.stamp);
         self.frame_index += 1;
+        self.map
+            .forget_stale(self.frame_index, self.config.local_map_frames);
         self.last_inliers.clear();
         self.last_triangulated.clear();
         let result = match self.state {

@@ -88,12 +88,11 @@ impl MonoTracker {
             grid[cy * gw + cx].push(k);
         }
         let mut best_for_feature: Vec<Option<(usize, u32)>> = vec![None; features.len()];
-        for (index, point) in self.map.points.iter().enumerate() {
-            if !point.alive
-                || self.frame_index.saturating_sub(point.last_seen) > self.config.local_map_frames
-            {
-                continue;
-            }
+        for index in self
+            .map
+            .local_points(self.frame_index, self.config.local_map_frames)
+        {
+            let point = &self.map.points[index];
             let Some(q) = project(&self.intrinsics, pose, &point.position) else {
                 continue;
             };
@@ -344,8 +343,8 @@ impl MonoTracker {
         detections: &[Detection],
     ) {
         for &(p, k) in inliers {
+            self.map.saw(p, self.frame_index);
             let point = &mut self.map.points[p];
-            point.last_seen = self.frame_index;
             point.observations += 1;
             if let Some(d) = class_at(detections, features.points[k]) {
                 let c = usize::from(d.class_id.0);
