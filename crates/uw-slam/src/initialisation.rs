@@ -19,6 +19,7 @@ use crate::convert::{camera_matrix, isometry_from_cv};
 use crate::features::{Features, MATCH_RATIO, best_match, match_mutual};
 use crate::map::Keyframe;
 use crate::tracker::{MonoTracker, State};
+use crate::tracking::Repair;
 
 /// RANSAC confidence and iterations of the essential matrix, and its inlier distance, pixels.
 const ESSENTIAL_CONFIDENCE: f64 = 0.999;
@@ -182,7 +183,7 @@ impl MonoTracker {
             // around the map's origin does: every waiting frame was taken near it.
             let mut fix = self.relocalise(&features)?;
             if let (None, Some(origin)) = (&fix, origin) {
-                fix = self.track_from(&features, &[], origin)?;
+                fix = self.track_from(&features, &[], origin, Repair::Never)?;
             }
             if let Some((camera_from_map, _)) = fix {
                 self.late_poses.push(StampedMapPose {

@@ -28,7 +28,7 @@ use crate::features::{Descriptor, Features, MATCH_RATIO, best_match};
 use crate::loop_closure::{CANDIDATE_NEIGHBOURS, LoopFix};
 use crate::loop_correction::VerifiedLoop;
 use crate::tracker::MonoTracker;
-use crate::tracking::{inliers_of, solve_pose};
+use crate::tracking::{Repair, inliers_of, solve_pose};
 use crate::vocabulary::Vocabulary;
 
 /// A consistent candidate of the keyframe, with what its verification reads.
@@ -170,8 +170,14 @@ impl LoopQuery {
             .map(|&(i, j)| (candidate.theirs[j].1, self.ours[i].0))
             .collect();
         let current_point: HashMap<usize, usize> = self.ours.iter().copied().collect();
-        let Some((camera_from_map_old, _)) =
-            solve_pose(&self.intrinsics, &self.features, &pairs, None, position_of)?
+        let Some((camera_from_map_old, _)) = solve_pose(
+            &self.intrinsics,
+            &self.features,
+            &pairs,
+            None,
+            Repair::Never,
+            position_of,
+        )?
         else {
             return Ok(None);
         };

@@ -30,7 +30,7 @@ use crate::flow;
 use crate::initialisation::{InitReference, InitialisationAttempts, MAX_PENDING_FRAMES};
 use crate::loop_closure::{GraphEdge, LoopClosure};
 use crate::map::{Map, project};
-use crate::tracking::UNKNOWN_COVARIANCE;
+use crate::tracking::{Repair, UNKNOWN_COVARIANCE};
 use crate::vocabulary::{BowVector, Vocabulary};
 
 /// What a point optical flow follows stands for.
@@ -662,10 +662,17 @@ impl MonoTracker {
         let tracked = match self.state {
             State::Lost => self.relocalise(features)?,
             // A failed projection search (a jerk the motion model missed) gets a global match
-            // on the same frame before it counts as lost.
-            _ => match self.track_frame(features, followed, motion)? {
+            // on the same frame before it counts as lost, and then the search again with a
+            // PnP fit that ran away from its consensus repaired. Repaired first, the frames
+            // that relocalisation placed (against the best keyframes of the whole map, not
+            // the recent points) go to the local map instead, and a long survey drifts two to
+            // three times as far (docs/results.md, soak, sessions 30-31).
+            _ => match self.track_frame(features, followed, motion, Repair::Never)? {
                 Some(t) => Some(t),
-                None => self.relocalise(features)?,
+                None => match self.relocalise(features)? {
+                    Some(t) => Some(t),
+                    None => self.track_frame(features, followed, motion, Repair::RunAway)?,
+                },
             },
         };
         let Some((pose, inliers)) = tracked else {

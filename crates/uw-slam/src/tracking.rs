@@ -44,6 +44,9 @@ pub(crate) const PNP_INLIER_PX: f64 = 3.0;
 /// Levenberg-Marquardt refinement of a PnP pose: iterations and step size to stop at.
 const PNP_REFINE_ITERATIONS: i32 = 20;
 const PNP_REFINE_EPS: f64 = 1e-9;
+/// A fitted pose that explains fewer than this share of the RANSAC inliers it was fitted to
+/// has run away from them.
+const MIN_KEPT_INLIER_SHARE: f64 = 0.5;
 /// Step of the numerical Jacobian of the covariance, metres and radians.
 const JACOBIAN_STEP: f64 = 1e-6;
 /// Covariance scale reported when the information matrix is singular: unknown.
@@ -140,8 +143,9 @@ impl MonoTracker {
         features: &Features,
         pairs: &[(usize, usize)],
         guess: Option<&Isometry3<f64>>,
+        repair: Repair,
     ) -> Result<Option<PoseFix>, SlamError> {
-        solve_pose(&self.intrinsics, features, pairs, guess, |p| {
+        solve_pose(&self.intrinsics, features, pairs, guess, repair, |p| {
             self.map.points[p].position
         })
     }
@@ -164,8 +168,9 @@ impl MonoTracker {
         features: &Features,
         followed: &[(usize, usize)],
         motion: &Isometry3<f64>,
+        repair: Repair,
     ) -> Result<Option<PoseFix>, SlamError> {
-        self.track_from(features, followed, motion * self.camera_from_map)
+        self.track_from(features, followed, motion * self.camera_from_map, repair)
     }
 
     /// [`Self::track_frame`] from a predicted pose: the local map searched around its
@@ -175,6 +180,7 @@ impl MonoTracker {
         features: &Features,
         followed: &[(usize, usize)],
         predicted: Isometry3<f64>,
+        repair: Repair,
     ) -> Result<Option<PoseFix>, SlamError> {
         // The points optical flow followed first: flow finds the right tile corner where a
         // window search around the prediction finds its neighbours too.
@@ -185,7 +191,7 @@ impl MonoTracker {
         if pairs.len() < 3 * self.config.min_inliers {
             pairs = self.search_local_map(features, &predicted, self.config.search_radius_px * 3.0);
         }
-        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&predicted))? else {
+        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&predicted), repair)? else {
             return Ok(None);
         };
         // Second pass: a tight search with the refined pose finds the points the prediction
@@ -202,7 +208,7 @@ impl MonoTracker {
                 pairs.push((p, k));
             }
         }
-        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&pose))? else {
+        let Some((pose, _)) = self.solve_pose(features, &pairs, Some(&pose), repair)? else {
             return Ok(None);
         };
         let inliers = self.inliers_of(features, &pose, &pairs);
@@ -287,7 +293,7 @@ impl MonoTracker {
             MATCH_RATIO,
         );
         let pairs: Vec<(usize, usize)> = matches.iter().map(|&(k, p)| (alive[p], k)).collect();
-        let Some((pose, _)) = self.solve_pose(features, &pairs, None)? else {
+        let Some((pose, _)) = self.solve_pose(features, &pairs, None, Repair::Never)? else {
             return Ok(None);
         };
         let inliers = self.inliers_of(features, &pose, &pairs);
@@ -378,6 +384,16 @@ fn correspondences(
     (object, image)
 }
 
+/// Whether [`solve_pose`] repairs a RANSAC fit that ran away from its own consensus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Repair {
+    /// The fit as OpenCV returns it.
+    Never,
+    /// A guessed fit that keeps under [`MIN_KEPT_INLIER_SHARE`] of its consensus is solved
+    /// again from the consensus alone (and refused if that keeps as few).
+    RunAway,
+}
+
 /// PnP on `(map point, feature)` pairs, the points placed by `position_of` (a map's, or a
 /// snapshot's on another thread); RANSAC seeded by `guess` when given, then LM on the
 /// inliers. Returns the pose and the inlier pairs.
@@ -386,6 +402,7 @@ pub(crate) fn solve_pose(
     features: &Features,
     pairs: &[(usize, usize)],
     guess: Option<&Isometry3<f64>>,
+    repair: Repair,
     position_of: impl Fn(usize) -> Point3<f64>,
 ) -> Result<Option<PoseFix>, SlamError> {
     if pairs.len() < MIN_PNP_PAIRS {
@@ -424,24 +441,74 @@ pub(crate) fn solve_pose(
         })
         .collect();
     let (object_in, image_in) = correspondences(features, &inlier_pairs, &position_of);
+    if refine_lm(&object_in, &image_in, &k, &mut rvec, &mut tvec)?.is_none() {
+        return Ok(None);
+    }
+    let pose = isometry_from_cv(&rvec, &tvec)?;
+    let keeps_consensus = |pose: &Isometry3<f64>| {
+        inliers_of(intrinsics, features, pose, &inlier_pairs, &position_of).len() as f64
+            >= MIN_KEPT_INLIER_SHARE * inlier_pairs.len() as f64
+    };
+    if repair == Repair::Never || guess.is_none() || keeps_consensus(&pose) {
+        return Ok(Some((pose, inlier_pairs)));
+    }
+    // OpenCV 4.6's RANSAC with a guess fits its consensus from the pose of its last random
+    // sample (its callback writes each sample's pose into the caller's vectors), and that fit
+    // can settle far from the consensus (281 inliers, 1 kept, in a long survey). The
+    // consensus itself is sound.
+    Ok(fit_consensus(&object_in, &image_in, &k)?
+        .filter(|pose| keeps_consensus(pose))
+        .map(|pose| (pose, inlier_pairs)))
+}
+
+/// The pose that sees `object` at `image`, from no start: SQPnP (globally optimal), then
+/// Levenberg-Marquardt; `None` on degenerate input.
+fn fit_consensus(
+    object: &Vector<Point3f>,
+    image: &Vector<Point2f>,
+    k: &Mat,
+) -> Result<Option<Isometry3<f64>>, SlamError> {
+    let (mut rvec, mut tvec) = (Mat::default(), Mat::default());
+    let solved = degenerate_as_none(calib3d::solve_pnp(
+        object,
+        image,
+        k,
+        &core::no_array(),
+        &mut rvec,
+        &mut tvec,
+        false,
+        calib3d::SOLVEPNP_SQPNP,
+    ))?;
+    if solved != Some(true) || refine_lm(object, image, k, &mut rvec, &mut tvec)?.is_none() {
+        return Ok(None);
+    }
+    Ok(Some(isometry_from_cv(&rvec, &tvec)?))
+}
+
+/// Levenberg-Marquardt on the reprojection error of `object` seen at `image`, from and into
+/// `rvec`, `tvec`; `None` on degenerate input.
+fn refine_lm(
+    object: &Vector<Point3f>,
+    image: &Vector<Point2f>,
+    k: &Mat,
+    rvec: &mut Mat,
+    tvec: &mut Mat,
+) -> Result<Option<()>, SlamError> {
     let criteria = TermCriteria::new(
         core::TermCriteria_COUNT + core::TermCriteria_EPS,
         PNP_REFINE_ITERATIONS,
         PNP_REFINE_EPS,
     )?;
-    let refined = degenerate_as_none(calib3d::solve_pnp_refine_lm(
-        &object_in,
-        &image_in,
-        &k,
+    Ok(degenerate_as_none(calib3d::solve_pnp_refine_lm(
+        object,
+        image,
+        k,
         &core::no_array(),
-        &mut rvec,
-        &mut tvec,
+        rvec,
+        tvec,
         criteria,
-    ))?;
-    if refined.is_none() {
-        return Ok(None);
-    }
-    Ok(Some((isometry_from_cv(&rvec, &tvec)?, inlier_pairs)))
+    ))?
+    .map(|_| ()))
 }
 
 /// The `(map point, feature)` pairs within [`PNP_INLIER_PX`] of their projection from `pose`,
@@ -469,8 +536,10 @@ pub(crate) fn inliers_of(
 mod tests {
     use nalgebra::Vector3;
 
+    use proptest::prelude::*;
+
     use super::*;
-    use crate::test_scene::{Scene, TestResult, add_keyframe, tracker};
+    use crate::test_scene::{Scene, TestResult, add_keyframe, intrinsics, tracker};
     use crate::tracker::State;
 
     /// A tracker whose map holds `scene` at its true positions, seen by a keyframe at the
@@ -492,7 +561,7 @@ mod tests {
         );
         let (features, _) = scene.seen_from(&truth);
         let (pose, inliers) = t
-            .track_frame(&features, &[], &Isometry3::identity())?
+            .track_frame(&features, &[], &Isometry3::identity(), Repair::Never)?
             .ok_or("not tracked")?;
         assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         assert!(pose.rotation.angle_to(&truth.rotation) < 1e-5);
@@ -516,7 +585,7 @@ mod tests {
         let (elsewhere, _) = Scene::new(300, 7).seen_from(&truth);
         assert!(t.relocalise(&elsewhere)?.is_none());
         assert!(
-            t.track_frame(&elsewhere, &[], &Isometry3::identity())?
+            t.track_frame(&elsewhere, &[], &Isometry3::identity(), Repair::Never)?
                 .is_none()
         );
         Ok(())
@@ -571,11 +640,57 @@ mod tests {
         for k in (0..n).step_by(3) {
             pairs[k].0 = seen[(k + n / 2) % n];
         }
-        let (pose, inliers) = t.solve_pose(&features, &pairs, None)?.ok_or("no pose")?;
+        let (pose, inliers) = t
+            .solve_pose(&features, &pairs, None, Repair::Never)?
+            .ok_or("no pose")?;
         assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
         assert!(inliers.len() >= n - n.div_ceil(3));
         assert_eq!(t.inliers_of(&features, &pose, &pairs).len(), inliers.len());
         Ok(())
+    }
+
+    #[test]
+    fn a_consensus_is_fitted_without_a_start() -> TestResult {
+        let scene = Scene::new(200, 9);
+        let truth = Isometry3::new(Vector3::new(0.3, -0.1, 0.5), Vector3::new(0.05, -0.2, 0.1));
+        let (features, seen) = scene.seen_from(&truth);
+        let pairs: Vec<(usize, usize)> = (0..features.len()).map(|k| (seen[k], k)).collect();
+        let (object, image) = correspondences(&features, &pairs, &|p| scene.points[p]);
+        let pose =
+            fit_consensus(&object, &image, &camera_matrix(&intrinsics())?)?.ok_or("no pose")?;
+        assert!((pose.translation.vector - truth.translation.vector).norm() < 1e-4);
+        assert!(pose.rotation.angle_to(&truth.rotation) < 1e-5);
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Whatever the guess and however many pairs are wrong, a repaired fit is refused
+        /// rather than returned away from its own consensus.
+        #[test]
+        fn a_repaired_pose_keeps_its_consensus(
+            seed in 0u64..1_000,
+            wrong_every in 2usize..8,
+            guess_m in prop::array::uniform3(-2.0f64..2.0),
+            guess_rad in prop::array::uniform3(-1.5f64..1.5),
+        ) {
+            let scene = Scene::new(150, seed);
+            let truth = Isometry3::new(Vector3::new(0.1, 0.0, -0.2), Vector3::new(0.0, 0.05, 0.0));
+            let (features, seen) = scene.seen_from(&truth);
+            let n = features.len();
+            let mut pairs: Vec<(usize, usize)> = (0..n).map(|k| (seen[k], k)).collect();
+            for k in (0..n).step_by(wrong_every) {
+                pairs[k].0 = seen[(k + n / 2) % n];
+            }
+            let guess = Isometry3::new(Vector3::from(guess_m), Vector3::from(guess_rad)) * truth;
+            let fix = solve_pose(&intrinsics(), &features, &pairs, Some(&guess), Repair::RunAway, |p| scene.points[p])
+                .map_err(|e| TestCaseError::fail(e.to_string()))?;
+            if let Some((pose, inliers)) = fix {
+                let kept = inliers_of(&intrinsics(), &features, &pose, &inliers, |p| scene.points[p]);
+                prop_assert!(kept.len() as f64 >= MIN_KEPT_INLIER_SHARE * inliers.len() as f64,
+                    "{} of {} kept", kept.len(), inliers.len());
+            }
+        }
     }
 
     #[test]
