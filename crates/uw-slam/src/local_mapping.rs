@@ -173,7 +173,7 @@ impl MonoTracker {
             .map
             .points
             .iter()
-            .map(|p| if p.alive { p.last_seen } else { 0 })
+            .map(|p| if p.alive { p.last_seen() } else { 0 })
             .collect();
         let mut stalest: Option<(usize, usize)> = None;
         for k in (0..=retired).filter(|&k| !self.map.keyframes[k].culled && self.may_cull(k)) {

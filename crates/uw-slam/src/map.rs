@@ -27,7 +27,9 @@ pub(crate) struct MapPoint {
     pub(crate) position: Point3<f64>,
     pub(crate) descriptor: Descriptor,
     pub(crate) observations: u32,
-    pub(crate) last_seen: usize,
+    /// The frame it was last seen in: written only by [`Map::saw`], which keeps
+    /// [`Map::local_points`]'s candidates in step.
+    last_seen: usize,
     /// Votes per class id (index), from the boxes it was seen in.
     pub(crate) class_votes: Vec<u32>,
     pub(crate) priority: f32,
@@ -36,6 +38,31 @@ pub(crate) struct MapPoint {
     /// False once fused into an older point by a loop closure, or removed with the culled
     /// keyframe that alone held it (its slot is then reused: `Map::free_slots`).
     pub(crate) alive: bool,
+}
+
+impl MapPoint {
+    /// A point triangulated from `reference_keyframe` (seen in it and one other view), with
+    /// no class votes; not yet seen by any frame until [`Map::saw`] says so.
+    pub(crate) fn new(
+        position: Point3<f64>,
+        descriptor: Descriptor,
+        reference_keyframe: usize,
+    ) -> Self {
+        Self {
+            position,
+            descriptor,
+            observations: 2,
+            last_seen: 0,
+            class_votes: Vec::new(),
+            priority: 0.0,
+            reference_keyframe,
+            alive: true,
+        }
+    }
+
+    pub(crate) fn last_seen(&self) -> usize {
+        self.last_seen
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -161,16 +188,7 @@ impl MonoTracker {
         detections: &[Detection],
         reference_keyframe: usize,
     ) -> usize {
-        let mut point = MapPoint {
-            position,
-            descriptor,
-            observations: 2,
-            last_seen: self.frame_index,
-            class_votes: Vec::new(),
-            priority: 0.0,
-            reference_keyframe,
-            alive: true,
-        };
+        let mut point = MapPoint::new(position, descriptor, reference_keyframe);
         if let Some(d) = class_at(detections, pixel) {
             let c = usize::from(d.class_id.0);
             point.class_votes.resize(c + 1, 0);
@@ -306,16 +324,7 @@ mod tests {
             let mut map = Map::default();
             // Each point made at frame 0, as `MonoTracker::add_point` makes them.
             for p in 0..POINTS {
-                map.points.push(MapPoint {
-                    position: Point3::origin(),
-                    descriptor: [0; 4],
-                    observations: 2,
-                    last_seen: 0,
-                    class_votes: Vec::new(),
-                    priority: 0.0,
-                    reference_keyframe: 0,
-                    alive: true,
-                });
+                map.points.push(MapPoint::new(Point3::origin(), [0; 4], 0));
                 map.saw(p, 0);
             }
             let mut frame = 0;
@@ -330,7 +339,7 @@ mod tests {
                 }
                 let scanned: Vec<usize> = (0..POINTS)
                     .filter(|&p| {
-                        map.points[p].alive && frame - map.points[p].last_seen <= LOCAL_MAP_FRAMES
+                        map.points[p].alive && frame - map.points[p].last_seen() <= LOCAL_MAP_FRAMES
                     })
                     .collect();
                 let kept: Vec<usize> = map.local_points(frame, LOCAL_MAP_FRAMES).collect();

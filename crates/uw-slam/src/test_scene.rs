@@ -115,16 +115,11 @@ pub(crate) fn add_keyframe(
     let mut point_of = Vec::with_capacity(seen.len());
     for &i in &seen {
         let index = *point_index[i].get_or_insert_with(|| {
-            tracker.map.points.push(MapPoint {
-                position: scene.points[i],
-                descriptor: scene.descriptors[i],
-                observations: 2,
-                last_seen: tracker.frame_index,
-                class_votes: Vec::new(),
-                priority: 0.0,
-                reference_keyframe: tracker.map.keyframes.len(),
-                alive: true,
-            });
+            tracker.map.points.push(MapPoint::new(
+                scene.points[i],
+                scene.descriptors[i],
+                tracker.map.keyframes.len(),
+            ));
             let index = tracker.map.points.len() - 1;
             tracker.map.saw(index, tracker.frame_index);
             index
