@@ -122,6 +122,12 @@ pub struct SlamConfig {
     /// camera's long gap need not be motion (the vehicle slowed or stopped), and the stretched
     /// prediction can lead the search past the right match.
     pub retry_motion_hypotheses: bool,
+    /// A frame after an interval unlike the motion model's own is tracked from whichever of
+    /// the model stretched over the interval, its own step and no motion tracks the most
+    /// inliers: on a tiled floor the stretched prediction is followed onto the neighbouring
+    /// tile where the vehicle slowed (`docs/results.md`, SUBVO, session 32). A camera at a
+    /// steady rate never meets such an interval (KITTI 07 and the simulator are unchanged).
+    pub gap_motion_hypotheses: bool,
     /// A loss that relocalisation has not ended after this many seconds (and two frames)
     /// starts a new map from the current frame (one with at least `init_min_matches`
     /// features: a blank view starts none), joined to the old one where it lost track:
@@ -167,6 +173,7 @@ impl Default for SlamConfig {
             flow_fallback_on_loss: true,
             flow_recovery_frames: FLOW_RECOVERY_FRAMES,
             retry_motion_hypotheses: true,
+            gap_motion_hypotheses: true,
             new_map_after_lost_s: Some(NEW_MAP_AFTER_LOST_S),
             static_mask: crate::static_mask::StaticMaskConfig::default(),
         }

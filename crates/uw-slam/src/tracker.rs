@@ -149,6 +149,7 @@ pub struct MonoTracker {
 }
 
 /// What optical flow followed into a frame's features ([`MonoTracker::features_of`]).
+#[derive(Debug, Clone, Default)]
 pub(crate) struct Links {
     /// `(map point, feature)`.
     pub(crate) points: Vec<(usize, usize)>,
@@ -433,10 +434,17 @@ impl MonoTracker {
         if self.flow_on {
             self.settle_local_mapping()?;
         }
-        let (mut features, links) =
+        let (mut features, mut links) =
             self.features_of(&grey, &mask, &self.predicted_motion(interval_s))?;
         self.settle_local_mapping()?;
-        let motion = self.predicted_motion(interval_s);
+        let mut motion = self.predicted_motion(interval_s);
+        if self.config.gap_motion_hypotheses
+            && matches!(self.state, State::Tracking)
+            && self.motion_is_stretched(interval_s)
+        {
+            (features, links, motion) =
+                self.likeliest_gap_motion(&grey, &mask, (features, links), motion)?;
+        }
         self.last_stamp = Some(frame.stamp);
         self.frame_index += 1;
         self.map

@@ -23,7 +23,7 @@ use crate::features::{
     Descriptor, Features, GUIDED_MATCH_RATIO, MATCH_RATIO, best_match, match_mutual,
 };
 use crate::map::{class_at, project};
-use crate::tracker::MonoTracker;
+use crate::tracker::{Links, MonoTracker};
 use crate::vocabulary::Vocabulary;
 
 /// Side of the cells that bucket features for the window search, pixels.
@@ -228,6 +228,51 @@ impl MonoTracker {
             Translation3::from(self.velocity.translation.vector * ratio),
             self.velocity.rotation.powf(ratio),
         )
+    }
+
+    /// After an interval unlike the motion model's own (a low-rate camera's gap), the motion
+    /// whose prediction tracks the frame with the most inliers, with the frame's features from
+    /// it: the model stretched over the interval, the model's own step, or none. A gap need
+    /// not be motion (the vehicle slowed or stopped), and on repetitive texture a prediction a
+    /// tile off is followed onto the neighbouring tile (`docs/results.md`, SUBVO, session 32).
+    pub(crate) fn likeliest_gap_motion(
+        &mut self,
+        grey: &Mat,
+        mask: &Mat,
+        (features, links): (Features, Links),
+        stretched: Isometry3<f64>,
+    ) -> Result<(Features, Links, Isometry3<f64>), SlamError> {
+        let mut candidates = vec![(features, links, stretched)];
+        for motion in [self.velocity, Isometry3::identity()] {
+            // Without flow the features do not depend on the motion.
+            let (features, links) = if self.flow_on {
+                self.features_of(grey, mask, &motion)?
+            } else {
+                (candidates[0].0.clone(), candidates[0].1.clone())
+            };
+            candidates.push((features, links, motion));
+        }
+        let best = self.likeliest_motion(&candidates)?;
+        Ok(candidates.swap_remove(best))
+    }
+
+    /// The index of the `(features, links, motion)` whose prediction tracks the most inliers;
+    /// the first of equals.
+    pub(crate) fn likeliest_motion(
+        &self,
+        candidates: &[(Features, Links, Isometry3<f64>)],
+    ) -> Result<usize, SlamError> {
+        let mut best: Option<(usize, usize)> = None;
+        for (index, (features, links, motion)) in candidates.iter().enumerate() {
+            let predicted = motion * self.camera_from_map;
+            let inliers = self
+                .track_from(features, &links.points, predicted, Repair::Never)?
+                .map_or(0, |(_, inliers)| inliers.len());
+            if best.is_none_or(|(_, most)| inliers > most) {
+                best = Some((index, inliers));
+            }
+        }
+        Ok(best.map_or(0, |(index, _)| index))
     }
 
     /// How much longer or shorter `interval_s` is than the motion model's own interval, where
@@ -570,6 +615,33 @@ mod tests {
         let covariance = t.covariance(&pose, &inliers);
         assert!((covariance - covariance.transpose()).norm() < 1e-12);
         assert!((0..6).all(|i| covariance[(i, i)] > 0.0 && covariance[(i, i)] < 1e-3));
+        Ok(())
+    }
+
+    #[test]
+    fn after_a_gap_the_motion_the_frame_shows_is_kept() -> TestResult {
+        let scene = Scene::new(300, 8);
+        let mut t = mapped(&scene)?;
+        // The camera steps 1 m to its right per interval; the frame after a gap of three
+        // intervals is seen from three steps on, from one, or from where the camera stopped.
+        // A step's error moves the points 60-125 px, past the widest search window, so only
+        // the right prediction finds them (descriptors are unique here, so any found are right).
+        let step = Isometry3::translation(-1.0, 0.0, 0.0);
+        let stretched = Isometry3::translation(-3.0, 0.0, 0.0);
+        t.velocity = step;
+        let motions = [stretched, step, Isometry3::identity()];
+        for (expected, truth) in motions.iter().enumerate() {
+            let (features, _) = scene.seen_from(truth);
+            let candidates: Vec<_> = motions
+                .iter()
+                .map(|&m| (features.clone(), Links::default(), m))
+                .collect();
+            assert_eq!(t.likeliest_motion(&candidates)?, expected);
+        }
+        // Equals keep the first: the stretched model, as without the other predictions.
+        let (features, _) = scene.seen_from(&Isometry3::identity());
+        let same = vec![(features, Links::default(), Isometry3::identity()); 2];
+        assert_eq!(t.likeliest_motion(&same)?, 0);
         Ok(())
     }
 
