@@ -41,11 +41,12 @@ pub(crate) const ESTABLISHED_KEYFRAMES: usize = 5;
 const MAX_FAILED_NEW_MAPS: usize = 3;
 
 /// Where a map started after a loss joins the old one, ORB-SLAM3's atlas without its merge:
-/// its reference frame at the old map's last tracked pose, and its scale from the old map's
-/// steps.
+/// its reference frame at the old map's last tracked pose, turned as the whole image has
+/// turned since then, and its scale from the old map's steps.
 #[derive(Debug, Clone)]
 pub(crate) struct MapLink {
-    /// The last tracked pose of the old map: the new map's reference frame is put there.
+    /// The old map's last tracked pose turned by the image's shift since: the new map's
+    /// reference frame is put there.
     pub(crate) camera_from_map: Isometry3<f64>,
     /// The median length of the old map's last tracked frame-to-frame steps, map units.
     pub(crate) step: f64,
@@ -99,15 +100,17 @@ impl MonoTracker {
     /// (and [`NEW_MAP_MIN_LOST_FRAMES`] frames), this frame, if it has the features to start
     /// from, becomes the reference of a new map, as ORB-SLAM3 starts a new map in its atlas;
     /// the new map continues the old one's frame and scale through a [`MapLink`]. The old map
-    /// stays: relocalisation can still find it.
+    /// stays: relocalisation can still find it. `grey` is the frame's image, for the turn since
+    /// the last tracked frame (none: no turn).
     ///
     /// [`SlamConfig::new_map_after_lost_s`]: crate::SlamConfig::new_map_after_lost_s
     pub(crate) fn start_new_map_after_loss(
         &mut self,
+        grey: Option<&Mat>,
         features: &Features,
         stamp: Timestamp,
         state: TrackingState,
-    ) {
+    ) -> Result<(), SlamError> {
         let newest_map_keyframes = self
             .map
             .keyframes
@@ -118,13 +121,13 @@ impl MonoTracker {
             if newest_map_keyframes >= ESTABLISHED_KEYFRAMES {
                 self.failed_new_maps = 0;
             }
-            return;
+            return Ok(());
         }
         let Some(after_s) = self.config.new_map_after_lost_s else {
-            return;
+            return Ok(());
         };
         if self.failed_new_maps >= MAX_FAILED_NEW_MAPS {
-            return;
+            return Ok(());
         }
         let lost_for_s = self.last_tracked_stamp.map_or(0.0, |t| stamp - t);
         // A frame with too few features to initialise from (a blank or blinded view) is no
@@ -137,19 +140,25 @@ impl MonoTracker {
                 self.lost_streak.remove(0);
             }
             self.lost_streak.push((features.clone(), stamp));
-            return;
+            return Ok(());
         }
         let mut steps: Vec<f64> = self.recent_steps.iter().copied().collect();
         steps.sort_by(f64::total_cmp);
         let Some(&step) = steps.get(steps.len() / 2) else {
-            return;
+            return Ok(());
         };
         let frame = self.frame_index.saturating_sub(1);
         if !self.new_maps_at.is_empty() && newest_map_keyframes < ESTABLISHED_KEYFRAMES {
             self.failed_new_maps += 1;
         }
+        // A loss in a turn (the SUBVO pool's first: the view moves 135-166 px over its 7-13 s
+        // gaps) would otherwise start the new map facing where the old one last looked.
+        let turn = match grey {
+            Some(grey) => self.turn_since_last_tracked(grey)?,
+            None => Isometry3::identity(),
+        };
         self.map_link = Some(MapLink {
-            camera_from_map: self.camera_from_map,
+            camera_from_map: turn * self.camera_from_map,
             step,
             frame,
         });
@@ -161,6 +170,21 @@ impl MonoTracker {
         self.state = State::Initializing {
             reference: Some(InitReference::at(features, stamp, self.down_in_camera)),
         };
+        Ok(())
+    }
+
+    /// The rotation (`camera_new_from_camera_old`) from the last frame tracked before the loss
+    /// to `grey` that the whole image's shift implies (phase correlation); none without such
+    /// a frame or a clear shift.
+    fn turn_since_last_tracked(&self, grey: &Mat) -> Result<Isometry3<f64>, SlamError> {
+        let Some(last) = &self.last_tracked else {
+            return Ok(Isometry3::identity());
+        };
+        Ok(
+            flow::image_shift(&last.grey, grey)?.map_or_else(Isometry3::identity, |shift| {
+                rotation_for_shift(&self.intrinsics, shift)
+            }),
+        )
     }
 
     /// Keeps the length of the frame-to-frame step just tracked (the motion model's).
@@ -418,7 +442,7 @@ mod tests {
                 // As `track_or_recover` keeps it.
                 t.last_tracked_stamp = Some(stamp);
             }
-            t.start_new_map_after_loss(features, stamp, state);
+            t.start_new_map_after_loss(None, features, stamp, state)?;
             state
         };
         Ok(state)
@@ -427,6 +451,43 @@ mod tests {
     /// The camera centre of `camera_from_map`, map frame.
     fn centre(camera_from_map: &Isometry3<f64>) -> Vector3<f64> {
         camera_from_map.inverse().translation.vector
+    }
+
+    #[test]
+    fn a_new_map_after_a_turn_faces_where_the_view_has_turned() -> TestResult {
+        use opencv::core::{self, Rect, Scalar, Size};
+        use opencv::imgproc;
+        use opencv::prelude::*;
+
+        // A mottled view, then the same view 48 px further left: the camera turned right.
+        let mut noise = Mat::new_rows_cols_with_default(480, 720, core::CV_8UC1, Scalar::all(0.0))?;
+        core::set_rng_seed(3)?;
+        core::randu(&mut noise, &Scalar::all(0.0), &Scalar::all(255.0))?;
+        let mut wide = Mat::default();
+        imgproc::gaussian_blur_def(&noise, &mut wide, Size::new(15, 15), 4.0)?;
+        let before = Mat::roi(&wide, Rect::new(0, 0, 640, 480))?.try_clone()?;
+        let after = Mat::roi(&wide, Rect::new(48, 0, 640, 480))?.try_clone()?;
+        let mut t = tracker(false)?;
+        assert_eq!(t.turn_since_last_tracked(&after)?, Isometry3::identity());
+        t.last_tracked = Some(LastTracked {
+            grey: before,
+            features: Features::default(),
+            motion: t.motion_state(),
+            stamp: None,
+        });
+        let turn = t.turn_since_last_tracked(&after)?;
+        // A far point at the centre of the view before is 48 px left of it after.
+        let ray = t.intrinsics.unproject(&Point2::new(320.0, 240.0), 1.0);
+        let seen = t
+            .intrinsics
+            .project(&(turn.rotation * ray))
+            .ok_or("behind the camera")?;
+        assert!(
+            (seen.x - 272.0).abs() < 3.0 && (seen.y - 240.0).abs() < 3.0,
+            "{seen:?}"
+        );
+        assert_eq!(turn.translation.vector, Vector3::zeros());
+        Ok(())
     }
 
     #[test]

@@ -465,7 +465,12 @@ impl MonoTracker {
                     detections,
                 )?;
                 features = tracked.0;
-                self.start_new_map_after_loss(&features, frame.stamp, tracked.1.state);
+                self.start_new_map_after_loss(
+                    Some(&grey),
+                    &features,
+                    frame.stamp,
+                    tracked.1.state,
+                )?;
                 Ok(tracked.1)
             }
         };
